@@ -1,0 +1,97 @@
+"""Parameters of the simulated rig (EHA against the load simulator through a spring).
+
+The plant is deliberately richer than the observer's linear model (two chamber
+pressures, shuttle valve, leakage, Coulomb friction, limits, lock), so that
+results are not circular. Values not in the thesis say "chosen, because ...".
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ..core.params import EhaParams, LoadSimParams, spec
+
+
+@dataclass
+class EhaPlantParams(EhaParams):
+    """The true EHA of the bench: the model's parameters plus what the model leaves out."""
+
+    leakage_m3_per_s_pa: float = spec(
+        1.2e-12, "m^3/(s*Pa)", "chosen: ~0.07 (L/min)/MPa, gives ~0.02 mm P-loop error at 4 kN",
+        "internal pump leakage, chamber A to B", 0.0)
+    bulk_modulus_pa: float = spec(1300e6, "Pa", "Table 3.1 beta (same oil)", "oil bulk modulus", 1e7)
+    equal_volume_position_m: float = spec(
+        0.1, "m", "chosen: mid of the 200 mm stroke (Section 4.2); C of Table 3.3 holds there",
+        "position where both chamber volumes equal C*beta", 0.0, 0.2)
+    coulomb_friction_n: float = spec(150.0, "N", "chosen: seal friction of a 60 mm cylinder",
+                                     "Coulomb friction (tanh-smoothed)", 0.0)
+    coulomb_velocity_m_per_s: float = spec(
+        2e-3, "m/s", "chosen: smoothing keeps RK4 stable at 0.25 ms sub-steps",
+        "velocity scale of the tanh Coulomb friction", 1e-4, low_open=True)
+    accumulator_pressure_pa: float = spec(2.5e6, "Pa", "Section 4.2 (25 bar gas charge)",
+                                          "accumulator pressure (low-pressure side)", 0.0)
+    shuttle_switch_pa: float = spec(0.75e6, "Pa", "Section 3.2 (shuttle fully open above 7-8 bar)",
+                                    "differential pressure over which the shuttle valve switches sides",
+                                    0.0, low_open=True)
+    shuttle_conductance_m3_per_s_pa: float = spec(
+        5e-10, "m^3/(s*Pa)", "chosen: accumulator side follows within ~0.01 MPa at 3 mm/s",
+        "shuttle-valve conductance to the accumulator when open", 0.0, low_open=True)
+    relief_pressure_pa: float = spec(20e6, "Pa", "chosen: below the 25 MPa transducers (Section 4.2)",
+                                     "relief-valve cracking pressure", 0.0, low_open=True)
+    relief_conductance_m3_per_s_pa: float = spec(1e-10, "m^3/(s*Pa)", "chosen",
+                                                 "relief-valve conductance above cracking", 0.0)
+    torque_limit_n_m: float = spec(30.0, "N*m", "chosen: below the 1FK7083 peak torque",
+                                   "motor torque saturation", 0.0, low_open=True)
+
+
+@dataclass
+class RigParams:
+    """Coupling, lock and load-simulator actuation."""
+
+    spring_n_per_m: float = spec(5e6, "N/m", "chosen: k_s of Eq. 3.44 is not printed",
+                                 "stiffness of the spring between the two rods", 1e3, low_open=True)
+    return_pressure_pa: float = spec(0.0, "Pa", "Eq. 3.8 p_r", "load-simulator return pressure", 0.0)
+    valve_max_v: float = spec(10.0, "V", "chosen: +-10 V valve input, normalised on /load_sim/valve_command",
+                              "valve command saturation", 0.0, low_open=True)
+
+
+@dataclass
+class ControllerParams:
+    """Position loop (P + velocity feed-forward) around the drive's PI speed loop; load-sim force PI."""
+
+    position_gain_rad_per_s_per_m: float = spec(
+        6.7e4, "(rad/s)/m", "chosen: ~30 rad/s position bandwidth", "P gain, position error -> speed command", 0.0)
+    feedforward: float = spec(1.0, "1", "chosen: Section 4.1 (feedback + feed-forward)",
+                              "fraction of the reference velocity fed forward", 0.0, 2.0)
+    speed_gain_n_m_s_per_rad: float = spec(0.9, "N*m*s/rad", "chosen: ~300 rad/s speed bandwidth",
+                                           "speed-loop P gain", 0.0, low_open=True)
+    speed_integral_n_m_per_rad: float = spec(60.0, "N*m/rad", "chosen: PI corner ~65 rad/s",
+                                             "speed-loop I gain", 0.0)
+    force_gain_v_per_n: float = spec(5e-4, "V/N", "chosen: ~55 rad/s force bandwidth with k_s",
+                                     "load-simulator force P gain", 0.0, low_open=True)
+    force_integral_v_per_n_s: float = spec(5e-3, "V/(N*s)", "chosen", "load-simulator force I gain", 0.0)
+
+
+@dataclass
+class SensorParams:
+    position_resolution_m: float = spec(5e-6, "m", "Section 4.2 (ATEK encoder, 5 um at 4X)",
+                                        "position quantization step", 0.0)
+    position_noise_m: float = spec(1e-6, "m", "chosen", "position noise std before quantization", 0.0)
+    speed_noise_rad_per_s: float = spec(0.05, "rad/s", "chosen", "motor-speed noise std", 0.0)
+    force_noise_n: float = spec(5.0, "N", "chosen (Burster 8524, 20 kN)", "load-cell noise std", 0.0)
+    pressure_noise_pa: float = spec(2e4, "Pa", "chosen (TRAFAG 8472, 25 MPa)", "pressure noise std", 0.0)
+
+
+@dataclass
+class IntegrationParams:
+    substeps: int = spec(4, "1", "chosen: RK4 at 0.25 ms keeps the stiffest mode (load-sim oil, "
+                         "~4600 rad/s) at lambda*h ~ 1.2 < 2.8", "RK4 sub-steps per 1 ms sample", 1, 1000)
+
+
+@dataclass
+class BenchParams:
+    plant: EhaPlantParams = field(default_factory=EhaPlantParams)
+    load_sim: LoadSimParams = field(default_factory=LoadSimParams)
+    rig: RigParams = field(default_factory=RigParams)
+    controller: ControllerParams = field(default_factory=ControllerParams)
+    sensors: SensorParams = field(default_factory=SensorParams)
+    integration: IntegrationParams = field(default_factory=IntegrationParams)

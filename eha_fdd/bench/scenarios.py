@@ -1,0 +1,96 @@
+"""Test scenarios: Table 5.1's twelve cases, their untested counterparts, and references/loads."""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy import signal
+
+# Section 5.3: counter load applied at t = 19 s, reference motion from t = 20 s, around 50 mm.
+LOAD_START_S = 19.0
+MOTION_START_S = 20.0
+JAM_POSITION_M = 0.05            # Table 5.1 initial condition / Section 5.2 jam position
+JAM_LOAD_N = 14000.0             # Section 5.2: jammed cases
+FREE_LOAD_N = 4000.0             # Section 5.2: unjammed cases
+# Chosen: the load rises over 0.5 s (a raised cosine): the thesis's first assumption (Section 5.2)
+# is that loads change smoothly, and a 14 kN step in 50 ms is no flight load.
+LOAD_RAMP_S = 0.5
+# Chosen: the lock is engaged while the rod is held at 50 mm under the full load, before the motion.
+LOCK_TIME_S = 19.7
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One bench run. Times in s from the recording's clock; positions in m; forces in N."""
+
+    name: str
+    reference: str = "hold"          # hold | sine | sawtooth | steps
+    amplitude_m: float = 0.0
+    frequency_hz: float = 0.0
+    position_m: float = JAM_POSITION_M
+    motion_start_s: float = MOTION_START_S
+    load_n: float = 0.0
+    load_start_s: float = LOAD_START_S
+    load_ramp_s: float = LOAD_RAMP_S
+    load_sine_n: float = 0.0
+    load_sine_hz: float = 0.0
+    jam_s: float | None = None       # lock engagement time; None = free
+    start_s: float = 17.0            # simulation starts at rest, 2 s before the load
+    end_s: float = 30.0
+    seed: int = 0
+
+    @property
+    def jammed(self) -> bool:
+        return self.jam_s is not None
+
+    def reference_m(self, t: np.ndarray) -> np.ndarray:
+        tau = np.maximum(t - self.motion_start_s, 0.0)
+        phase = 2 * np.pi * self.frequency_hz * tau
+        moving = t >= self.motion_start_s
+        if self.reference == "hold":
+            wave = np.zeros_like(t)
+        elif self.reference == "sine":
+            wave = np.sin(phase)
+        elif self.reference == "sawtooth":
+            # Symmetric (triangle): Section 5.2 rules out steps to protect the rig, and Table 5.3's
+            # unjammed errors equal the sine ones -- a ramp-and-drop would add a 2-amplitude step.
+            wave = signal.sawtooth(phase + np.pi / 2, width=0.5)
+        elif self.reference == "steps":
+            wave = np.sign(np.sin(phase))
+        else:
+            raise ValueError(f"scenario '{self.name}': unknown reference '{self.reference}'")
+        return self.position_m + self.amplitude_m * np.where(moving, wave, 0.0)
+
+    def load_reference_n(self, t: np.ndarray) -> np.ndarray:
+        tau = np.maximum(t - self.load_start_s, 0.0)
+        ramp = 0.5 - 0.5 * np.cos(np.pi * np.minimum(tau / self.load_ramp_s, 1.0)) if self.load_ramp_s > 0 \
+            else (tau > 0).astype(float)
+        sine = self.load_sine_n * np.sin(2 * np.pi * self.load_sine_hz * tau)
+        return np.where(t >= self.load_start_s, ramp * (self.load_n + sine), 0.0)
+
+
+# Table 5.1: (reference, amplitude mm, frequency Hz) for case pairs (1,2), (3,4), ... (11,12)
+_TABLE_5_1 = {
+    1: ("sine", 0.25, 2.0), 3: ("sine", 0.5, 1.0), 5: ("sine", 1.0, 0.5),
+    7: ("sawtooth", 0.25, 2.0), 9: ("sawtooth", 0.5, 0.5), 11: ("sawtooth", 1.0, 0.5),
+}
+
+
+def table_case(number: int, counterpart: bool = False) -> Scenario:
+    """Table 5.1 case ``number`` (1-12): odd jammed at 14 kN, even free at 4 kN.
+
+    ``counterpart`` gives what the thesis never ran: the odd case free at 14 kN and
+    the even case jammed at 4 kN -- a jam detector must tell a jam from a high load.
+    """
+    if not 1 <= number <= 12:
+        raise ValueError(f"Table 5.1 has cases 1-12, not {number}")
+    kind, amp_mm, freq = _TABLE_5_1[number - (number + 1) % 2]
+    jammed = (number % 2 == 1) != counterpart
+    load = JAM_LOAD_N if number % 2 == 1 else FREE_LOAD_N
+    name = f"case{number}" + ("-counterpart" if counterpart else "")
+    return Scenario(name=name, reference=kind, amplitude_m=amp_mm * 1e-3, frequency_hz=freq,
+                    load_n=load, jam_s=LOCK_TIME_S if jammed else None, seed=number + 100 * counterpart)
+
+
+def with_(scenario: Scenario, **changes) -> Scenario:
+    return replace(scenario, **changes)

@@ -1,0 +1,141 @@
+"""Joint state + disturbance observer of the EHA (Sections 5.1.2-5.1.3).
+
+Both selectable structures reduce to one 5-state linear observer
+
+    z' = F z + G w,   w = [torque command u_M, measured position, measured motor speed]
+    x_hat = z[:4],    d_hat = h . z
+
+discretised once for the fixed step. ``thesis`` is the printed method: a
+Luenberger observer with gain L (Eq. 5.13 poles, ``control.place``) fed with the
+disturbance estimate of the auxiliary-variable observer (Eq. 5.18-5.19), z = [x_hat, zeta].
+Substituting Eq. 5.18 into 5.19 gives d_hat' = -L_1 m L[1, :] (y - C x_hat): the
+joint observer is an augmented observer whose disturbance gain is forced to be
+proportional to the velocity row of L -- which is why its slow modes survive.
+``augmented`` drops that constraint: disturbance as a random-walk fifth state and
+all five poles placed together, z = [x_hat, d_hat].
+
+Discretisation is exact zero-order hold of the whole observer (inputs held over
+the step), so the discrete error dynamics are exactly expm((A - L C) T): forward
+Euler is unstable at these pole magnitudes (|1 + lambda T| = 1.75 for -400+1647j at 1 ms).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import control
+import numpy as np
+from scipy.linalg import expm
+
+from .model import LinearModel, eha_model
+from .params import EhaParams, ObserverParams, ParameterError
+
+# Typical magnitudes of [position m, velocity m/s, pressure Pa, speed rad/s, force N]:
+# pole placement and expm run on states scaled by these, since the raw entries span 1e-3..1e10.
+_STATE_SCALE = np.array([1e-3, 1e-2, 1e7, 1e2, 1e4])
+_INPUT_SCALE = np.array([1.0, 1e-3, 1e2])  # torque N*m, position m, speed rad/s
+
+
+@dataclass(frozen=True)
+class ObserverDesign:
+    """A discrete 5-state observer z[k+1] = phi z[k] + gamma w[k] and how to read it."""
+
+    structure: str
+    F: np.ndarray            # continuous 5x5
+    G: np.ndarray            # continuous 5x3
+    h: np.ndarray            # d_hat = h . z
+    phi: np.ndarray          # discrete 5x5
+    gamma: np.ndarray        # discrete 5x3
+    sample_time_s: float
+    gain: np.ndarray         # the placed gain (4x2 thesis L, 5x2 augmented L)
+    model: LinearModel
+
+    def continuous_poles(self) -> np.ndarray:
+        return np.sort_complex(np.linalg.eigvals(self.F))
+
+    def discrete_poles(self) -> np.ndarray:
+        return np.sort_complex(np.linalg.eigvals(self.phi))
+
+    def dc_gain_to_disturbance(self) -> np.ndarray:
+        """Steady-state d_hat per unit of each input [N per N*m, N per m, N per rad/s]."""
+        return self.h @ np.linalg.solve(np.eye(5) - self.phi, self.gamma)
+
+    def initial_state(self, torque_n_m: float, position_m: float, speed_rad_per_s: float) -> np.ndarray:
+        """Equilibrium start: at rest the torque balance (Eq. 3.56) gives the load pressure and
+        the force balance (Eq. 3.57) the disturbance, so a recording that starts under load
+        does not start with a 10 kN observer transient."""
+        A, B = self.model.A, self.model.B
+        p_l = (torque_n_m * B[3, 0] + A[3, 3] * speed_rad_per_s) / -A[3, 2]
+        d = A[1, 2] * p_l / -B[1, 1]
+        # velocity is 0, so d_hat = h[4] z[4] in both structures
+        return np.array([position_m, 0.0, p_l, speed_rad_per_s, d / self.h[4]])
+
+
+def place_checked(A: np.ndarray, C: np.ndarray, poles: np.ndarray, what: str) -> np.ndarray:
+    """Observer gain L with eig(A - L C) = poles, verified; ParameterError if not placeable."""
+    try:
+        lt = control.place(A.T, C.T, poles)
+    except Exception as exc:  # python-control/scipy raise several types for unplaceable sets
+        raise ParameterError(f"parameter '{what}': poles {list(poles)} cannot be placed ({exc})") from None
+    L = np.asarray(lt).T
+    got = np.sort_complex(np.linalg.eigvals(A - L @ C))
+    want = np.sort_complex(np.asarray(poles, dtype=complex))
+    if not np.allclose(got, want, rtol=1e-6, atol=1e-6 * max(1.0, np.abs(want).max())):
+        raise ParameterError(f"parameter '{what}': placement reached {got}, asked {want}")
+    return L
+
+
+def _poles(re: list, im: list, n: int, name: str) -> np.ndarray:
+    if len(re) != n or len(im) != n:
+        raise ParameterError(f"parameter '{name}_re'/'{name}_im': need {n} values each, got {len(re)}/{len(im)}")
+    poles = np.array(re) + 1j * np.array(im)
+    for p in poles[np.abs(poles.imag) > 0]:
+        if not np.any(np.isclose(poles, np.conj(p))):
+            raise ParameterError(f"parameter '{name}_im': complex pole {p} has no conjugate")
+    if np.any(poles.real >= 0):
+        raise ParameterError(f"parameter '{name}_re': observer poles must be in the left half plane")
+    return poles
+
+
+def _discretise(F: np.ndarray, G: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact ZOH in scaled coordinates, then unscaled."""
+    s, si = np.diag(_STATE_SCALE), np.diag(1 / _STATE_SCALE)
+    fs, gs = si @ F @ s, si @ G @ np.diag(_INPUT_SCALE)
+    block = np.zeros((8, 8))
+    block[:5, :5], block[:5, 5:] = fs, gs
+    e = expm(block * T)
+    phi = s @ e[:5, :5] @ si
+    gamma = s @ e[:5, 5:] @ np.diag(1 / _INPUT_SCALE)
+    return phi, gamma
+
+
+def design_observer(eha: EhaParams, p: ObserverParams, sample_time_s: float) -> ObserverDesign:
+    """Build the configured observer; ParameterError (naming the parameter) if it cannot be."""
+    model = eha_model(eha)
+    A, B, C = model.A, model.B, model.C
+    bu, bd = B[:, :1], B[:, 1:]
+    s4, s5 = np.diag(_STATE_SCALE[:4]), np.diag(_STATE_SCALE)
+    s4i, syi = np.linalg.inv(s4), np.diag(1 / _STATE_SCALE[[0, 3]])
+    if p.structure == "augmented":
+        poles = _poles(p.augmented_poles_re, p.augmented_poles_im, 5, "observer.augmented_poles")
+        Aa = np.block([[A, bd], [np.zeros((1, 5))]])
+        Ca = np.hstack([C, np.zeros((2, 1))])
+        Ls = place_checked(np.linalg.inv(s5) @ Aa @ s5, syi @ Ca @ s5, poles, "observer.augmented_poles_re")
+        L = s5 @ Ls @ syi
+        F = Aa - L @ Ca
+        G = np.hstack([np.vstack([bu, [[0.0]]]), L])
+        h = np.array([0.0, 0.0, 0.0, 0.0, 1.0])
+    else:
+        poles = _poles(p.state_poles_re, p.state_poles_im, 4, "observer.state_poles")
+        Ls = place_checked(s4i @ A @ s4, syi @ C @ s4, poles, "observer.state_poles_re")
+        L = s4 @ Ls @ syi
+        l1 = p.disturbance_gain_per_s
+        m, b, ap = eha.mass_kg, eha.viscous_friction_n_s_per_m, eha.piston_area_m2
+        h = np.array([0.0, -l1 * m, 0.0, 0.0, -1.0])                          # Eq. 5.18
+        zeta_row = np.array([0.0, -l1 * l1 * m + l1 * b, -l1 * ap, 0.0, -l1])  # Eq. 5.19
+        F = np.vstack([np.hstack([A - L @ C, np.zeros((4, 1))]) + bd @ h[None, :], zeta_row])
+        G = np.vstack([np.hstack([bu, L]), np.zeros((1, 3))])
+    phi, gamma = _discretise(F, G, sample_time_s)
+    if np.max(np.abs(np.linalg.eigvals(phi))) >= 1.0:
+        raise ParameterError(f"parameter 'observer.structure' ({p.structure}): the joint discrete observer "
+                             "is unstable with these poles/gains")
+    return ObserverDesign(p.structure, F, G, h, phi, gamma, sample_time_s, L, model)

@@ -1,0 +1,321 @@
+"""Every tunable of the detector, in SI, with its unit, range and thesis source.
+
+One dataclass tree is the single definition of a parameter: the YAML file, the
+ROS 2 parameter declarations and the documentation are all derived from the
+field metadata declared here with :func:`spec`.
+
+Parameter files are ROS 2 parameter files::
+
+    /**:                      # or a node name: detector, evaluator, bench
+      ros__parameters:
+        eha:
+          mass_kg: 9.6
+
+Nested keys become dotted ROS parameter names (``eha.mass_kg``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+import yaml
+
+
+class ParameterError(ValueError):
+    """A parameter file or value is invalid; the message names the parameter."""
+
+
+def spec(default, unit: str, source: str, description: str,
+         low: float | None = None, high: float | None = None,
+         choices: tuple[str, ...] | None = None, low_open: bool = False):
+    """A dataclass field carrying what a user needs to tune it.
+
+    ``low``/``high`` bound the value (for lists: every element); ``low_open``
+    makes the lower bound exclusive (``> low`` instead of ``>= low``).
+    """
+    meta = dict(unit=unit, source=source, description=description, low=low,
+                high=high, choices=choices, low_open=low_open)
+    if isinstance(default, list):
+        return field(default_factory=lambda: list(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+# --- Chapter 3: the EHA (Tables 3.2, 3.3; Section 4.2) --------------------------
+@dataclass
+class EhaParams:
+    """Linear EHA model of Eq. 3.56-3.60, converted to SI."""
+
+    mass_kg: float = spec(9.6, "kg", "Table 3.3 m_eha", "piston and rod mass", 0.0, low_open=True)
+    viscous_friction_n_s_per_m: float = spec(
+        6300.0, "N*s/m", "Table 3.3 b_eha (6.3 N*s/mm)", "actuator viscous friction", 0.0)
+    piston_area_m2: float = spec(
+        2.8274e-3, "m^2", "Table 3.3 A_p_eha (2827.4 mm^2, 60 mm bore)", "piston-side area",
+        0.0, low_open=True)
+    area_ratio: float = spec(0.75, "1", "Table 3.3 a_eha (30 mm rod)", "rod-side / piston-side area",
+                             0.0, 1.0, low_open=True)
+    capacitance_m3_per_pa: float = spec(
+        3.025e-13, "m^3/Pa", "Table 3.3 C_a = C_b (302.5 mm^3/MPa; printed unit has a stray /s)",
+        "hydraulic capacitance at mid stroke", 0.0, low_open=True)
+    pump_displacement_m3_per_rad: float = spec(
+        8e-6 / (2 * math.pi), "m^3/rad",
+        "Section 4.2: 8 cm^3/rev (Table 3.2 prints cm^3/rad)", "pump displacement D_p",
+        0.0, low_open=True)
+    motor_inertia_kg_m2: float = spec(
+        27.3e-4 + 1.93e-4, "kg*m^2", "Table 3.2 J_M + J_P", "motor + pump inertia J'_M",
+        0.0, low_open=True)
+    motor_friction_n_m_s_per_rad: float = spec(
+        0.007 + 0.035, "N*m*s/rad", "Table 3.2 b_M + b_p_eha", "motor + pump viscous friction b'_M", 0.0)
+    leakage_m3_per_s_pa: float = spec(
+        0.0, "m^3/(s*Pa)", "Eq. 3.59 H (value not given; printed A has 0)",
+        "pump leakage coefficient the observer assumes", 0.0)
+
+
+# --- Chapter 3.1: the load simulator (Table 3.1) -----------------------------
+@dataclass
+class LoadSimParams:
+    """Valve-controlled load simulator of Eq. 3.45-3.55 at zero spool opening, in SI."""
+
+    piston_area_m2: float = spec(2.8274e-3, "m^2", "Table 3.1 A_A (2827.4 mm^2)",
+                                 "piston-side area", 0.0, low_open=True)
+    rod_area_m2: float = spec(2.1206e-3, "m^2", "Table 3.1 A_B (2120.6 mm^2)",
+                              "rod-side area", 0.0, low_open=True)
+    mass_kg: float = spec(3.0, "kg", "Table 3.1 m_p", "piston mass", 0.0, low_open=True)
+    valve_flow_gain_m3_per_s_sqrt_pa: float = spec(
+        22270e-9 / math.sqrt(1e6), "m^3/(s*V*sqrt(Pa))", "Table 3.1 K_v (22270 mm^3/(s V sqrt(MPa)))",
+        "valve flow gain per unit command", 0.0, low_open=True)
+    valve_time_constant_s: float = spec(0.002, "s", "Table 3.1 T_v", "valve spool time constant",
+                                        0.0, low_open=True)
+    volume_a0_m3: float = spec(325200e-9, "m^3", "Table 3.1 V_A0", "piston-side volume at mid stroke",
+                               0.0, low_open=True)
+    volume_b0_m3: float = spec(243900e-9, "m^3", "Table 3.1 V_B0", "rod-side volume at mid stroke",
+                               0.0, low_open=True)
+    viscous_friction_n_s_per_m: float = spec(6500.0, "N*s/m", "Table 3.1 b_p (6.5 N*s/mm)",
+                                             "viscous friction", 0.0)
+    supply_pressure_pa: float = spec(12e6, "Pa", "Table 3.1 p_s", "supply pressure", 0.0, low_open=True)
+    bulk_modulus_pa: float = spec(1300e6, "Pa", "Table 3.1 beta", "oil bulk modulus", 0.0, low_open=True)
+
+
+# --- Chapter 5: observers (Sections 5.1.2, 5.1.3) ------------------------------
+@dataclass
+class ObserverParams:
+    """Joint state + disturbance observer of the EHA.
+
+    ``structure``: ``augmented`` places all five poles of the observer with the
+    disturbance as a random-walk fifth state (project default: best conditioned);
+    ``thesis`` is Sections 5.1.2-5.1.3 as printed: a 4-state Luenberger observer
+    (poles ``state_poles_*``) fed back jointly with the auxiliary-variable
+    disturbance observer of Eq. 5.18-5.19 (gain ``disturbance_gain_per_s``).
+    """
+
+    structure: str = spec("augmented", "-", "project choice (see README, Observer design)",
+                          "observer structure", choices=("augmented", "thesis"))
+    state_poles_re: list = spec([-0.1, -400.0, -400.0, -3.0], "rad/s", "Eq. 5.13",
+                                "real parts of the 4 state-observer poles (thesis structure)",
+                                high=0.0, low_open=True)
+    state_poles_im: list = spec([0.0, 1646.9, -1646.9, 0.0], "rad/s", "Eq. 5.13",
+                                "imaginary parts of the 4 state-observer poles (thesis structure)")
+    disturbance_gain_per_s: float = spec(
+        3000.0, "1/s", "chosen: Eq. 5.17-5.19 L_1, value not printed",
+        "auxiliary-variable disturbance-observer gain L_1 (thesis structure)", 0.0, low_open=True)
+    augmented_poles_re: list = spec(
+        [-30.0, -400.0, -400.0, -100.0, -60.0], "rad/s",
+        "chosen: Eq. 5.13 hydraulic pair kept, slow poles moved (notes, observer structure)",
+        "real parts of the 5 augmented-observer poles", high=0.0, low_open=True)
+    augmented_poles_im: list = spec([0.0, 1646.9, -1646.9, 0.0, 0.0], "rad/s",
+                                    "chosen, with Eq. 5.13's pair",
+                                    "imaginary parts of the 5 augmented-observer poles")
+
+
+# --- Section 5.1.4: residual evaluation and decision ------------------------------
+@dataclass
+class DetectionParams:
+    """Residuals (Eq. 5.20-5.28) and the two-threshold decision with latch."""
+
+    sample_time_s: float = spec(0.001, "s", "Section 4.4 (1 ms fixed step)",
+                                "fixed observer and evaluation step", 1e-5, 0.1)
+    rate_cutoff_hz: float = spec(
+        20.0, "Hz", "chosen: the thesis filters nothing and calls the rate 'quite noisy' (Fig. 5.25)",
+        "first-order low-pass cut-off applied to the disturbance before differencing",
+        0.0, 500.0, low_open=True)
+    variance_window: int = spec(200, "samples", "Eq. 5.21 n (value not printed; chosen)",
+                                "window of the disturbance-rate variance", 2, 1_000_000)
+    error_window: int = spec(200, "samples", "Eq. 5.24-5.25 moving average (length not printed; chosen)",
+                             "window of the moving average of |reference - position|", 1, 1_000_000)
+    variance_threshold_n2_per_s2: float = spec(
+        5.6e8, "(N/s)^2", "Eq. 5.20 tau (not printed): 3x the max over the 12 free bench runs "
+        "(Table 5.1 even cases at 4 kN + odd counterparts at 14 kN; README, Calibration)",
+        "threshold on the variance of the disturbance rate", 0.0, low_open=True)
+    error_threshold_m: float = spec(
+        9.8e-5, "m", "Eq. 5.25 tau_j (not printed): 1.25x the max over the same 12 free bench runs",
+        "threshold on the moving average of |reference - position|", 0.0, low_open=True)
+    warmup_s: float = spec(0.5, "s", "chosen: observer transient after start-up",
+                           "time after the first sample before a jam may be raised", 0.0, 60.0)
+
+
+@dataclass
+class DetectorParams:
+    """The whole detector: model, observer, evaluation."""
+
+    eha: EhaParams = field(default_factory=EhaParams)
+    observer: ObserverParams = field(default_factory=ObserverParams)
+    detection: DetectionParams = field(default_factory=DetectionParams)
+
+
+# --- generic dataclass <-> parameter-file machinery ---------------------------------------
+def iter_fields(obj_or_cls, prefix: str = "") -> Iterator[tuple[str, dataclasses.Field, Any]]:
+    """Yield (dotted name, field, value or default) for every leaf parameter."""
+    for f in dataclasses.fields(obj_or_cls):
+        name = f"{prefix}{f.name}"
+        if isinstance(obj_or_cls, type):
+            value = f.default_factory() if f.default is dataclasses.MISSING else f.default
+        else:
+            value = getattr(obj_or_cls, f.name)
+        if dataclasses.is_dataclass(value):
+            yield from iter_fields(value, name + ".")
+        else:
+            yield name, f, value
+
+
+def _check_number(name: str, value, meta: dict, want_int: bool) -> float | int:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(f"parameter '{name}': expected a number, got {value!r}")
+    if want_int and not float(value).is_integer():
+        raise ParameterError(f"parameter '{name}': expected an integer, got {value!r}")
+    if not math.isfinite(value):
+        raise ParameterError(f"parameter '{name}': must be finite, got {value!r}")
+    low, high = meta.get("low"), meta.get("high")
+    if low is not None and (value < low or (meta.get("low_open") and value == low)):
+        op = ">" if meta.get("low_open") else ">="
+        raise ParameterError(f"parameter '{name}': must be {op} {low}, got {value!r}")
+    if high is not None and value > high:
+        raise ParameterError(f"parameter '{name}': must be <= {high}, got {value!r}")
+    return int(value) if want_int else float(value)
+
+
+def check_value(name: str, f: dataclasses.Field, value):
+    """Validate one value against its field; return it converted, or raise ParameterError."""
+    meta = f.metadata
+    if f.type in ("str", str):
+        if not isinstance(value, str):
+            raise ParameterError(f"parameter '{name}': expected a string, got {value!r}")
+        if meta.get("choices") and value not in meta["choices"]:
+            raise ParameterError(f"parameter '{name}': must be one of {list(meta['choices'])}, got {value!r}")
+        return value
+    if f.type in ("list", list):
+        if not isinstance(value, (list, tuple)) or not value:
+            raise ParameterError(f"parameter '{name}': expected a non-empty list of numbers, got {value!r}")
+        return [_check_number(f"{name}[{i}]", v, meta, False) for i, v in enumerate(value)]
+    if f.type in ("bool", bool):
+        if not isinstance(value, bool):
+            raise ParameterError(f"parameter '{name}': expected true/false, got {value!r}")
+        return value
+    return _check_number(name, value, meta, f.type in ("int", int))
+
+
+def from_dict(cls, data: dict, prefix: str = ""):
+    """Build dataclass ``cls`` from a nested dict, rejecting unknown keys and bad values."""
+    if not isinstance(data, dict):
+        raise ParameterError(f"parameter section '{prefix.rstrip('.') or '/'}': expected a mapping")
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in known:
+            raise ParameterError(f"unknown parameter '{prefix}{key}'")
+    kwargs = {}
+    for name, f in known.items():
+        if name not in data:
+            continue
+        sub = f.default_factory if f.default is dataclasses.MISSING else None
+        if sub is not None and dataclasses.is_dataclass(sub):
+            kwargs[name] = from_dict(sub, data[name], f"{prefix}{name}.")
+        else:
+            kwargs[name] = check_value(f"{prefix}{name}", f, data[name])
+    return cls(**kwargs)
+
+
+def to_dict(obj) -> dict:
+    """Nested plain dict of a parameter dataclass (the ``ros__parameters`` body)."""
+    return dataclasses.asdict(obj)
+
+
+def flat_dict(obj) -> dict:
+    """Dotted-name -> value, as ROS 2 declares them."""
+    return {name: value for name, _, value in iter_fields(obj)}
+
+
+def unflatten(flat: dict) -> dict:
+    """Dotted-name dict -> nested dict."""
+    nested: dict = {}
+    for name, value in flat.items():
+        node = nested
+        *parents, leaf = name.split(".")
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    return nested
+
+
+def read_parameter_file(path: str | Path, node_names: tuple[str, ...]) -> dict:
+    """The merged ``ros__parameters`` for ``node_names`` (``/**`` first, then each node in order).
+
+    Sections for other nodes are ignored, as ROS 2 does. Raises ParameterError with
+    the file name on anything malformed.
+    """
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ParameterError(f"parameter file '{path}': not found") from None
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ParameterError(f"parameter file '{path}': unreadable ({first})") from None
+    if not isinstance(doc, dict):
+        raise ParameterError(f"parameter file '{path}': expected 'node_name: ros__parameters: ...'")
+    merged: dict = {}
+    for key in ("/**", *node_names, *(f"/{n}" for n in node_names)):
+        section = doc.get(key)
+        if section is None:
+            continue
+        if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
+            raise ParameterError(f"parameter file '{path}': section '{key}' has no 'ros__parameters' mapping")
+        _deep_merge(merged, section["ros__parameters"])
+    return merged
+
+
+def _deep_merge(into: dict, new: dict) -> None:
+    for key, value in new.items():
+        if isinstance(value, dict) and isinstance(into.get(key), dict):
+            _deep_merge(into[key], value)
+        else:
+            into[key] = value
+
+
+def split_sections(params: dict, classes: dict[str, type]) -> dict:
+    """Split a merged ros__parameters dict into dataclasses by top-level section.
+
+    ``classes`` maps section name -> dataclass; a top-level key no class claims is an error.
+    """
+    for key in params:
+        if key not in classes:
+            raise ParameterError(f"unknown parameter '{key}'")
+    return {name: from_dict(cls, params.get(name, {}), f"{name}.") for name, cls in classes.items()}
+
+
+DETECTOR_NODES = ("detector", "evaluator")
+
+
+def load_detector_params(path: str | Path | None = None, extra_sections: dict[str, type] | None = None):
+    """DetectorParams from a parameter file (defaults when ``path`` is None).
+
+    ``extra_sections`` names further top-level sections the file may hold (e.g. the
+    bench's), which are returned alongside: ``(DetectorParams, {section: obj})``.
+    """
+    classes = {f.name: f.default_factory for f in dataclasses.fields(DetectorParams)}
+    classes.update(extra_sections or {})
+    raw = read_parameter_file(path, DETECTOR_NODES + ("bench",)) if path else {}
+    parts = split_sections(raw, classes)
+    det = DetectorParams(**{k: parts.pop(k) for k in list(parts) if k in
+                            {f.name for f in dataclasses.fields(DetectorParams)}})
+    return det, parts

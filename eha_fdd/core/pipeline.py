@@ -1,0 +1,148 @@
+"""samples -> observers -> residuals -> decision, in one implementation.
+
+``Estimator`` is what the detector node runs (observer, disturbance rate,
+tracking error); ``Evaluator`` is what the evaluator node runs (windows,
+thresholds, latch); ``Detector`` chains them. ``step`` processes one sample;
+``run`` processes arrays by the very same ``step`` code, so both modes give
+identical numbers (tested bit for bit).
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from .decision import Decision, JamLatch
+from .observers import ObserverDesign, design_observer
+from .params import DetectionParams, DetectorParams
+from .residuals import MovingAverage, RateFilter, WindowedVariance
+
+
+class Estimate(NamedTuple):
+    disturbance_n: float
+    rate_n_per_s: float
+    abs_error_m: float
+    velocity_m_per_s: float
+    load_pressure_pa: float
+
+
+class Estimator:
+    """Observer (Sec. 5.1.2-5.1.3), disturbance rate and |reference - position| (Eq. 5.24)."""
+
+    def __init__(self, design: ObserverDesign, detection: DetectionParams):
+        self.design = design
+        self._phi = tuple(tuple(float(v) for v in row) for row in design.phi)
+        self._gamma = tuple(tuple(float(v) for v in row) for row in design.gamma)
+        self._h = tuple(float(v) for v in design.h)
+        self.rate = RateFilter(detection.rate_cutoff_hz, detection.sample_time_s)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the observer state: the next sample re-initialises it at equilibrium."""
+        self._z: list[float] | None = None
+        self.rate.reset()
+
+    def step(self, torque_n_m: float, position_m: float, speed_rad_per_s: float,
+             reference_m: float) -> Estimate:
+        z = self._z
+        if z is None:
+            z = [float(v) for v in self.design.initial_state(torque_n_m, position_m, speed_rad_per_s)]
+        # estimate at this sample's instant (from data up to the previous one) ...
+        d = sum(hi * zi for hi, zi in zip(self._h, z))
+        out = Estimate(d, self.rate.step(d), abs(reference_m - position_m), z[1], z[2])
+        # ... then the exact-ZOH update with this sample's inputs held over the step
+        self._z = [p0 * z[0] + p1 * z[1] + p2 * z[2] + p3 * z[3] + p4 * z[4]
+                   + g0 * torque_n_m + g1 * position_m + g2 * speed_rad_per_s
+                   for (p0, p1, p2, p3, p4), (g0, g1, g2) in zip(self._phi, self._gamma)]
+        return out
+
+
+class Evaluation(NamedTuple):
+    variance_n2_per_s2: float
+    error_mean_m: float
+    decision: Decision
+
+
+class Evaluator:
+    """Windowed variance of the rate (Eq. 5.26-5.28), moving average of |e|, latch."""
+
+    def __init__(self, detection: DetectionParams):
+        self.latch = JamLatch(detection.variance_threshold_n2_per_s2, detection.error_threshold_m)
+        self.configure(detection)
+
+    def configure(self, detection: DetectionParams) -> None:
+        """Apply new thresholds at once; new windows or warm-up restart the windows."""
+        self.latch.variance_threshold = detection.variance_threshold_n2_per_s2
+        self.latch.error_threshold = detection.error_threshold_m
+        warmup = int(round(detection.warmup_s / detection.sample_time_s))
+        windows = (detection.variance_window, detection.error_window, warmup)
+        if getattr(self, "_windows", None) != windows:
+            self._windows = windows
+            self.variance = WindowedVariance(detection.variance_window)
+            self.error = MovingAverage(detection.error_window)
+            self._warmup = warmup
+            self._seen = 0
+
+    def restart(self) -> None:
+        """Inputs restarted (gap, observer reset): refill windows before deciding again; keep the latch."""
+        self.variance.reset()
+        self.error.reset()
+        self._seen = 0
+
+    def step(self, rate_n_per_s: float, abs_error_m: float) -> Evaluation:
+        var = self.variance.step(rate_n_per_s)
+        err = self.error.step(abs_error_m)
+        self._seen += 1
+        armed = self._seen > self._warmup and self.variance.full and self.error.full
+        return Evaluation(var, err, self.latch.step(var, err, armed))
+
+
+class Output(NamedTuple):
+    estimate: Estimate
+    evaluation: Evaluation
+
+
+BATCH_FIELDS = ("disturbance_n", "rate_n_per_s", "abs_error_m", "velocity_m_per_s",
+                "load_pressure_pa", "variance_n2_per_s2", "error_mean_m", "detect", "confirm", "jam")
+
+
+class Detector:
+    """The whole method of Chapter 5 for one actuator."""
+
+    def __init__(self, params: DetectorParams):
+        self.params = params
+        design = design_observer(params.eha, params.observer, params.detection.sample_time_s)
+        self.estimator = Estimator(design, params.detection)
+        self.evaluator = Evaluator(params.detection)
+
+    def reset(self) -> None:
+        """Back to the freshly built state, latch included."""
+        self.estimator.reset()
+        self.evaluator.restart()
+        self.evaluator.latch.reset()
+
+    def step(self, torque_n_m: float, position_m: float, speed_rad_per_s: float,
+             reference_m: float) -> Output:
+        est = self.estimator.step(torque_n_m, position_m, speed_rad_per_s, reference_m)
+        return Output(est, self.evaluator.step(est.rate_n_per_s, est.abs_error_m))
+
+    def run(self, torque_n_m, position_m, speed_rad_per_s, reference_m) -> dict[str, np.ndarray]:
+        """Batch form: arrays in, a dict of arrays (``BATCH_FIELDS``) out, continuing from the
+        current state. ``jam_index`` is the first sample with the flag raised, or -1."""
+        cols = [np.asarray(a, dtype=float) for a in (torque_n_m, position_m, speed_rad_per_s, reference_m)]
+        n = len(cols[0])
+        if any(len(c) != n for c in cols):
+            raise ValueError("run(): input arrays differ in length")
+        rows = [None] * n
+        est_step, eval_step = self.estimator.step, self.evaluator.step
+        for k, (u, y, w, r) in enumerate(zip(*(c.tolist() for c in cols))):
+            e = est_step(u, y, w, r)
+            v = eval_step(e.rate_n_per_s, e.abs_error_m)
+            rows[k] = (*e, v.variance_n2_per_s2, v.error_mean_m, *v.decision)
+        table = np.array(rows, dtype=float).reshape(n, len(BATCH_FIELDS))
+        out = {name: table[:, i] for i, name in enumerate(BATCH_FIELDS)}
+        for name in ("detect", "confirm", "jam"):
+            out[name] = out[name].astype(bool)
+        hits = np.flatnonzero(out["jam"])
+        out["jam_index"] = int(hits[0]) if hits.size else -1
+        return out

@@ -1,0 +1,144 @@
+"""Residual signals of Section 5.1.4, one sample at a time.
+
+Each class has ``step(x)`` for one sample and keeps O(window) state; ``run``
+helpers apply the same ``step`` over an array, so streaming and batch agree
+bit for bit.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class RateFilter:
+    """Disturbance rate: first-order low-pass (cut-off ``cutoff_hz``) then backward difference.
+
+    The thesis differentiates the raw estimate (its Fig. 5.25 is 'quite noisy');
+    the low-pass is exact for a piecewise-constant input: y_k = a y_{k-1} + (1-a) u_k,
+    a = exp(-2 pi f_c T). The rate is (y_k - y_{k-1}) / T, in N/s.
+    """
+
+    def __init__(self, cutoff_hz: float, sample_time_s: float):
+        self.alpha = math.exp(-2.0 * math.pi * cutoff_hz * sample_time_s)
+        self.inv_t = 1.0 / sample_time_s
+        self._y: float | None = None
+
+    def reset(self) -> None:
+        self._y = None
+
+    def step(self, u: float) -> float:
+        if self._y is None:  # first sample: start settled, rate 0
+            self._y = u
+            return 0.0
+        y = self.alpha * self._y + (1.0 - self.alpha) * u
+        rate = (y - self._y) * self.inv_t
+        self._y = y
+        return rate
+
+
+class WindowedVariance:
+    """Sample variance (ddof = 1) of the last ``n`` values by Welford's recursion.
+
+    Filling: Eq. 5.26-5.28 with Eq. 5.27 corrected to a product,
+    s_k = s_{k-1} + (u_k - m_{k-1})(u_k - m_k). Sliding: the same update with the
+    oldest value removed, s += (u_new - u_old)(u_new - m_new + u_old - m_old).
+    Each time the ring buffer wraps, m and s are recomputed from the buffer by the
+    filling recursion, so rounding cannot drift over hours of samples.
+    """
+
+    def __init__(self, n: int):
+        if n < 2:
+            raise ValueError("variance window needs n >= 2")
+        self.n = n
+        self._buf = [0.0] * n
+        self.reset()
+
+    def reset(self) -> None:
+        self._count = 0
+        self._pos = 0
+        self._mean = 0.0
+        self._s = 0.0
+
+    @property
+    def full(self) -> bool:
+        return self._count >= self.n
+
+    def step(self, u: float) -> float:
+        """Add one value; return the variance of the window so far (nan below 2 values)."""
+        buf, n, pos = self._buf, self.n, self._pos
+        if self._count < n:
+            self._count += 1
+            m_old = self._mean
+            self._mean = m_old + (u - m_old) / self._count          # Eq. 5.26
+            self._s += (u - m_old) * (u - self._mean)                # Eq. 5.27 (corrected)
+        else:
+            old = buf[pos]
+            m_old = self._mean
+            self._mean = m_old + (u - old) / n
+            self._s += (u - old) * (u - self._mean + old - m_old)
+        buf[pos] = u
+        pos += 1
+        if pos == n:
+            pos = 0
+            if self._count == n:
+                self._reanchor()
+        self._pos = pos
+        if self._count < 2:
+            return math.nan
+        return max(self._s, 0.0) / (self._count - 1)                 # Eq. 5.28
+
+    def _reanchor(self) -> None:
+        # buffer order is irrelevant for the variance; pos == 0 here so it is also time order
+        m, s = self._buf[0], 0.0
+        for k in range(1, self.n):
+            u = self._buf[k]
+            m_old = m
+            m = m_old + (u - m_old) / (k + 1)
+            s += (u - m_old) * (u - m)
+        self._mean, self._s = m, s
+
+
+class MovingAverage:
+    """Mean of the last ``n`` values (Eq. 5.25's moving average of |e|).
+
+    Running sum over a ring buffer, re-summed exactly at every wrap so that the
+    add-then-subtract rounding cannot accumulate.
+    """
+
+    def __init__(self, n: int):
+        if n < 1:
+            raise ValueError("moving-average window needs n >= 1")
+        self.n = n
+        self._buf = [0.0] * n
+        self.reset()
+
+    def reset(self) -> None:
+        self._count = 0
+        self._pos = 0
+        self._sum = 0.0
+
+    @property
+    def full(self) -> bool:
+        return self._count >= self.n
+
+    def step(self, u: float) -> float:
+        pos = self._pos
+        if self._count < self.n:
+            self._count += 1
+        else:
+            self._sum -= self._buf[pos]
+        self._buf[pos] = u
+        self._sum += u
+        pos += 1
+        if pos == self.n:
+            pos = 0
+            if self._count == self.n:
+                self._sum = math.fsum(self._buf)
+        self._pos = pos
+        return self._sum / self._count
+
+
+def run(stat, values) -> np.ndarray:
+    """Apply ``stat.step`` to every value: the batch form of any class above."""
+    return np.array([stat.step(float(v)) for v in values])
