@@ -61,6 +61,7 @@
         bulk_modulus_pa: 1300000000.0  # [Pa] oil bulk modulus; Table 3.1 beta
       rig:  # Coupling, lock and load-simulator actuation.
         spring_n_per_m: 5000000.0  # [N/m] stiffness of the spring between the two rods; chosen: k_s of Eq. 3.44 is not printed
+        load_sim_mid_position_m: 0.1  # [m] EHA position at which the load simulator is at its mid stroke; chosen: both pistons at mid stroke (V_A0, V_B0 of Table 3.1) when the EHA is at 100 mm
         return_pressure_pa: 0.0  # [Pa] load-simulator return pressure; Eq. 3.8 p_r
         valve_max_v: 10.0  # [V] valve command saturation; chosen: +-10 V valve input, normalised on /load_sim/valve_command
       controller:  # Position loop (P + velocity feed-forward) around the drive's PI speed loop; load-sim force PI.

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from .core.params import ParameterError
+from .recordings import RecordingError
 
 REPO_CONFIG = Path(__file__).resolve().parent.parent / "config" / "eha_fdd.yaml"
 
@@ -47,6 +48,116 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_simulate(args) -> int:
+    """Simulate one Table 5.1 case and write it as a contract recording plus ground truth."""
+    from dataclasses import asdict
+
+    from . import config_file
+    from .bench.scenarios import table_case
+    from .bench.simulate import simulate
+    from .recordings import write_recording
+
+    _, bench_params = config_file.load(args.params_file)
+    scenario = table_case(args.case, counterpart=args.counterpart)
+    out = Path(args.out)
+    if out.exists():
+        return _fail(f"recording '{out}': already exists, not overwritten")
+    sig = simulate(scenario, bench_params)
+    truth = dict(scenario=asdict(scenario), jammed=scenario.jammed, jam_stamp=scenario.jam_s,
+                 motion_start_stamp=scenario.motion_start_s,
+                 note="jam_stamp: header.stamp (s) at which the mechanical lock engaged; null if free")
+    write_recording(out, sig, storage=args.storage, ground_truth=truth)
+    print(f"wrote {out} ({scenario.name}, {len(sig['t'])} samples, {args.storage})", file=sys.stderr)
+    return 0
+
+
+def cmd_replay(args) -> int:
+    """Run the detector over a recording; print the contract's JSON verdict."""
+    import json
+
+    from . import config_file
+    from .core.pipeline import Detector
+    from .recordings import read_recording
+
+    det_params, _ = config_file.load(args.params_file)
+    s = read_recording(args.bag)
+    out = Detector(det_params).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m)
+    k = out["jam_index"]
+    n = len(s.stamp_s)
+    verdict = {"jam": k >= 0, "jam_stamp": float(s.stamp_s[k]) if k >= 0 else None, "samples": n,
+               "dropped": s.dropped,
+               "duration_s": float(s.stamp_s[-1] - s.stamp_s[0] + det_params.detection.sample_time_s) if n else 0.0}
+    if args.json:
+        print(json.dumps(verdict))
+    else:
+        when = f"at stamp {verdict['jam_stamp']:.3f} s" if verdict["jam"] else "never"
+        print(f"{args.bag}: jam {when}; {n} samples, {s.dropped} dropped, {verdict['duration_s']:.3f} s")
+    return 0
+
+
+def cmd_table(args) -> int:
+    """Tables 5.2/5.3 on the bench beside the thesis, plus the counterparts."""
+    from . import config_file
+    from .bench.table import format_csv, format_markdown, run_table
+
+    det_params, bench_params = config_file.load(args.params_file)
+    results = run_table(det_params, bench_params, counterparts=not args.no_counterparts, workers=args.workers)
+    md = format_markdown(results)
+    sys.stdout.write(md)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "table.md").write_text(md)
+        (out / "table.csv").write_text(format_csv(results))
+    return 0
+
+
+def cmd_plot(args) -> int:
+    """Thesis-style figures (Figs. 5.23-5.28) of a jammed/free case pair."""
+    from . import config_file
+    from .bench.plots import plot_case_pair
+
+    det_params, bench_params = config_file.load(args.params_file)
+    path = plot_case_pair(args.case, det_params, bench_params, Path(args.out), counterpart=args.counterpart)
+    print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
+def cmd_calibrate(args) -> int:
+    """Choose both thresholds from nominal (unjammed) recordings only; write a parameter file."""
+    import numpy as np
+
+    from . import config_file
+    from .bench.table import calibrate
+    from .core.params import DetectionParams
+    from .core.pipeline import Detector
+    from .recordings import read_recording
+
+    det_params, bench_params = config_file.load(args.params_file)
+    out = Path(args.out)
+    if out.exists():
+        return _fail(f"parameter file '{out}': already exists, not overwritten")
+    outputs, armed = [], []
+    d = det_params.detection
+    for bag in args.bags:
+        s = read_recording(bag)
+        o = Detector(det_params).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m)
+        mask = np.arange(len(s.stamp_s)) >= max(int(d.warmup_s / d.sample_time_s), d.variance_window,
+                                                 d.error_window)
+        if not mask.any():
+            return _fail(f"recording '{bag}': shorter than the warm-up and windows, cannot calibrate")
+        outputs.append(o)
+        armed.append(mask)
+    tau_v, tau_e, report = calibrate(outputs, armed, args.variance_factor, args.error_factor)
+    fields = {**d.__dict__, "variance_threshold_n2_per_s2": tau_v, "error_threshold_m": tau_e}
+    det_params.detection = DetectionParams(**fields)
+    out.write_text(config_file.render(det_params, bench_params))
+    print(f"{report['rule']}: {report['nominal_runs']} runs, max variance {report['max_variance_n2_per_s2']:.4g} "
+          f"(N/s)^2 -> tau {tau_v:.4g}; max moving average |e| {report['max_error_mean_m'] * 1e3:.4f} mm -> "
+          f"tau {tau_e * 1e3:.4f} mm; wrote {out}")
+    return 0
+
+
 def cmd_params(args) -> int:
     """Print (or write) the parameter file generated from the declarations."""
     from . import config_file
@@ -70,7 +181,33 @@ def build_parser() -> argparse.ArgumentParser:
     params = sub.add_parser("params", help="print the parameter file with units and sources")
     params.add_argument("--write", metavar="FILE", help="write it to FILE instead")
     params.set_defaults(func=cmd_params)
-    for p in (demo, params):
+    sim = sub.add_parser("simulate", help="simulate a Table 5.1 case into a rosbag2 recording")
+    sim.add_argument("--case", type=int, required=True, choices=range(1, 13), metavar="N")
+    sim.add_argument("--counterpart", action="store_true", help="odd cases free at 14 kN, even jammed at 4 kN")
+    sim.add_argument("--out", required=True, metavar="DIR", help="new recording directory (never overwritten)")
+    sim.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    sim.set_defaults(func=cmd_simulate)
+    replay = sub.add_parser("replay", help="run the detector over a recording")
+    replay.add_argument("bag", metavar="BAG_DIR")
+    replay.add_argument("--json", action="store_true", help="print exactly one JSON object (interface contract)")
+    replay.set_defaults(func=cmd_replay)
+    table = sub.add_parser("table", help="Tables 5.2/5.3 on the bench, beside the thesis")
+    table.add_argument("--out", metavar="DIR", help="also write table.md and table.csv there")
+    table.add_argument("--no-counterparts", action="store_true", help="only the thesis's 12 cases")
+    table.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
+    table.set_defaults(func=cmd_table)
+    plot = sub.add_parser("plot", help="thesis-style figures of a case pair (PNG)")
+    plot.add_argument("--case", type=int, required=True, choices=range(1, 13), metavar="N")
+    plot.add_argument("--counterpart", action="store_true", help="plot the counterpart pair instead")
+    plot.add_argument("--out", default="out", metavar="DIR")
+    plot.set_defaults(func=cmd_plot)
+    cal = sub.add_parser("calibrate", help="choose both thresholds from nominal recordings")
+    cal.add_argument("bags", nargs="+", metavar="NOMINAL_BAG")
+    cal.add_argument("--out", required=True, metavar="FILE.yaml")
+    cal.add_argument("--variance-factor", type=float, default=3.0)
+    cal.add_argument("--error-factor", type=float, default=1.25)
+    cal.set_defaults(func=cmd_calibrate)
+    for p in (demo, params, sim, replay, table, plot, cal):
         p.add_argument("--params-file", metavar="FILE.yaml", help="ROS 2 parameter file (node: ros__parameters:)")
     return parser
 
@@ -79,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except ParameterError as exc:
+    except (ParameterError, RecordingError) as exc:
         return _fail(str(exc))
     except KeyboardInterrupt:
         return 130

@@ -49,6 +49,9 @@ class RigParams:
 
     spring_n_per_m: float = spec(5e6, "N/m", "chosen: k_s of Eq. 3.44 is not printed",
                                  "stiffness of the spring between the two rods", 1e3, low_open=True)
+    load_sim_mid_position_m: float = spec(
+        0.1, "m", "chosen: both pistons at mid stroke (V_A0, V_B0 of Table 3.1) when the EHA is at 100 mm",
+        "EHA position at which the load simulator is at its mid stroke", 0.0, 0.2)
     return_pressure_pa: float = spec(0.0, "Pa", "Eq. 3.8 p_r", "load-simulator return pressure", 0.0)
     valve_max_v: float = spec(10.0, "V", "chosen: +-10 V valve input, normalised on /load_sim/valve_command",
                               "valve command saturation", 0.0, low_open=True)

@@ -3,13 +3,14 @@ the valve-controlled load simulator (Section 3.1), with a mechanical lock.
 
 Sign convention (interface contract): positions along EHA extension; the force on
 the EHA rod, k_s (y - x_p), is positive when it opposes extension. The load
-simulator's own extension is -x_p; its hydraulic force pushes towards the EHA.
+simulator's own extension is x_mid - x_p; its hydraulic force pushes towards the EHA.
 
 State vector (SI), in this order:
   y, v          EHA position, velocity
   pa, pb        EHA piston-side / rod-side chamber pressure
   w             motor speed
-  xp, vp        load-simulator piston position, velocity (EHA axis)
+  xp, vp        load-simulator piston position, velocity (EHA axis; mid stroke at
+                load_sim_mid_position_m)
   pA, pB        load-simulator chamber pressures
   xv            load-simulator spool (V)
 """
@@ -40,7 +41,7 @@ class Rig:
         self._ls = (ls.mass_kg, ls.viscous_friction_n_s_per_m, ls.piston_area_m2, ls.rod_area_m2,
                     ls.valve_flow_gain_m3_per_s_sqrt_pa, ls.valve_time_constant_s, ls.volume_a0_m3,
                     ls.volume_b0_m3, ls.supply_pressure_pa, rig.return_pressure_pa, ls.bulk_modulus_pa,
-                    rig.spring_n_per_m)
+                    rig.spring_n_per_m, rig.load_sim_mid_position_m)
         self.torque_limit = e.torque_limit_n_m
         self.locked = False
         self.lock_position_m = 0.0
@@ -61,7 +62,7 @@ class Rig:
     def equilibrium(self, position_m: float, load_n: float = 0.0) -> list[float]:
         """Resting state at ``position_m`` carrying ``load_n``: chambers and spring pre-set."""
         m, b, ap, a, beta, v_mid, y_eq, dp, hl, j, bm, fc, vc, pacc, dsw, ksv, prel, krel = self._eha
-        mp, bp, aa, ab, kv, tv, va0, vb0, ps, pr, beta_ls, ks = self._ls
+        mp, bp, aa, ab, kv, tv, va0, vb0, ps, pr, beta_ls, ks, x_mid = self._ls
         # the shuttle valve puts one chamber on the accumulator; take the side consistent with it
         pa, pb = load_n / ap + a * pacc, pacc
         if pa - pb < dsw:
@@ -77,7 +78,7 @@ class Rig:
 
     def derivative(self, x, torque_n_m: float, valve_v: float) -> list[float]:
         m, b, ap, a, beta, v_mid, y_eq, dp, hl, j, bm, fc, vc, pacc, dsw, ksv, prel, krel = self._eha
-        mp, bp, aa, ab, kv, tv, va0, vb0, ps, pr, beta_ls, ks = self._ls
+        mp, bp, aa, ab, kv, tv, va0, vb0, ps, pr, beta_ls, ks, x_mid = self._ls
         y, v, pa, pb, w, xp, vp, pA, pB, xv = x
         spring = ks * (y - xp)
         # --- EHA hydraulics: pump moves D_p w from B to A; leakage A -> B (Eq. 3.59-3.60 with H)
@@ -114,7 +115,7 @@ class Rig:
             qa = kv * xv * math.sqrt(max(pA - pr, 0.0))
             qb = kv * xv * math.sqrt(max(ps - pB, 0.0))
         de = -vp
-        e_ls = -xp
+        e_ls = x_mid - xp
         dpA = beta_ls / (va0 + aa * e_ls) * (qa - aa * de)                     # Eq. 3.11, 3.13
         dpB = beta_ls / (vb0 - ab * e_ls) * (-qb + ab * de)                    # Eq. 3.12, 3.14
         f_hyd = aa * pA - ab * pB

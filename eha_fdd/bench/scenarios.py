@@ -6,6 +6,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import signal
 
+from .params import BenchParams
+
 # Section 5.3: counter load applied at t = 19 s, reference motion from t = 20 s, around 50 mm.
 LOAD_START_S = 19.0
 MOTION_START_S = 20.0
@@ -24,7 +26,7 @@ class Scenario:
     """One bench run. Times in s from the recording's clock; positions in m; forces in N."""
 
     name: str
-    reference: str = "hold"          # hold | sine | sawtooth | steps
+    reference: str = "hold"          # hold | sine | sawtooth | steps | random
     amplitude_m: float = 0.0
     frequency_hz: float = 0.0
     position_m: float = JAM_POSITION_M
@@ -55,8 +57,14 @@ class Scenario:
             # Symmetric (triangle): Section 5.2 rules out steps to protect the rig, and Table 5.3's
             # unjammed errors equal the sine ones -- a ramp-and-drop would add a 2-amplitude step.
             wave = signal.sawtooth(phase + np.pi / 2, width=0.5)
-        elif self.reference == "steps":
-            wave = np.sign(np.sin(phase))
+        elif self.reference == "steps":    # smoothed steps: no step demand (Section 5.2)
+            wave = np.tanh(5.0 * np.sin(phase)) / np.tanh(5.0)
+        elif self.reference == "random":   # band-limited: 6 seeded sines up to frequency_hz
+            rng = np.random.default_rng(self.seed + 7919)
+            f = rng.uniform(0.1, 1.0, 6) * self.frequency_hz
+            ph = rng.uniform(0, 2 * np.pi, 6)
+            wave = np.sum(np.sin(2 * np.pi * f[:, None] * tau[None, :] + ph[:, None])
+                          - np.sin(ph[:, None]), axis=0) / 6.0 * 2.0
         else:
             raise ValueError(f"scenario '{self.name}': unknown reference '{self.reference}'")
         return self.position_m + self.amplitude_m * np.where(moving, wave, 0.0)
@@ -94,3 +102,33 @@ def table_case(number: int, counterpart: bool = False) -> Scenario:
 
 def with_(scenario: Scenario, **changes) -> Scenario:
     return replace(scenario, **changes)
+
+
+def random_scenario(seed: int, jammed: bool, base: BenchParams | None = None) -> tuple[Scenario, BenchParams]:
+    """A seeded random bench run and the plant it runs on.
+
+    References sine/sawtooth/smoothed steps/band-limited random/hold, 0.1-2 mm at
+    0.2-3 Hz around 20-150 mm; loads -14..+14 kN, half of them with a 1-2 kN sine at
+    0.5-2 Hz (Figs. 5.6-5.7); jam at a random time in the motion phase. Plant spread:
+    friction +-30 %, bulk modulus +-20 %, leakage 0-2x, mass +-10 %.
+    """
+    rng = np.random.default_rng(seed)
+    base = base or BenchParams()
+    kind = str(rng.choice(["sine", "sawtooth", "steps", "random", "hold"], p=[0.3, 0.2, 0.15, 0.25, 0.1]))
+    sine_load = rng.random() < 0.5
+    end_s = 28.0
+    scenario = Scenario(
+        name=f"random{seed}-{'jammed' if jammed else 'free'}", reference=kind,
+        amplitude_m=float(rng.uniform(0.1e-3, 2e-3)), frequency_hz=float(rng.uniform(0.2, 3.0)),
+        position_m=float(rng.uniform(0.02, 0.15)), load_n=float(rng.uniform(-14e3, 14e3)),
+        load_sine_n=float(rng.uniform(1e3, 2e3)) if sine_load else 0.0,
+        load_sine_hz=float(rng.uniform(0.5, 2.0)) if sine_load else 0.0,
+        jam_s=float(rng.uniform(MOTION_START_S + 0.5, end_s - 3.0)) if jammed else None,
+        end_s=end_s, seed=seed)
+    e = base.plant
+    plant = replace(e, viscous_friction_n_s_per_m=e.viscous_friction_n_s_per_m * rng.uniform(0.7, 1.3),
+                    coulomb_friction_n=e.coulomb_friction_n * rng.uniform(0.7, 1.3),
+                    bulk_modulus_pa=e.bulk_modulus_pa * rng.uniform(0.8, 1.2),
+                    leakage_m3_per_s_pa=e.leakage_m3_per_s_pa * rng.uniform(0.0, 2.0),
+                    mass_kg=e.mass_kg * rng.uniform(0.9, 1.1))
+    return scenario, replace(base, plant=plant)
