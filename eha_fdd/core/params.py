@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
@@ -30,14 +31,14 @@ class ParameterError(ValueError):
 
 def spec(default, unit: str, source: str, description: str,
          low: float | None = None, high: float | None = None,
-         choices: tuple[str, ...] | None = None, low_open: bool = False):
+         choices: tuple[str, ...] | None = None, low_open: bool = False, high_open: bool = False):
     """A dataclass field carrying what a user needs to tune it.
 
-    ``low``/``high`` bound the value (for lists: every element); ``low_open``
-    makes the lower bound exclusive (``> low`` instead of ``>= low``).
+    ``low``/``high`` bound the value (for lists: every element); ``low_open`` /
+    ``high_open`` make a bound exclusive (``> low``, ``< high``).
     """
     meta = dict(unit=unit, source=source, description=description, low=low,
-                high=high, choices=choices, low_open=low_open)
+                high=high, choices=choices, low_open=low_open, high_open=high_open)
     if isinstance(default, list):
         return field(default_factory=lambda: list(default), metadata=meta)
     return field(default=default, metadata=meta)
@@ -114,7 +115,7 @@ class ObserverParams:
                           "observer structure", choices=("augmented", "thesis"))
     state_poles_re: list = spec([-0.1, -400.0, -400.0, -3.0], "rad/s", "Eq. 5.13",
                                 "real parts of the 4 state-observer poles (thesis structure)",
-                                high=0.0, low_open=True)
+                                high=0.0, high_open=True)
     state_poles_im: list = spec([0.0, 1646.9, -1646.9, 0.0], "rad/s", "Eq. 5.13",
                                 "imaginary parts of the 4 state-observer poles (thesis structure)")
     disturbance_gain_per_s: float = spec(
@@ -123,7 +124,7 @@ class ObserverParams:
     augmented_poles_re: list = spec(
         [-30.0, -400.0, -400.0, -100.0, -60.0], "rad/s",
         "chosen: Eq. 5.13 hydraulic pair kept, slow poles moved (notes, observer structure)",
-        "real parts of the 5 augmented-observer poles", high=0.0, low_open=True)
+        "real parts of the 5 augmented-observer poles", high=0.0, high_open=True)
     augmented_poles_im: list = spec([0.0, 1646.9, -1646.9, 0.0, 0.0], "rad/s",
                                     "chosen, with Eq. 5.13's pair",
                                     "imaginary parts of the 5 augmented-observer poles")
@@ -182,7 +183,7 @@ def iter_fields(obj_or_cls, prefix: str = "") -> Iterator[tuple[str, dataclasses
 def _check_number(name: str, value, meta: dict, want_int: bool) -> float | int:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ParameterError(f"parameter '{name}': expected a number, got {value!r}")
-    if want_int and not float(value).is_integer():
+    if want_int and not isinstance(value, int):  # ROS 2 types 200.0 as a double: refuse it here too
         raise ParameterError(f"parameter '{name}': expected an integer, got {value!r}")
     if not math.isfinite(value):
         raise ParameterError(f"parameter '{name}': must be finite, got {value!r}")
@@ -190,8 +191,9 @@ def _check_number(name: str, value, meta: dict, want_int: bool) -> float | int:
     if low is not None and (value < low or (meta.get("low_open") and value == low)):
         op = ">" if meta.get("low_open") else ">="
         raise ParameterError(f"parameter '{name}': must be {op} {low}, got {value!r}")
-    if high is not None and value > high:
-        raise ParameterError(f"parameter '{name}': must be <= {high}, got {value!r}")
+    if high is not None and (value > high or (meta.get("high_open") and value == high)):
+        op = "<" if meta.get("high_open") else "<="
+        raise ParameterError(f"parameter '{name}': must be {op} {high}, got {value!r}")
     return int(value) if want_int else float(value)
 
 
@@ -257,6 +259,16 @@ def unflatten(flat: dict) -> dict:
     return nested
 
 
+class _RosYamlLoader(yaml.SafeLoader):
+    """YAML 1.1 reads 2e5 (no decimal point) as a string; ROS 2's parser (strtod) reads a double."""
+
+
+_RosYamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"))
+
+
 def read_parameter_file(path: str | Path, node_names: tuple[str, ...]) -> dict:
     """The merged ``ros__parameters`` for ``node_names`` (``/**`` first, then each node in order).
 
@@ -265,7 +277,7 @@ def read_parameter_file(path: str | Path, node_names: tuple[str, ...]) -> dict:
     """
     path = Path(path)
     try:
-        doc = yaml.safe_load(path.read_text())
+        doc = yaml.load(path.read_text(), Loader=_RosYamlLoader)
     except FileNotFoundError:
         raise ParameterError(f"parameter file '{path}': not found") from None
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:

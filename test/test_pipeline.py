@@ -1,0 +1,260 @@
+"""samples -> Estimator -> Evaluator -> JamLatch: streaming equals batch, and the decision rules."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from eha_fdd.core.decision import Decision, JamLatch
+from eha_fdd.core.params import DetectionParams, DetectorParams, ObserverParams
+from eha_fdd.core.pipeline import BATCH_FIELDS, Detector, Evaluator
+
+T = 1e-3
+JAM_AT = 8.0
+
+
+def reference(t):
+    return 0.5e-3 * np.sin(2 * np.pi * 1.0 * (t - 2.0)) * (t >= 2.0)
+
+
+def load(t):
+    return 14e3 * np.clip((t - 1.0) / 0.5, 0.0, 1.0)      # counter load ramped up over 0.5 s
+
+
+@pytest.fixture(scope="module")
+def jammed(sim):
+    """12 s at 1 ms: 14 kN ramp from 1 s, 0.5 mm 1 Hz reference from 2 s, noise, lock at 8 s."""
+    return sim.simulate(load, 12.0, reference=reference, position_noise=(1e-6, 0.3e-6),
+                        speed_noise=0.05, seed=2, jam_at_s=JAM_AT)
+
+
+@pytest.fixture(scope="module")
+def free(sim):
+    return sim.simulate(load, 12.0, reference=reference, position_noise=(1e-6, 0.3e-6),
+                        speed_noise=0.05, seed=2)
+
+
+def inputs(r):
+    return r.torque_n_m, r.position_m, r.speed_rad_per_s, r.reference_m
+
+
+def params(structure="augmented"):
+    return DetectorParams(observer=ObserverParams(structure=structure))
+
+
+def step_columns(det, cols):
+    rows = []
+    for u, y, w, r in zip(*cols):          # numpy float64 scalars, as a node might pass them
+        out = det.step(u, y, w, r)
+        rows.append((*out.estimate, out.evaluation.variance_n2_per_s2,
+                     out.evaluation.error_mean_m, *out.evaluation.decision))
+    table = np.array(rows, dtype=float)
+    return {name: table[:, i] for i, name in enumerate(BATCH_FIELDS)}
+
+
+def assert_bit_identical(a: dict, b: dict):
+    for name in BATCH_FIELDS:
+        x = np.asarray(a[name], dtype=float)
+        y = np.asarray(b[name], dtype=float)
+        assert x.shape == y.shape, name
+        assert np.array_equal(x, y, equal_nan=True) and x.tobytes() == y.tobytes(), name
+
+
+# --- streaming == batch -------------------------------------------------------------------
+@pytest.mark.parametrize("structure", ["augmented", "thesis"])
+def test_run_equals_step_loop_bit_for_bit(jammed, structure):
+    cols = inputs(jammed)
+    assert len(cols[0]) >= 10_000
+    batch = Detector(params(structure)).run(*cols)
+    stream = step_columns(Detector(params(structure)), cols)
+    assert_bit_identical(batch, stream)
+    for name in ("detect", "confirm", "jam"):
+        assert batch[name].dtype == bool
+    assert batch["jam_index"] == int(np.flatnonzero(stream["jam"])[0])
+    # the run is not trivial: the flag rises during it, after the lock
+    assert JAM_AT <= jammed.t[batch["jam_index"]] < JAM_AT + 0.3
+
+
+def test_run_in_chunks_continues_from_the_current_state(jammed):
+    cols = inputs(jammed)
+    whole = Detector(params()).run(*cols)
+    det = Detector(params())
+    parts = [det.run(*(c[:3001] for c in cols)), det.run(*(c[3001:7777] for c in cols)),
+             det.run(*(c[7777:] for c in cols))]
+    joined = {name: np.concatenate([p[name] for p in parts]) for name in BATCH_FIELDS}
+    assert_bit_identical(whole, joined)
+    assert parts[0]["jam_index"] == parts[1]["jam_index"] == -1
+    assert parts[2]["jam_index"] == whole["jam_index"] - 7777
+
+
+def test_reset_returns_to_the_freshly_built_state(jammed):
+    cols = inputs(jammed)
+    det = Detector(params())
+    first = det.run(*cols)
+    assert first["jam"][-1]
+    det.reset()
+    assert_bit_identical(det.run(*cols), first)
+
+
+def test_run_rejects_arrays_of_different_length():
+    with pytest.raises(ValueError):
+        Detector(params()).run(np.zeros(5), np.zeros(5), np.zeros(4), np.zeros(5))
+
+
+# --- the whole chain on the linear plant --------------------------------------------------
+@pytest.mark.parametrize("structure", ["augmented", "thesis"])
+def test_jam_detected_after_the_lock_and_never_on_the_free_run(jammed, free, structure):
+    out_free = Detector(params(structure)).run(*inputs(free))
+    assert out_free["jam_index"] == -1
+    assert not out_free["jam"].any()
+    out = Detector(params(structure)).run(*inputs(jammed))
+    t_jam = jammed.t[out["jam_index"]]
+    assert JAM_AT < t_jam < JAM_AT + 0.3          # measured: 0.118 s (augmented), 0.113 s (thesis)
+    assert out["jam"][out["jam_index"]:].all()    # latched to the end
+    # identical inputs up to the lock give identical outputs up to it
+    k = int(round(JAM_AT / T))
+    assert np.array_equal(out["disturbance_n"][:k], out_free["disturbance_n"][:k])
+    # the estimated disturbance tracks the true load on the free run once the ramp is over
+    # (measured max error after 2 s: 8.7 N augmented, 230 N thesis -- its slow mode)
+    keep = free.t > 2.0
+    err = np.abs(out_free["disturbance_n"][keep] - free.disturbance_n[keep]).max()
+    assert err < (20.0 if structure == "augmented" else 300.0)
+
+
+# --- JamLatch -------------------------------------------------------------------------------
+def test_latch_rises_only_when_both_at_or_over_threshold_and_armed():
+    latch = JamLatch(10.0, 1.0)
+    assert latch.step(9.999, 5.0, True) == Decision(False, True, False)
+    assert latch.step(50.0, 0.999, True) == Decision(True, False, False)
+    assert latch.step(50.0, 5.0, False) == Decision(False, False, False)   # not armed: nothing
+    assert not latch.jam
+    assert latch.step(10.0, 1.0, True) == Decision(True, True, True)      # >= : at threshold
+    assert latch.jam
+
+
+def test_latch_holds_until_reset():
+    latch = JamLatch(10.0, 1.0)
+    latch.step(20.0, 2.0, True)
+    for args in [(0.0, 0.0, True), (math.nan, math.nan, True), (0.0, 0.0, False)]:
+        assert latch.step(*args).jam
+    latch.reset()
+    assert not latch.jam
+    assert latch.step(0.0, 0.0, True) == Decision(False, False, False)
+    assert latch.step(20.0, 2.0, True).jam
+
+
+@pytest.mark.parametrize("variance, error", [(math.nan, 5.0), (50.0, math.nan), (math.nan, math.nan)])
+def test_latch_nan_never_raises(variance, error):
+    latch = JamLatch(10.0, 1.0)
+    for _ in range(3):
+        d = latch.step(variance, error, True)
+        assert not d.jam
+    assert d.detect == (variance == variance) and d.confirm == (error == error)
+
+
+# --- Evaluator --------------------------------------------------------------------------------
+def huge_rates(n):
+    return np.where(np.arange(n) % 2 == 0, 1e5, -1e5)     # variance ~1e10 (N/s)^2
+
+
+def detection(**kw):
+    base = dict(variance_window=50, error_window=30, warmup_s=0.1,
+                variance_threshold_n2_per_s2=2e5, error_threshold_m=4e-5)
+    base.update(kw)
+    return DetectionParams(**base)
+
+
+def eval_run(ev, rates, errors):
+    return [ev.step(float(r), float(e)) for r, e in zip(rates, errors)]
+
+
+@pytest.mark.parametrize("kw, first", [
+    (dict(), 100),                                         # warm-up 100 samples is the longest
+    (dict(warmup_s=0.0), 49),                              # variance window 50
+    (dict(warmup_s=0.0, error_window=120), 119),           # error window 120
+    (dict(warmup_s=0.5, variance_window=200, error_window=200), 500),  # defaults
+])
+def test_no_jam_while_windows_fill_or_during_warmup(kw, first):
+    ev = Evaluator(detection(**kw))
+    out = eval_run(ev, huge_rates(700), np.full(700, 1.0))
+    jam = np.array([o.decision.jam for o in out])
+    assert not jam[:first].any()
+    assert jam[first:].all()
+    assert not any(o.decision.detect or o.decision.confirm for o in out[:first])
+    assert out[first].variance_n2_per_s2 > 1e9 and out[first - 1].variance_n2_per_s2 > 1e9
+
+
+def test_defaults_arm_half_a_second_after_the_first_sample():
+    d = DetectionParams()
+    ev = Evaluator(d)
+    out = eval_run(ev, huge_rates(600), np.full(600, 1.0))
+    first = next(k for k, o in enumerate(out) if o.decision.jam)
+    assert first * d.sample_time_s == pytest.approx(d.warmup_s)
+
+
+def test_nan_indicators_never_raise_the_flag():
+    ev = Evaluator(detection(warmup_s=0.0))
+    out = eval_run(ev, np.full(300, np.nan), np.full(300, 1.0))
+    assert all(math.isnan(o.variance_n2_per_s2) for o in out)
+    assert not any(o.decision.jam or o.decision.detect for o in out)
+    ev = Evaluator(detection(warmup_s=0.0))
+    out = eval_run(ev, huge_rates(300), np.full(300, np.nan))
+    assert not any(o.decision.jam or o.decision.confirm for o in out)
+
+
+def test_configure_new_thresholds_take_effect_at_once_without_restarting_windows():
+    d = detection(warmup_s=0.0, variance_threshold_n2_per_s2=1e20)
+    ev, ref = Evaluator(d), Evaluator(d)
+    rates, errors = huge_rates(400), np.full(400, 1.0)
+    a, b = eval_run(ev, rates[:200], errors[:200]), eval_run(ref, rates[:200], errors[:200])
+    assert not any(o.decision.jam for o in a)
+    ev.configure(dataclasses.replace(d, variance_threshold_n2_per_s2=1e6))
+    nxt = ev.step(float(rates[200]), float(errors[200]))
+    same = ref.step(float(rates[200]), float(errors[200]))
+    assert nxt.decision.jam and nxt.decision.detect and nxt.decision.confirm
+    assert nxt.variance_n2_per_s2 == same.variance_n2_per_s2      # windows kept, bit for bit
+    assert nxt.error_mean_m == same.error_mean_m
+    # a higher error threshold too: confirm drops at once, the latched flag stays
+    ev.configure(dataclasses.replace(d, variance_threshold_n2_per_s2=1e6, error_threshold_m=2.0))
+    nxt = ev.step(float(rates[201]), float(errors[201]))
+    assert not nxt.decision.confirm and nxt.decision.jam
+
+
+@pytest.mark.parametrize("change", [dict(variance_window=80), dict(error_window=80),
+                                    dict(warmup_s=0.08)])
+def test_configure_new_windows_restarts_them(change):
+    d = detection(warmup_s=0.0, variance_threshold_n2_per_s2=1e20)
+    ev = Evaluator(d)
+    eval_run(ev, huge_rates(300), np.full(300, 1.0))
+    new = dataclasses.replace(d, variance_threshold_n2_per_s2=1e6, **change)
+    ev.configure(new)
+    out = eval_run(ev, huge_rates(300), np.full(300, 3.0))
+    assert math.isnan(out[0].variance_n2_per_s2)                   # variance window restarted
+    assert out[0].error_mean_m == 3.0                              # error window restarted
+    refill = max(new.variance_window, new.error_window, int(round(new.warmup_s / T)) + 1)
+    jam = np.array([o.decision.jam for o in out])
+    assert not jam[:refill - 1].any() and jam[refill - 1:].all()
+    assert ev.variance.n == new.variance_window and ev.error.n == new.error_window
+
+
+def test_configure_with_identical_parameters_keeps_everything():
+    d = detection(warmup_s=0.0)
+    ev, ref = Evaluator(d), Evaluator(d)
+    rates, errors = huge_rates(120), np.full(120, 1e-6)
+    eval_run(ev, rates[:60], errors[:60])
+    eval_run(ref, rates[:60], errors[:60])
+    ev.configure(dataclasses.replace(d))
+    assert eval_run(ev, rates[60:], errors[60:]) == eval_run(ref, rates[60:], errors[60:])
+
+
+def test_restart_refills_windows_but_keeps_the_latch():
+    ev = Evaluator(detection(warmup_s=0.0))
+    out = eval_run(ev, huge_rates(100), np.full(100, 1.0))
+    assert out[-1].decision.jam
+    ev.restart()
+    out = eval_run(ev, huge_rates(60), np.full(60, 0.0))
+    assert math.isnan(out[0].variance_n2_per_s2)
+    assert all(o.decision.jam for o in out)                        # latched
+    assert not any(o.decision.detect for o in out[:49])            # not armed while refilling

@@ -1,0 +1,172 @@
+"""Residual statistics of Section 5.1.4 against direct numpy computations."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numpy.lib.stride_tricks import sliding_window_view
+
+from eha_fdd.core.residuals import MovingAverage, RateFilter, WindowedVariance, run
+
+N = 20_000
+
+
+def data_sets():
+    rng = np.random.default_rng(42)
+    return {
+        "randn": rng.standard_normal(N),
+        "offset_1e6": 1e6 + rng.standard_normal(N),         # large mean, small spread
+        "spread_1e3": rng.normal(0.0, 1e3, N),              # variance ~1e6
+        "rate_like": rng.normal(0.0, 300.0, N) * (1 + (np.arange(N) > N // 2) * 4.0),  # a step in spread
+    }
+
+
+DATA = data_sets()
+
+
+def trailing_var(x, n):
+    return np.var(sliding_window_view(x, n), axis=1, ddof=1)
+
+
+# --- WindowedVariance -------------------------------------------------------------------
+@pytest.mark.parametrize("name", list(DATA))
+@pytest.mark.parametrize("n", [200, 1000])
+def test_windowed_variance_equals_numpy_var(name, n):
+    x = DATA[name]
+    v = run(WindowedVariance(n), x)
+    assert math.isnan(v[0])
+    # filling: the variance of everything so far, for >= 2 samples
+    fill = np.array([np.var(x[:k], ddof=1) for k in range(2, n)])
+    np.testing.assert_allclose(v[1:n - 1], fill, rtol=1e-9, atol=0)
+    # full: the trailing window, for every sample (N/n re-anchorings at wraps)
+    np.testing.assert_allclose(v[n - 1:], trailing_var(x, n), rtol=1e-9, atol=0)
+
+
+@pytest.mark.parametrize("n", [3, 7, 50])
+def test_windowed_variance_short_windows(n):
+    x = DATA["randn"]
+    v = run(WindowedVariance(n), x)
+    np.testing.assert_allclose(v[n - 1:], trailing_var(x, n), rtol=1e-9, atol=1e-12)
+    x = DATA["spread_1e3"]
+    np.testing.assert_allclose(run(WindowedVariance(n), x)[n - 1:], trailing_var(x, n),
+                               rtol=1e-9, atol=1e-6)
+
+
+def test_windowed_variance_precision_on_short_windows_with_offset():
+    """Documented limit: the sliding update carries rounding of order eps*|mean|/sigma, so on
+    1e6 + N(0,1) the relative error grows as the window shrinks (measured: n=200 4e-10,
+    n=50 1e-9, n=10 5e-9) while numpy's two-pass is exact to 1e-15. Irrelevant for the
+    disturbance rate (mean ~0); bounded here so it cannot get worse unnoticed."""
+    x = DATA["offset_1e6"]
+    v = run(WindowedVariance(10), x)
+    np.testing.assert_allclose(v[9:], trailing_var(x, 10), rtol=2e-8, atol=0)
+
+
+def test_windowed_variance_window_two_and_constants():
+    v = run(WindowedVariance(2), [1.0, 3.0, 7.0, 7.0, -1.0])
+    np.testing.assert_allclose(v[1:], [2.0, 8.0, 0.0, 32.0], rtol=1e-12)
+    v = run(WindowedVariance(50), np.full(500, 3.3))
+    assert np.all(v[1:] == 0.0)                    # never negative from rounding
+    with pytest.raises(ValueError):
+        WindowedVariance(1)
+
+
+def test_windowed_variance_full_flag_and_reset():
+    w = WindowedVariance(4)
+    for k, u in enumerate([1.0, 2.0, 3.0, 4.0, 5.0]):
+        w.step(u)
+        assert w.full == (k >= 3)
+    w.reset()
+    assert not w.full and math.isnan(w.step(10.0))
+    assert w.step(12.0) == pytest.approx(2.0, rel=1e-15)   # old buffer content is forgotten
+
+
+def test_windowed_variance_recovers_after_nan():
+    """A nan poisons the window only while it is inside it (plus up to one re-anchoring)."""
+    n = 20
+    x = DATA["randn"][:200].copy()
+    x[30] = np.nan
+    v = run(WindowedVariance(n), x)
+    assert np.isnan(v[30:30 + n]).all()
+    ref = trailing_var(x, n)
+    np.testing.assert_allclose(v[80:], ref[80 - n + 1:], rtol=1e-9)
+
+
+# --- MovingAverage ----------------------------------------------------------------------
+@pytest.mark.parametrize("name", list(DATA))
+@pytest.mark.parametrize("n", [1, 7, 200])
+def test_moving_average_equals_numpy_mean(name, n):
+    x = np.abs(DATA[name])
+    m = run(MovingAverage(n), x)
+    fill = np.cumsum(x[:n - 1]) / np.arange(1, n)
+    np.testing.assert_allclose(m[:n - 1], fill, rtol=1e-12)
+    np.testing.assert_allclose(m[n - 1:], sliding_window_view(x, n).mean(axis=1), rtol=1e-12)
+
+
+def test_moving_average_full_and_invalid():
+    a = MovingAverage(3)
+    assert [a.step(u) for u in (3.0, 6.0, 9.0, 12.0)] == [3.0, 4.5, 6.0, 9.0]
+    assert a.full
+    a.reset()
+    assert not a.full and a.step(1.0) == 1.0
+    with pytest.raises(ValueError):
+        MovingAverage(0)
+
+
+# --- RateFilter -------------------------------------------------------------------------
+T = 1e-3
+
+
+def test_rate_of_constant_is_zero():
+    rng = np.random.default_rng(3)
+    for u in [0.0, 14e3, -3.7, 1e6 + 0.3, *rng.normal(0, 1e4, 50)]:
+        r = RateFilter(20.0, T)
+        rates = run(r, np.full(300, u))
+        assert rates[0] == 0.0                     # starts settled
+        # at most rounding of the filter state (a u + (1 - a) u may differ from u by 1 ulp)
+        assert np.abs(rates).max() <= 4 * np.finfo(float).eps * abs(u) / T
+
+
+@pytest.mark.parametrize("slope", [1.0, -2.5e4, 3e5])
+@pytest.mark.parametrize("cutoff", [5.0, 20.0, 100.0])
+def test_rate_of_ramp_converges_to_slope(slope, cutoff):
+    t = np.arange(3000) * T
+    rates = run(RateFilter(cutoff, T), 1234.0 + slope * t)
+    # the first-order lag decays as exp(-2 pi f_c t): after 20 time constants, exact
+    settled = t > 20 / (2 * np.pi * cutoff)
+    np.testing.assert_allclose(rates[settled], slope, rtol=1e-6)
+    # and early on it is still catching up (it is a filter, not a bare difference)
+    assert abs(rates[1]) < abs(slope)
+
+
+def test_rate_filter_is_exact_discretised_first_order_lag():
+    a = math.exp(-2 * math.pi * 20.0 * T)
+    r = RateFilter(20.0, T)
+    assert r.alpha == pytest.approx(a, rel=1e-15)
+    rates = run(r, [0.0, 1.0, 1.0, 1.0])
+    np.testing.assert_allclose(rates, [0.0, (1 - a) / T, (1 - a) * a / T, (1 - a) * a * a / T],
+                               rtol=1e-12)
+
+
+@pytest.mark.parametrize("cutoff", [5.0, 20.0, 50.0])
+def test_rate_filter_gain_at_cutoff(cutoff):
+    """|rate| / (2 pi f A) at f = f_c is the low-pass gain: 1/sqrt(2) within a few %."""
+    t = np.arange(20000) * T
+    amp = 500.0
+    rates = run(RateFilter(cutoff, T), amp * np.sin(2 * np.pi * cutoff * t))
+    keep = t >= 1.0
+    m = np.column_stack([np.sin(2 * np.pi * cutoff * t[keep]), np.cos(2 * np.pi * cutoff * t[keep])])
+    a, b = np.linalg.lstsq(m, rates[keep], rcond=None)[0]
+    gain = np.hypot(a, b) / (2 * np.pi * cutoff * amp)
+    assert gain == pytest.approx(1 / math.sqrt(2), rel=0.03)
+    # and well below cut-off it passes the derivative unattenuated, well above it blocks
+    low = run(RateFilter(cutoff, T), amp * np.sin(2 * np.pi * cutoff / 50 * t))[keep]
+    assert np.abs(low).max() == pytest.approx(2 * np.pi * cutoff / 50 * amp, rel=0.01)
+
+
+def test_rate_filter_reset():
+    r = RateFilter(20.0, T)
+    run(r, np.arange(100.0))
+    r.reset()
+    assert r.step(5e3) == 0.0 and r.step(5e3) == 0.0
