@@ -37,7 +37,28 @@ class RateFilter:
         return rate
 
 
-class WindowedVariance:
+class _RingWindow:
+    """The last ``n`` values in a ring buffer; subclasses keep their running statistics."""
+
+    min_n = 1
+
+    def __init__(self, n: int):
+        if n < self.min_n:
+            raise ValueError(f"{type(self).__name__} window needs n >= {self.min_n}")
+        self.n = n
+        self._buf = [0.0] * n
+        self.reset()
+
+    def reset(self) -> None:
+        self._count = 0
+        self._pos = 0
+
+    @property
+    def full(self) -> bool:
+        return self._count >= self.n
+
+
+class WindowedVariance(_RingWindow):
     """Sample variance (ddof = 1) of the last ``n`` values by Welford's recursion.
 
     Filling: Eq. 5.26-5.28 with Eq. 5.27 corrected to a product,
@@ -47,22 +68,12 @@ class WindowedVariance:
     filling recursion, so rounding cannot drift over hours of samples.
     """
 
-    def __init__(self, n: int):
-        if n < 2:
-            raise ValueError("variance window needs n >= 2")
-        self.n = n
-        self._buf = [0.0] * n
-        self.reset()
+    min_n = 2
 
     def reset(self) -> None:
-        self._count = 0
-        self._pos = 0
+        super().reset()
         self._mean = 0.0
         self._s = 0.0
-
-    @property
-    def full(self) -> bool:
-        return self._count >= self.n
 
     def step(self, u: float) -> float:
         """Add one value; return the variance of the window so far (nan below 2 values)."""
@@ -99,28 +110,16 @@ class WindowedVariance:
         self._mean, self._s = m, s
 
 
-class MovingAverage:
+class MovingAverage(_RingWindow):
     """Mean of the last ``n`` values (Eq. 5.25's moving average of |e|).
 
     Running sum over a ring buffer, re-summed exactly at every wrap so that the
     add-then-subtract rounding cannot accumulate.
     """
 
-    def __init__(self, n: int):
-        if n < 1:
-            raise ValueError("moving-average window needs n >= 1")
-        self.n = n
-        self._buf = [0.0] * n
-        self.reset()
-
     def reset(self) -> None:
-        self._count = 0
-        self._pos = 0
+        super().reset()
         self._sum = 0.0
-
-    @property
-    def full(self) -> bool:
-        return self._count >= self.n
 
     def step(self, u: float) -> float:
         pos = self._pos
