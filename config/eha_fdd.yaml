@@ -27,6 +27,10 @@
       variance_threshold_n2_per_s2: 560000000.0  # [(N/s)^2] threshold on the variance of the disturbance rate; Eq. 5.20 tau (not printed): 3x the max over the 12 free bench runs (Table 5.1 even cases at 4 kN + odd counterparts at 14 kN; README, Calibration)
       error_threshold_m: 9.8e-05  # [m] threshold on the moving average of |reference - position|; Eq. 5.25 tau_j (not printed): 1.25x the max over the same 12 free bench runs
       warmup_s: 0.5  # [s] time after the first sample before a jam may be raised; chosen: observer transient after start-up
+    service:  # Live-service behaviour of the nodes (no effect on the numbers).
+      stale_timeout_s: 0.5  # [s] no input for this long -> STALE; chosen: 500 missed samples
+      status_period_s: 1.0  # [s] period of /diagnostics and of the jam re-publication; interface contract (jam at >= 1 Hz)
+      pending_limit: 1000  # [samples] incomplete samples kept while waiting for their other topics; chosen: 1 s of 1 kHz input
     bench:  # the simulated rig (bench node, simulate/table commands)
       plant:  # The true EHA of the bench: the model's parameters plus what the model leaves out.
         mass_kg: 9.6  # [kg] piston and rod mass; Table 3.3 m_eha

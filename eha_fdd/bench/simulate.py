@@ -63,48 +63,85 @@ SIGNALS = ("t", "reference_m", "position_m", "speed_rad_per_s", "torque_n_m", "l
            "locked")
 
 
-def simulate(scenario: Scenario, params: BenchParams | None = None,
-             sample_time_s: float = 0.001) -> dict[str, np.ndarray]:
-    """Simulate ``scenario``; return the sampled signals of ``SIGNALS`` (SI; measured unless 'true_').
+_BLOCK = 1000  # samples of reference and noise computed at a time
 
-    Stamps run from ``scenario.start_s`` in steps of ``sample_time_s``. The plant
-    starts at rest at the scenario's position; the torque command sampled at k is
-    the controller's output from the measurements at k, held over [k, k+1).
+
+class BenchRun:
+    """The rig running a scenario one 1 ms sample at a time: what ``simulate`` loops over and
+    what the live bench node ticks. Deterministic for a given scenario seed.
+
+    The plant starts at rest at the scenario's position; the torque command sampled
+    at k is the controller's output from the measurements at k, held over [k, k+1).
     """
-    p = params or BenchParams()
-    rig = Rig(p, sample_time_s)
-    ctl = RigController(p, sample_time_s)
-    rng = np.random.default_rng(scenario.seed)
-    n = int(round((scenario.end_s - scenario.start_s) / sample_time_s))
-    t = scenario.start_s + sample_time_s * np.arange(n)
-    ref = scenario.reference_m(t)
-    fref = scenario.load_reference_n(t)
-    s = p.sensors
-    noise_y = rng.normal(0.0, 1.0, n) * s.position_noise_m
-    noise_w = rng.normal(0.0, 1.0, n) * s.speed_noise_rad_per_s
-    noise_f = rng.normal(0.0, 1.0, n) * s.force_noise_n
-    noise_p = rng.normal(0.0, 1.0, (4, n)) * s.pressure_noise_pa
-    q = s.position_resolution_m
-    x = rig.equilibrium(scenario.position_m)
-    ctl.preload(p.plant.pump_displacement_m3_per_rad * (x[2] - x[3]) + p.plant.motor_friction_n_m_s_per_rad * x[4])
-    out = np.empty((len(SIGNALS), n))
-    jam_k = n if scenario.jam_s is None else int(np.searchsorted(t, scenario.jam_s))
-    ref_l, fref_l = ref.tolist(), fref.tolist()
-    for k in range(n):
-        if k == jam_k:
+
+    def __init__(self, scenario: Scenario, params: BenchParams | None = None, sample_time_s: float = 0.001):
+        self.p = p = params or BenchParams()
+        self.T = sample_time_s
+        self.rig = Rig(p, sample_time_s)
+        self.ctl = RigController(p, sample_time_s)
+        self.rng = np.random.default_rng(scenario.seed)
+        s = p.sensors
+        self._noise_std = np.array([s.position_noise_m, s.speed_noise_rad_per_s, s.force_noise_n]
+                                   + [s.pressure_noise_pa] * 4)[:, None]
+        self.x = self.rig.equilibrium(scenario.position_m)
+        self.ctl.preload(p.plant.pump_displacement_m3_per_rad * (self.x[2] - self.x[3])
+                         + p.plant.motor_friction_n_m_s_per_rad * self.x[4])
+        self.k = 0
+        self._block = -1
+        self.set_scenario(scenario)
+
+    def set_scenario(self, scenario: Scenario) -> None:
+        """Change reference, load or jam time from the next sample on (the state carries over)."""
+        self.scenario = scenario
+        self._ref_block = -1
+
+    def time_s(self, k: int | None = None) -> float:
+        return self.scenario.start_s + self.T * (self.k if k is None else k)
+
+    def _refill(self, block: int) -> None:
+        if block != self._block:  # noise: one draw per block, whatever the scenario does
+            self._noise = (self.rng.normal(0.0, 1.0, (7, _BLOCK)) * self._noise_std).T.tolist()
+            self._block = block
+        t = self.scenario.start_s + self.T * (block * _BLOCK + np.arange(_BLOCK))
+        self._ref = self.scenario.reference_m(t).tolist()
+        self._fref = self.scenario.load_reference_n(t).tolist()
+        self._ref_block = block
+
+    def step(self) -> tuple:
+        """Advance one sample; return the measured/true signals of ``SIGNALS`` at its instant."""
+        k, x, rig, p = self.k, self.x, self.rig, self.p
+        block, i = divmod(k, _BLOCK)
+        if block != self._ref_block:
+            self._refill(block)
+        t = self.time_s(k)
+        jam_s = self.scenario.jam_s
+        if jam_s is not None and not rig.locked and t >= jam_s - 0.5 * self.T:
             rig.engage_lock(x)
-        y_true = x[0]
-        y_meas = y_true + noise_y[k]
+        n_y, n_w, n_f, n_pa, n_pb, n_la, n_lb = self._noise[i]
+        ref, fref = self._ref[i], self._fref[i]
+        q = p.sensors.position_resolution_m
+        y_meas = x[0] + n_y
         if q > 0:
             y_meas = q * round(y_meas / q)
-        w_meas = x[4] + noise_w[k]
+        w_meas = x[4] + n_w
         f_true = rig.load_force_n(x)
-        f_meas = f_true + noise_f[k]
-        torque, valve = ctl.step(ref_l[k], y_meas, w_meas, fref_l[k], f_meas)
-        out[:, k] = (t[k], ref_l[k], y_meas, w_meas, torque, f_meas, y_true, f_true,
-                     x[2] + noise_p[0, k], x[3] + noise_p[1, k], x[5], valve / p.rig.valve_max_v,
-                     x[7] + noise_p[2, k], x[8] + noise_p[3, k], float(rig.locked))
-        x = rig.step(x, torque, valve)
+        f_meas = f_true + n_f
+        torque, valve = self.ctl.step(ref, y_meas, w_meas, fref, f_meas)
+        row = (t, ref, y_meas, w_meas, torque, f_meas, x[0], f_true, x[2] + n_pa, x[3] + n_pb, x[5],
+               valve / p.rig.valve_max_v, x[7] + n_la, x[8] + n_lb, float(rig.locked))
+        self.x = rig.step(x, torque, valve)
+        self.k = k + 1
+        return row
+
+
+def simulate(scenario: Scenario, params: BenchParams | None = None,
+             sample_time_s: float = 0.001) -> dict[str, np.ndarray]:
+    """Simulate ``scenario`` from ``start_s`` to ``end_s``; return the signals of ``SIGNALS``
+    (SI; measured unless 'true_'), stamps from ``scenario.start_s`` in steps of ``sample_time_s``."""
+    run = BenchRun(scenario, params, sample_time_s)
+    n = int(round((scenario.end_s - scenario.start_s) / sample_time_s))
+    rows = [run.step() for _ in range(n)]
+    out = np.array(rows, dtype=float).reshape(n, len(SIGNALS)).T
     result = dict(zip(SIGNALS, out))
     result["locked"] = result["locked"].astype(bool)
     return result

@@ -157,12 +157,25 @@ class DetectionParams:
 
 
 @dataclass
+class ServiceParams:
+    """Live-service behaviour of the nodes (no effect on the numbers)."""
+
+    stale_timeout_s: float = spec(0.5, "s", "chosen: 500 missed samples", "no input for this long -> STALE",
+                                  0.01, 60.0)
+    status_period_s: float = spec(1.0, "s", "interface contract (jam at >= 1 Hz)",
+                                  "period of /diagnostics and of the jam re-publication", 0.01, 1.0)
+    pending_limit: int = spec(1000, "samples", "chosen: 1 s of 1 kHz input",
+                              "incomplete samples kept while waiting for their other topics", 10, 1_000_000)
+
+
+@dataclass
 class DetectorParams:
-    """The whole detector: model, observer, evaluation."""
+    """The whole detector: model, observer, evaluation, service."""
 
     eha: EhaParams = field(default_factory=EhaParams)
     observer: ObserverParams = field(default_factory=ObserverParams)
     detection: DetectionParams = field(default_factory=DetectionParams)
+    service: ServiceParams = field(default_factory=ServiceParams)
 
 
 # --- generic dataclass <-> parameter-file machinery ---------------------------------------

@@ -1,0 +1,127 @@
+"""What the three nodes share: parameters declared from the dataclass tree, QoS, stamps, entry."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from typing import Callable
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from ..core.params import ParameterError, check_value, from_dict, iter_fields, unflatten
+
+# Input and signal topics: reliable, a little history so a burst of 1 kHz samples survives a hiccup.
+SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# Interface contract: the jam decision is reliable, transient_local, depth 1 (late joiners see it).
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def stamp_ns(header) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def set_stamp(header, ns: int) -> None:
+    header.stamp.sec, header.stamp.nanosec = divmod(int(ns), 1_000_000_000)
+
+
+def _descriptor(name: str, f: dataclasses.Field) -> ParameterDescriptor:
+    m = f.metadata
+    bounds = ""
+    if m.get("low") is not None or m.get("high") is not None:
+        lo = "(" if m.get("low_open") else "["
+        hi = ")" if m.get("high_open") else "]"
+        bounds = f" range {lo}{m.get('low', '-inf')}, {m.get('high', 'inf')}{hi}"
+    if m.get("choices"):
+        bounds = f" one of {list(m['choices'])}"
+    d = ParameterDescriptor(name=name, description=f"{m['description']} [{m['unit']}] ({m['source']})",
+                            additional_constraints=bounds.strip())
+    low, high = m.get("low"), m.get("high")
+    # ROS 2 ranges are closed and need both ends; open bounds are enforced by check_value
+    if low is not None and high is not None and f.type in ("int", int):
+        d.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=0)]
+    elif low is not None and high is not None and f.type in ("float", float):
+        d.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
+    return d
+
+
+class ParameterBinding:
+    """Declares every leaf of ``sections`` (name -> dataclass instance) on ``node`` with a
+    descriptor, reads the overrides back into dataclasses, and validates run-time changes.
+
+    ``on_change(new_sections)`` is called with the rebuilt objects after a change passes
+    field validation; it may raise ParameterError to reject it (the old values stay).
+    ``mutable`` lists dotted prefixes that may change at run time; others are rejected.
+    """
+
+    def __init__(self, node, sections: dict, mutable: tuple[str, ...] = (),
+                 on_change: Callable[[dict], None] | None = None):
+        self.node = node
+        self.types = {name: type(obj) for name, obj in sections.items()}
+        self.fields = {}
+        for section, obj in sections.items():
+            for name, f, value in iter_fields(obj, section + "."):
+                self.fields[name] = f
+                try:
+                    node.declare_parameter(name, value, _descriptor(name, f))
+                except Exception as exc:  # rclpy: wrong type in the parameter file, out of range
+                    raise ParameterError(f"parameter '{name}': {str(exc).splitlines()[0]}") from None
+        self.values = self._read({n: self._value(n) for n in self.fields})
+        self.mutable = mutable
+        self.on_change = on_change
+        node.add_on_set_parameters_callback(self._on_set)
+
+    def _value(self, name: str):
+        value = self.node.get_parameter(name).value
+        return value.tolist() if hasattr(value, "tolist") else value  # array.array for double arrays
+
+    def _read(self, flat: dict) -> dict:
+        for name, value in flat.items():
+            check_value(name, self.fields[name], value)
+        nested = unflatten(flat)
+        return {s: from_dict(cls, nested.get(s, {}), s + ".") for s, cls in self.types.items()}
+
+    def _on_set(self, params) -> SetParametersResult:
+        try:
+            flat = {n: self._value(n) for n in self.fields}
+            for p in params:
+                if p.name not in self.fields:
+                    continue
+                if not any(p.name.startswith(m) for m in self.mutable):
+                    raise ParameterError(f"parameter '{p.name}': cannot change at run time (restart the node)")
+                flat[p.name] = p.value.tolist() if hasattr(p.value, "tolist") else p.value
+            new = self._read(flat)
+            if self.on_change is not None:
+                self.on_change(new)
+            self.values = new
+            return SetParametersResult(successful=True)
+        except ParameterError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+
+
+def finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def run_node(factory, args=None) -> int:
+    """Entry point of a node: rclpy init, spin until Ctrl-C, one-line errors, clean shutdown."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=args if args is not None else sys.argv)
+    node = None
+    try:
+        node = factory()
+        rclpy.spin(node)
+        return 0
+    except ParameterError as exc:
+        print(f"eha_fdd: {exc}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()

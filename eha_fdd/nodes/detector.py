@@ -1,0 +1,143 @@
+"""detector node: pairs the four input topics by stamp and runs the 1 ms observers (core.Estimator).
+
+Subscribes  eha/position, eha/motor_speed, eha/torque_command, eha/position_reference
+            (sensor_msgs/JointState; relative names, so a namespace moves them all)
+Publishes   eha_fdd/disturbance  geometry_msgs/WrenchStamped  force.x = estimated disturbance [N]
+            eha_fdd/residuals    geometry_msgs/Vector3Stamped x = disturbance rate [N/s],
+                                 y = |reference - position| [m], z = estimated disturbance [N]
+            /diagnostics         input status: rate, completed and dropped samples, STALE
+"""
+from __future__ import annotations
+
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Vector3Stamped, WrenchStamped
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from ..core.observers import design_observer
+from ..core.params import DetectorParams
+from ..core.pipeline import Estimator
+from .common import SENSOR_QOS, ParameterBinding, finite, run_node, set_stamp, stamp_ns
+
+# topic -> (index in the sample, JointState field); order = Estimator.step's arguments
+INPUTS = {"eha/torque_command": (0, "effort"), "eha/position": (1, "position"),
+          "eha/motor_speed": (2, "velocity"), "eha/position_reference": (3, "position")}
+
+
+class StampPairer:
+    """Collects the four parts of each sample by stamp; yields complete samples in completion
+    order and counts what a sample-exact consumer must drop (same rules as ``recordings``)."""
+
+    def __init__(self, limit: int):
+        self.limit = limit
+        self.pending: dict[int, list] = {}
+        self.last: int | None = None
+        self.completed = 0
+        self.dropped = 0
+
+    def add(self, stamp: int, index: int, value: float):
+        """Record one part; return the complete sample (stamp, values) or None."""
+        if self.last is not None and stamp <= self.last:
+            self.dropped += 1          # late or out of order: its successor has been processed
+            return None
+        parts = self.pending.get(stamp)
+        if parts is None:
+            if len(self.pending) >= self.limit:
+                del self.pending[min(self.pending)]
+                self.dropped += 1      # never completed
+            parts = self.pending[stamp] = [None] * 4
+        elif parts[index] is not None:
+            self.dropped += 1          # duplicate part
+            return None
+        parts[index] = value
+        if None in parts:
+            return None
+        del self.pending[stamp]
+        for old in [s for s in self.pending if s < stamp]:
+            del self.pending[old]      # older incomplete samples can no longer be used
+            self.dropped += 1
+        self.last = stamp
+        if not finite(*parts):
+            self.dropped += 1
+            return None
+        self.completed += 1
+        return stamp, parts
+
+
+class DetectorNode(Node):
+    def __init__(self):
+        super().__init__("detector")
+        defaults = DetectorParams()
+        self.params = ParameterBinding(
+            self, {"eha": defaults.eha, "observer": defaults.observer, "detection": defaults.detection,
+                   "service": defaults.service},
+            mutable=("eha.", "observer.", "detection.rate_cutoff_hz", "service.stale_timeout_s"),
+            on_change=self._rebuild)
+        self._rebuild(self.params.values)
+        self.pairer = StampPairer(self.params.values["service"].pending_limit)
+        self.pub_dist = self.create_publisher(WrenchStamped, "eha_fdd/disturbance", SENSOR_QOS)
+        self.pub_res = self.create_publisher(Vector3Stamped, "eha_fdd/residuals", SENSOR_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        for topic, (index, field) in INPUTS.items():
+            self.create_subscription(JointState, topic, self._callback(index, field), SENSOR_QOS)
+        self._last_input = None
+        self._window = (time.monotonic(), 0, 0)
+        self.create_timer(self.params.values["service"].status_period_s, self._status)
+
+    def _rebuild(self, values: dict) -> None:
+        """New model/observer parameters: design first (may reject), then restart the estimator."""
+        design = design_observer(values["eha"], values["observer"], values["detection"].sample_time_s)
+        self.estimator = Estimator(design, values["detection"])
+
+    def _callback(self, index: int, field: str):
+        def on_message(msg: JointState) -> None:
+            self._last_input = time.monotonic()
+            values = getattr(msg, field)
+            value = float(values[0]) if len(values) else float("nan")
+            sample = self.pairer.add(stamp_ns(msg.header), index, value)
+            if sample is not None:
+                self._process(*sample)
+        return on_message
+
+    def _process(self, stamp: int, values: list) -> None:
+        est = self.estimator.step(*values)
+        d = WrenchStamped()
+        set_stamp(d.header, stamp)
+        d.header.frame_id = "eha"
+        d.wrench.force.x = est.disturbance_n
+        self.pub_dist.publish(d)
+        r = Vector3Stamped()
+        r.header = d.header
+        r.vector.x, r.vector.y, r.vector.z = est.rate_n_per_s, est.abs_error_m, est.disturbance_n
+        self.pub_res.publish(r)
+
+    def _status(self) -> None:
+        now = time.monotonic()
+        t0, done0, drop0 = self._window
+        done, drop = self.pairer.completed, self.pairer.dropped
+        rate = (done - done0) / max(now - t0, 1e-9)
+        self._window = (now, done, drop)
+        status = DiagnosticStatus(name=f"{self.get_fully_qualified_name()}: inputs", hardware_id="eha")
+        stale = self._last_input is None or now - self._last_input > self.params.values["service"].stale_timeout_s
+        if stale:
+            status.level, status.message = DiagnosticStatus.STALE, "no input samples"
+        elif drop > drop0:
+            status.level, status.message = DiagnosticStatus.WARN, f"{drop - drop0} samples dropped"
+        else:
+            status.level, status.message = DiagnosticStatus.OK, "inputs complete"
+        status.values = [KeyValue(key=k, value=v) for k, v in (
+            ("sample rate [Hz]", f"{rate:.1f}"), ("samples", str(done)), ("dropped", str(drop)),
+            ("pending", str(len(self.pairer.pending))))]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(msg)
+
+
+def main(args=None) -> int:
+    return run_node(DetectorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,124 @@
+"""evaluator node: windows, thresholds and latch (core.Evaluator) over the detector's residuals.
+
+Subscribes  eha_fdd/residuals    geometry_msgs/Vector3Stamped (from the detector)
+Publishes   eha_fdd/jam          std_msgs/Bool, reliable + transient_local depth 1, on change and
+                                 every service.status_period_s
+            eha_fdd/indicators   geometry_msgs/Vector3Stamped x = variance of the disturbance rate
+                                 [(N/s)^2], y = moving average of |e| [m], z = jam flag (0/1)
+            /diagnostics         OK / WARN (one indicator over threshold, or samples missing) /
+                                 ERROR (jam) / STALE (no residuals), indicator values as key/values
+Service     eha_fdd/reset        std_srvs/Trigger: clear the latch
+"""
+from __future__ import annotations
+
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Vector3Stamped
+from rclpy.node import Node
+from std_msgs.msg import Bool
+from std_srvs.srv import Trigger
+
+from ..core.params import DetectorParams
+from ..core.pipeline import Evaluator
+from .common import LATCHED_QOS, SENSOR_QOS, ParameterBinding, finite, run_node, set_stamp, stamp_ns
+
+
+class EvaluatorNode(Node):
+    def __init__(self):
+        super().__init__("evaluator")
+        defaults = DetectorParams()
+        self.params = ParameterBinding(
+            self, {"detection": defaults.detection, "service": defaults.service},
+            mutable=("detection.variance_", "detection.error_", "detection.warmup_s", "service.stale_timeout_s"),
+            on_change=lambda v: self.evaluator.configure(v["detection"]))
+        self.evaluator = Evaluator(self.params.values["detection"])
+        self.pub_jam = self.create_publisher(Bool, "eha_fdd/jam", LATCHED_QOS)
+        self.pub_ind = self.create_publisher(Vector3Stamped, "eha_fdd/indicators", SENSOR_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(Vector3Stamped, "eha_fdd/residuals", self._on_residual, SENSOR_QOS)
+        self.create_service(Trigger, "eha_fdd/reset", self._on_reset)
+        self.last_stamp: int | None = None
+        self.jam_stamp: int | None = None
+        self.samples = self.dropped = self.missing = 0
+        self.last = None             # last Evaluation
+        self._last_input = None
+        self._missing_reported = 0
+        self._publish_jam()
+        self.create_timer(self.params.values["service"].status_period_s, self._status)
+
+    def _on_residual(self, msg: Vector3Stamped) -> None:
+        self._last_input = time.monotonic()
+        stamp = stamp_ns(msg.header)
+        rate, err = msg.vector.x, msg.vector.y
+        if (self.last_stamp is not None and stamp <= self.last_stamp) or not finite(rate, err):
+            self.dropped += 1
+            return
+        step_ns = int(round(self.params.values["detection"].sample_time_s * 1e9))
+        if self.last_stamp is not None:
+            self.missing += max(0, round((stamp - self.last_stamp) / step_ns) - 1)
+        self.last_stamp = stamp
+        was = self.evaluator.latch.jam
+        ev = self.evaluator.step(rate, err)
+        self.last = ev
+        self.samples += 1
+        out = Vector3Stamped()
+        set_stamp(out.header, stamp)
+        out.header.frame_id = msg.header.frame_id
+        out.vector.x, out.vector.y, out.vector.z = ev.variance_n2_per_s2, ev.error_mean_m, float(ev.decision.jam)
+        self.pub_ind.publish(out)
+        if ev.decision.jam and not was:
+            self.jam_stamp = stamp
+            self.get_logger().warn(f"JAM detected at input stamp {stamp / 1e9:.3f} s")
+            self._publish_jam()
+
+    def _publish_jam(self) -> None:
+        self.pub_jam.publish(Bool(data=self.evaluator.latch.jam))
+
+    def _on_reset(self, request, response):
+        self.evaluator.latch.reset()
+        self.jam_stamp = None
+        self._publish_jam()
+        response.success, response.message = True, "jam latch reset"
+        return response
+
+    def _status(self) -> None:
+        self._publish_jam()
+        d = self.params.values["detection"]
+        status = DiagnosticStatus(name=f"{self.get_fully_qualified_name()}: jam", hardware_id="eha")
+        now = time.monotonic()
+        stale = self._last_input is None or now - self._last_input > self.params.values["service"].stale_timeout_s
+        ev = self.last
+        over = [] if ev is None else [name for name, on in (("variance", ev.decision.detect),
+                                                            ("tracking error", ev.decision.confirm)) if on]
+        new_missing = self.missing - self._missing_reported
+        self._missing_reported = self.missing
+        if self.evaluator.latch.jam:
+            status.level, status.message = DiagnosticStatus.ERROR, "JAM"
+        elif stale:
+            status.level, status.message = DiagnosticStatus.STALE, "no residuals from the detector"
+        elif over or new_missing:
+            status.level = DiagnosticStatus.WARN
+            status.message = (f"jam suspected: {' and '.join(over)} over threshold" if over
+                              else f"{new_missing} samples missing")
+        else:
+            status.level, status.message = DiagnosticStatus.OK, "no jam"
+        values = [("jam", str(self.evaluator.latch.jam)),
+                  ("jam stamp [s]", "" if self.jam_stamp is None else f"{self.jam_stamp / 1e9:.3f}"),
+                  ("variance of disturbance rate [(N/s)^2]", "" if ev is None else f"{ev.variance_n2_per_s2:.4g}"),
+                  ("variance threshold [(N/s)^2]", f"{d.variance_threshold_n2_per_s2:.4g}"),
+                  ("moving average |e| [m]", "" if ev is None else f"{ev.error_mean_m:.4g}"),
+                  ("error threshold [m]", f"{d.error_threshold_m:.4g}"),
+                  ("samples", str(self.samples)), ("dropped", str(self.dropped)), ("missing", str(self.missing))]
+        status.values = [KeyValue(key=k, value=v) for k, v in values]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(msg)
+
+
+def main(args=None) -> int:
+    return run_node(EvaluatorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
