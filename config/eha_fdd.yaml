@@ -31,6 +31,7 @@
       stale_timeout_s: 0.5  # [s] no input for this long -> STALE; chosen: 500 missed samples
       status_period_s: 1.0  # [s] period of /diagnostics and of the jam re-publication; interface contract (jam at >= 1 Hz)
       pending_limit: 1000  # [samples] incomplete samples kept while waiting for their other topics; chosen: 1 s of 1 kHz input
+      reorder_window_s: 0.05  # [s] an incomplete sample is dropped once a complete one this much newer exists; chosen: 50 samples; topics are delivered independently
     bench:  # the simulated rig (bench node, simulate/table commands)
       plant:  # The true EHA of the bench: the model's parameters plus what the model leaves out.
         mass_kg: 9.6  # [kg] piston and rod mass; Table 3.3 m_eha
@@ -75,11 +76,28 @@
         speed_integral_n_m_per_rad: 60.0  # [N*m/rad] speed-loop I gain; chosen: PI corner ~65 rad/s
         force_gain_v_per_n: 0.0005  # [V/N] load-simulator force P gain; chosen: ~55 rad/s force bandwidth with k_s
         force_integral_v_per_n_s: 0.005  # [V/(N*s)] load-simulator force I gain; chosen
-      sensors:  # SensorParams(position_resolution_m: 'float' = 5e-06, position_noise_m: 'float' = 1e-06, speed_noise_rad_per_s: 'float' = 0.05, force_noise_n: 'float' = 5.0, pressure_noise_pa: 'float' = 20000.0)
+      sensors:  # Sensor resolution and noise (seeded).
         position_resolution_m: 5.0e-06  # [m] position quantization step; Section 4.2 (ATEK encoder, 5 um at 4X)
         position_noise_m: 1.0e-06  # [m] position noise std before quantization; chosen
         speed_noise_rad_per_s: 0.05  # [rad/s] motor-speed noise std; chosen
         force_noise_n: 5.0  # [N] load-cell noise std; chosen (Burster 8524, 20 kN)
         pressure_noise_pa: 20000.0  # [Pa] pressure noise std; chosen (TRAFAG 8472, 25 MPa)
-      integration:  # IntegrationParams(substeps: 'int' = 4)
+      integration:  # Fixed-step integration of the plant.
         substeps: 4  # [1] RK4 sub-steps per 1 ms sample; chosen: RK4 at 0.25 ms keeps the stiffest mode (load-sim oil, ~4600 rad/s) at lambda*h ~ 1.2 < 2.8
+    scenario:  # The live bench's scenario (bench node, ``eha-fdd run``); all but ``case`` change at run time.
+      case: 0  # [1] Table 5.1 case 1-12 (0: use the fields below); Table 5.1
+      counterpart: false  # [-] with case: odd cases free at 14 kN, even jammed at 4 kN; Issue: the runs the thesis never made
+      reference: sine  # [-] reference kind; Table 5.1
+      amplitude_m: 0.0005  # [m] reference amplitude; Table 5.1 (0.25-1 mm)
+      frequency_hz: 1.0  # [Hz] reference frequency; Table 5.1 (0.5-2 Hz)
+      position_m: 0.05  # [m] reference centre and initial position; Table 5.1 (50 mm)
+      load_n: 4000.0  # [N] constant counter load; Section 5.2 (4 kN free, 14 kN jammed)
+      load_sine_n: 0.0  # [N] sinusoidal load amplitude; Figs. 5.6-5.7 (1-2 kN)
+      load_sine_hz: 0.0  # [Hz] sinusoidal load frequency; Figs. 5.6-5.7 (0.5-2 Hz)
+      jam_s: -1.0  # [s] stamp at which the lock engages (< 0: never); chosen
+      duration_s: 0.0  # [s] stop publishing after this much scenario time (0: run on); chosen
+      seed: 0  # [1] sensor-noise seed; chosen
+    live:  # How the bench node runs (not the rig's physics).
+      publish_optional: false  # [-] also publish chamber pressures and load-simulator signals; interface contract (optional topics); off: 6 more topics at 1 kHz cost the Python node about half a core
+      max_catch_up: 50  # [samples] most samples published in one late timer tick; chosen: 50 ms
+      wait_for_subscribers_s: 5.0  # [s] wait this long for readers of the input topics before the first sample; chosen: DDS discovery on localhost takes < 1 s

@@ -73,6 +73,9 @@ def cmd_simulate(args) -> int:
 
 def cmd_replay(args) -> int:
     """Run the detector over a recording; print the contract's JSON verdict."""
+    if args.publish or args.rate is not None:   # live: publish the recording (live_io)
+        from .live_io import cmd_play
+        return cmd_play(args)
     import json
 
     from . import config_file
@@ -80,7 +83,7 @@ def cmd_replay(args) -> int:
     from .recordings import read_recording
 
     det_params, _ = config_file.load(args.params_file)
-    s = read_recording(args.bag)
+    s = read_recording(args.bag, det_params.service)
     out = Detector(det_params).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m)
     k = out["jam_index"]
     n = len(s.stamp_s)
@@ -93,6 +96,13 @@ def cmd_replay(args) -> int:
         when = f"at stamp {verdict['jam_stamp']:.3f} s" if verdict["jam"] else "never"
         print(f"{args.bag}: jam {when}; {n} samples, {s.dropped} dropped, {verdict['duration_s']:.3f} s")
     return 0
+
+
+def cmd_record(args) -> int:
+    """Live: record the contract topics into a new rosbag2 directory (live_io)."""
+    from .live_io import record
+
+    return record(args.out_dir, duration_s=args.duration, topics=args.topics, storage=args.storage)
 
 
 def cmd_table(args) -> int:
@@ -140,10 +150,11 @@ def cmd_calibrate(args) -> int:
     outputs, armed = [], []
     d = det_params.detection
     for bag in args.bags:
-        s = read_recording(bag)
+        s = read_recording(bag, det_params.service)
         o = Detector(det_params).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m)
-        mask = np.arange(len(s.stamp_s)) >= max(int(d.warmup_s / d.sample_time_s), d.variance_window,
-                                                 d.error_window)
+        # armed as in core.pipeline.Evaluator: past the warm-up and with both windows full
+        mask = np.arange(len(s.stamp_s)) >= max(int(round(d.warmup_s / d.sample_time_s)), d.variance_window - 1,
+                                                 d.error_window - 1)
         if not mask.any():
             return _fail(f"recording '{bag}': shorter than the warm-up and windows, cannot calibrate")
         outputs.append(o)
@@ -155,6 +166,25 @@ def cmd_calibrate(args) -> int:
     print(f"{report['rule']}: {report['nominal_runs']} runs, max variance {report['max_variance_n2_per_s2']:.4g} "
           f"(N/s)^2 -> tau {tau_v:.4g}; max moving average |e| {report['max_error_mean_m'] * 1e3:.4f} mm -> "
           f"tau {tau_e * 1e3:.4f} mm; wrote {out}")
+    return 0
+
+
+def cmd_run(args) -> int:
+    """Live: bench, detector and evaluator over DDS on this machine; print the jam flag."""
+    from .live import run
+
+    overrides = {"scenario.case": args.case, "scenario.counterpart": args.counterpart}
+    if args.jam_at is not None:
+        overrides["scenario.jam_s"] = args.jam_at
+    if args.load is not None:
+        overrides["scenario.load_n"] = args.load
+    print(f"eha-fdd run: bench (Table 5.1 case {args.case}{' counterpart' if args.counterpart else ''}), "
+          f"detector, evaluator for {args.duration:g} s; stamps start at 17 s, motion at 20 s")
+    result = run(args.params_file, args.duration, overrides)
+    for name, (level, message, values) in sorted(result["diagnostics"].items()):
+        keys = ", ".join(f"{k}={v}" for k, v in values.items() if v != "")
+        print(f"  {name}: {level} {message} ({keys})")
+    print(f"jam: {result['jam']}")
     return 0
 
 
@@ -190,7 +220,17 @@ def build_parser() -> argparse.ArgumentParser:
     replay = sub.add_parser("replay", help="run the detector over a recording")
     replay.add_argument("bag", metavar="BAG_DIR")
     replay.add_argument("--json", action="store_true", help="print exactly one JSON object (interface contract)")
+    replay.add_argument("--publish", action="store_true",
+                        help="publish the recording onto its topics instead (like ros2 bag play)")
+    replay.add_argument("--rate", type=float, metavar="R",
+                        help="with --publish: recorded pace x R (default 1; 0 = as fast as possible)")
     replay.set_defaults(func=cmd_replay)
+    rec = sub.add_parser("record", help="live: record the contract topics into a rosbag2 recording")
+    rec.add_argument("out_dir", metavar="OUT_DIR", help="new recording directory (never overwritten)")
+    rec.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: SIGINT/SIGTERM)")
+    rec.add_argument("--topics", nargs="+", metavar="T", help="only these contract topics (default: all)")
+    rec.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    rec.set_defaults(func=cmd_record)
     table = sub.add_parser("table", help="Tables 5.2/5.3 on the bench, beside the thesis")
     table.add_argument("--out", metavar="DIR", help="also write table.md and table.csv there")
     table.add_argument("--no-counterparts", action="store_true", help="only the thesis's 12 cases")
@@ -207,7 +247,15 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--variance-factor", type=float, default=3.0)
     cal.add_argument("--error-factor", type=float, default=1.25)
     cal.set_defaults(func=cmd_calibrate)
-    for p in (demo, params, sim, replay, table, plot, cal):
+    live = sub.add_parser("run", help="live: bench + detector + evaluator nodes, print the jam flag")
+    live.add_argument("--case", type=int, default=5, choices=range(1, 13), metavar="N",
+                      help="Table 5.1 case for the bench (default 5: jammed at 19.7 s)")
+    live.add_argument("--counterpart", action="store_true")
+    live.add_argument("--jam-at", type=float, metavar="STAMP_S", help="engage the lock at this stamp")
+    live.add_argument("--load", type=float, metavar="N", help="counter load [N] (free cases)")
+    live.add_argument("--duration", type=float, default=8.0, metavar="S", help="wall time to run (default 8)")
+    live.set_defaults(func=cmd_run)
+    for p in (demo, params, sim, replay, table, plot, cal, live):
         p.add_argument("--params-file", metavar="FILE.yaml", help="ROS 2 parameter file (node: ros__parameters:)")
     return parser
 
@@ -218,6 +266,8 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except (ParameterError, RecordingError) as exc:
         return _fail(str(exc))
+    except OSError as exc:  # writing an output file
+        return _fail(f"{exc.filename or ''}: {exc.strerror or exc}".lstrip(": "))
     except KeyboardInterrupt:
         return 130
 

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import yaml
 
-from .bench.params import BenchParams
+from .bench.params import BenchParams, LiveBenchParams, ScenarioParams
 from .core.params import DetectorParams, ParameterError, load_detector_params
 
-SECTIONS = {"bench": BenchParams}
+SECTIONS = {"bench": BenchParams, "scenario": ScenarioParams, "live": LiveBenchParams}
 
 
 def load(path: str | Path | None) -> tuple[DetectorParams, BenchParams]:
@@ -49,6 +49,9 @@ def render(det: DetectorParams | None = None, bench: BenchParams | None = None) 
     body = _emit(det, 4)
     body.append("    bench:  # the simulated rig (bench node, simulate/table commands)")
     body.extend(_emit(bench, 6))
+    for name, obj in (("scenario", ScenarioParams()), ("live", LiveBenchParams())):
+        body.append(f"    {name}:  # {type(obj).__doc__.strip().splitlines()[0]}")
+        body.extend(_emit(obj, 6))
     return "\n".join(head + body) + "\n"
 
 

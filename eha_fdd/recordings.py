@@ -1,9 +1,8 @@
 """rosbag2 recordings of the interface contract, read and written with ``rosbags``.
 
 Reading pairs the four required topics by ``header.stamp`` (never by arrival)
-and replays complete samples in the order they would have completed live (the
-log time of their last-arriving part), dropping what a live detector drops:
-incomplete, non-finite, duplicated or out-of-order samples.
+with the live detector's rule (``core.pairing``), dropping what it drops:
+incomplete, non-finite, duplicated or late samples.
 """
 from __future__ import annotations
 
@@ -13,6 +12,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from .core.pairing import StampPairer
+from .core.params import ServiceParams
 
 REQUIRED = {
     "/eha/position": ("sensor_msgs/msg/JointState", "position"),
@@ -50,8 +52,13 @@ def _stamp_ns(header) -> int:
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
-def read_recording(path: str | Path) -> Samples:
-    """Read and pair a contract recording; RecordingError (one line) if it cannot be."""
+def read_recording(path: str | Path, service: ServiceParams | None = None) -> Samples:
+    """Read and pair a contract recording; RecordingError (one line) if it cannot be.
+
+    Parts are fed in log-time order through the same ``StampPairer`` rule as the live
+    detector (``service``: its reorder window and pending limit), so a recording gives
+    the samples the live node would have processed.
+    """
     from rosbags.rosbag2 import Reader
 
     path = Path(path)
@@ -59,10 +66,12 @@ def read_recording(path: str | Path) -> Samples:
         raise RecordingError(f"recording '{path}': no such directory")
     if not (path / "metadata.yaml").is_file():
         raise RecordingError(f"recording '{path}': no metadata.yaml (not a rosbag2 directory)")
+    svc = service or ServiceParams()
+    pairer = StampPairer(len(REQUIRED), int(round(svc.reorder_window_s * 1e9)), svc.pending_limit)
+    index = {topic: i for i, topic in enumerate(REQUIRED)}
     store = _typestore()
-    per_topic: dict[str, dict[int, tuple[int, float]]] = {t: {} for t in REQUIRED}
     force: dict[int, float] = {}
-    duplicates = 0
+    rows: list = []
     try:
         with Reader(path) as reader:
             by_topic = {c.topic: c for c in reader.connections}
@@ -77,42 +86,30 @@ def read_recording(path: str | Path) -> Samples:
             fconn = by_topic.get(LOAD_FORCE_TOPIC)
             if fconn is not None and fconn.msgtype == "geometry_msgs/msg/WrenchStamped":
                 wanted.append(fconn)
-            for conn, log_ns, raw in reader.messages(connections=wanted):
+            counts = {c.id: 0 for c in wanted}
+            for conn, _log_ns, raw in reader.messages(connections=wanted):
+                counts[conn.id] += 1
                 msg = store.deserialize_cdr(raw, conn.msgtype)
                 stamp = _stamp_ns(msg.header)
                 if conn.topic == LOAD_FORCE_TOPIC:
                     force.setdefault(stamp, float(msg.wrench.force.x))
                     continue
                 values = getattr(msg, REQUIRED[conn.topic][1])
-                value = float(values[0]) if len(values) else math.nan
-                table = per_topic[conn.topic]
-                if stamp in table:
-                    duplicates += 1
-                    continue
-                table[stamp] = (log_ns, value)
+                rows += pairer.add(stamp, index[conn.topic], float(values[0]) if len(values) else math.nan)
+            for c in wanted:  # a damaged chunk can end the iteration early without an error
+                if counts[c.id] != c.msgcount:
+                    raise RecordingError(f"recording '{path}': topic '{c.topic}' has {counts[c.id]} readable "
+                                         f"messages of {c.msgcount} listed in metadata.yaml (corrupt storage)")
     except RecordingError:
         raise
     except Exception as exc:  # rosbags raises many types for damaged storage files
         raise RecordingError(f"recording '{path}': cannot be read ({type(exc).__name__}: "
                              f"{str(exc).splitlines()[0] if str(exc) else 'corrupt'})") from None
-    tables = list(per_topic.values())
-    all_stamps = set().union(*tables)
-    complete = set.intersection(*(set(t) for t in tables))
-    dropped = duplicates + len(all_stamps) - len(complete)
-    # live order: a sample completes when its last part arrives
-    order = sorted(complete, key=lambda s: (max(t[s][0] for t in tables), s))
-    rows, last = [], None
-    for s in order:
-        vals = [t[s][1] for t in tables]
-        if (last is not None and s <= last) or not all(math.isfinite(v) for v in vals):
-            dropped += 1
-            continue
-        last = s
-        rows.append((s, *vals))
-    arr = np.array(rows, dtype=float).reshape(-1, 5)
+    rows += pairer.finish()
     stamps = np.array([r[0] for r in rows], dtype=np.int64)
-    return Samples(stamp_s=stamps / 1e9, position_m=arr[:, 1], speed_rad_per_s=arr[:, 2],
-                   torque_n_m=arr[:, 3], reference_m=arr[:, 4], dropped=dropped,
+    arr = np.array([r[1] for r in rows], dtype=float).reshape(-1, 4)
+    return Samples(stamp_s=stamps / 1e9, position_m=arr[:, 0], speed_rad_per_s=arr[:, 1],
+                   torque_n_m=arr[:, 2], reference_m=arr[:, 3], dropped=pairer.dropped,
                    load_force_n=np.array([force.get(int(s), math.nan) for s in stamps]) if force else None)
 
 
@@ -128,6 +125,8 @@ def write_recording(path: str | Path, signals: dict[str, np.ndarray], storage: s
     path = Path(path)
     if path.exists():
         raise RecordingError(f"recording '{path}': already exists, not overwritten")
+    if not path.parent.is_dir():
+        raise RecordingError(f"recording '{path}': parent directory does not exist")
     plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}.get(storage)
     if plugin is None:
         raise RecordingError(f"recording '{path}': unknown storage '{storage}' (mcap or sqlite3)")

@@ -76,6 +76,8 @@ class ControllerParams:
 
 @dataclass
 class SensorParams:
+    """Sensor resolution and noise (seeded)."""
+
     position_resolution_m: float = spec(5e-6, "m", "Section 4.2 (ATEK encoder, 5 um at 4X)",
                                         "position quantization step", 0.0)
     position_noise_m: float = spec(1e-6, "m", "chosen", "position noise std before quantization", 0.0)
@@ -86,15 +88,54 @@ class SensorParams:
 
 @dataclass
 class IntegrationParams:
+    """Fixed-step integration of the plant."""
+
     substeps: int = spec(4, "1", "chosen: RK4 at 0.25 ms keeps the stiffest mode (load-sim oil, "
                          "~4600 rad/s) at lambda*h ~ 1.2 < 2.8", "RK4 sub-steps per 1 ms sample", 1, 1000)
 
 
 @dataclass
 class BenchParams:
+    """The simulated rig."""
+
     plant: EhaPlantParams = field(default_factory=EhaPlantParams)
     load_sim: LoadSimParams = field(default_factory=LoadSimParams)
     rig: RigParams = field(default_factory=RigParams)
     controller: ControllerParams = field(default_factory=ControllerParams)
     sensors: SensorParams = field(default_factory=SensorParams)
     integration: IntegrationParams = field(default_factory=IntegrationParams)
+
+
+@dataclass
+class ScenarioParams:
+    """The live bench's scenario (bench node, ``eha-fdd run``); all but ``case`` change at run time."""
+
+    case: int = spec(0, "1", "Table 5.1", "Table 5.1 case 1-12 (0: use the fields below)", 0, 12)
+    counterpart: bool = spec(False, "-", "Issue: the runs the thesis never made",
+                             "with case: odd cases free at 14 kN, even jammed at 4 kN")
+    reference: str = spec("sine", "-", "Table 5.1", "reference kind",
+                          choices=("hold", "sine", "sawtooth", "steps", "random"))
+    amplitude_m: float = spec(0.5e-3, "m", "Table 5.1 (0.25-1 mm)", "reference amplitude", 0.0, 0.05)
+    frequency_hz: float = spec(1.0, "Hz", "Table 5.1 (0.5-2 Hz)", "reference frequency", 0.0, 50.0)
+    position_m: float = spec(0.05, "m", "Table 5.1 (50 mm)", "reference centre and initial position", 0.0, 0.2)
+    load_n: float = spec(4000.0, "N", "Section 5.2 (4 kN free, 14 kN jammed)", "constant counter load",
+                         -20000.0, 20000.0)
+    load_sine_n: float = spec(0.0, "N", "Figs. 5.6-5.7 (1-2 kN)", "sinusoidal load amplitude", 0.0, 20000.0)
+    load_sine_hz: float = spec(0.0, "Hz", "Figs. 5.6-5.7 (0.5-2 Hz)", "sinusoidal load frequency", 0.0, 50.0)
+    jam_s: float = spec(-1.0, "s", "chosen", "stamp at which the lock engages (< 0: never)")
+    duration_s: float = spec(0.0, "s", "chosen", "stop publishing after this much scenario time (0: run on)", 0.0)
+    seed: int = spec(0, "1", "chosen", "sensor-noise seed", 0, 2 ** 31 - 1)
+
+
+@dataclass
+class LiveBenchParams:
+    """How the bench node runs (not the rig's physics)."""
+
+    publish_optional: bool = spec(False, "-", "interface contract (optional topics); off: 6 more topics "
+                                  "at 1 kHz cost the Python node about half a core",
+                                  "also publish chamber pressures and load-simulator signals")
+    max_catch_up: int = spec(50, "samples", "chosen: 50 ms", "most samples published in one late timer tick",
+                             1, 10000)
+    wait_for_subscribers_s: float = spec(5.0, "s", "chosen: DDS discovery on localhost takes < 1 s",
+                                         "wait this long for readers of the input topics before the first sample",
+                                         0.0, 600.0)

@@ -65,7 +65,7 @@ class Rig:
         mp, bp, aa, ab, kv, tv, va0, vb0, ps, pr, beta_ls, ks, x_mid = self._ls
         # the shuttle valve puts one chamber on the accumulator; take the side consistent with it
         pa, pb = load_n / ap + a * pacc, pacc
-        if pa - pb < dsw:
+        if pa - pb < 0.0:
             pa, pb = pacc, (pacc - load_n / ap) / a
         xp = position_m - load_n / ks
         # load simulator: hydraulic force equals spring force, on the steady branch of Eq. 3.20
@@ -135,6 +135,8 @@ class Rig:
             k4 = f([xi + h * ki for xi, ki in zip(x, k3)], u, valve_v)
             x = [xi + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
                  for xi, a1, a2, a3, a4 in zip(x, k1, k2, k3, k4)]
+            # the derivative's floor cannot stop an RK4 step overshooting below zero: clamp
+            x[2], x[3], x[7], x[8] = max(x[2], 0.0), max(x[3], 0.0), max(x[7], 0.0), max(x[8], 0.0)
         if self.locked:
             x[0], x[1] = self.lock_position_m, 0.0
         return x

@@ -132,3 +132,15 @@ def random_scenario(seed: int, jammed: bool, base: BenchParams | None = None) ->
                     leakage_m3_per_s_pa=e.leakage_m3_per_s_pa * rng.uniform(0.0, 2.0),
                     mass_kg=e.mass_kg * rng.uniform(0.9, 1.1))
     return scenario, replace(base, plant=plant)
+
+
+def from_params(p) -> Scenario:
+    """A Scenario from ``params.ScenarioParams`` (the live bench's parameters)."""
+    if p.case:
+        base = table_case(p.case, p.counterpart)
+        return replace(base, jam_s=p.jam_s if p.jam_s >= 0 else base.jam_s,
+                       end_s=base.start_s + p.duration_s if p.duration_s else base.end_s, seed=p.seed)
+    return Scenario(name="live", reference=p.reference, amplitude_m=p.amplitude_m, frequency_hz=p.frequency_hz,
+                    position_m=p.position_m, load_n=p.load_n, load_sine_n=p.load_sine_n,
+                    load_sine_hz=p.load_sine_hz, jam_s=p.jam_s if p.jam_s >= 0 else None,
+                    end_s=17.0 + p.duration_s if p.duration_s else float("inf"), seed=p.seed)

@@ -11,8 +11,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from ..core.params import ParameterError, check_value, from_dict, iter_fields, unflatten
 
-# Input and signal topics: reliable, a little history so a burst of 1 kHz samples survives a hiccup.
-SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# Input and signal topics: reliable, 1 s of history so a 1 kHz stream survives a busy CPU
+SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 # Interface contract: the jam decision is reliable, transient_local, depth 1 (late joiners see it).
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -120,6 +120,10 @@ def run_node(factory, args=None) -> int:
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
+    except Exception:
+        if not rclpy.ok():  # a signal shut the context down mid-spin: a normal stop
+            return 0
+        raise
     finally:
         if node is not None:
             node.destroy_node()

@@ -17,53 +17,14 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from ..core.observers import design_observer
+from ..core.pairing import StampPairer
 from ..core.params import DetectorParams
 from ..core.pipeline import Estimator
-from .common import SENSOR_QOS, ParameterBinding, finite, run_node, set_stamp, stamp_ns
+from .common import SENSOR_QOS, ParameterBinding, run_node, set_stamp, stamp_ns
 
 # topic -> (index in the sample, JointState field); order = Estimator.step's arguments
 INPUTS = {"eha/torque_command": (0, "effort"), "eha/position": (1, "position"),
           "eha/motor_speed": (2, "velocity"), "eha/position_reference": (3, "position")}
-
-
-class StampPairer:
-    """Collects the four parts of each sample by stamp; yields complete samples in completion
-    order and counts what a sample-exact consumer must drop (same rules as ``recordings``)."""
-
-    def __init__(self, limit: int):
-        self.limit = limit
-        self.pending: dict[int, list] = {}
-        self.last: int | None = None
-        self.completed = 0
-        self.dropped = 0
-
-    def add(self, stamp: int, index: int, value: float):
-        """Record one part; return the complete sample (stamp, values) or None."""
-        if self.last is not None and stamp <= self.last:
-            self.dropped += 1          # late or out of order: its successor has been processed
-            return None
-        parts = self.pending.get(stamp)
-        if parts is None:
-            if len(self.pending) >= self.limit:
-                del self.pending[min(self.pending)]
-                self.dropped += 1      # never completed
-            parts = self.pending[stamp] = [None] * 4
-        elif parts[index] is not None:
-            self.dropped += 1          # duplicate part
-            return None
-        parts[index] = value
-        if None in parts:
-            return None
-        del self.pending[stamp]
-        for old in [s for s in self.pending if s < stamp]:
-            del self.pending[old]      # older incomplete samples can no longer be used
-            self.dropped += 1
-        self.last = stamp
-        if not finite(*parts):
-            self.dropped += 1
-            return None
-        self.completed += 1
-        return stamp, parts
 
 
 class DetectorNode(Node):
@@ -76,7 +37,8 @@ class DetectorNode(Node):
             mutable=("eha.", "observer.", "detection.rate_cutoff_hz", "service.stale_timeout_s"),
             on_change=self._rebuild)
         self._rebuild(self.params.values)
-        self.pairer = StampPairer(self.params.values["service"].pending_limit)
+        svc = self.params.values["service"]
+        self.pairer = StampPairer(4, int(round(svc.reorder_window_s * 1e9)), svc.pending_limit)
         self.pub_dist = self.create_publisher(WrenchStamped, "eha_fdd/disturbance", SENSOR_QOS)
         self.pub_res = self.create_publisher(Vector3Stamped, "eha_fdd/residuals", SENSOR_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -96,8 +58,7 @@ class DetectorNode(Node):
             self._last_input = time.monotonic()
             values = getattr(msg, field)
             value = float(values[0]) if len(values) else float("nan")
-            sample = self.pairer.add(stamp_ns(msg.header), index, value)
-            if sample is not None:
+            for sample in self.pairer.add(stamp_ns(msg.header), index, value):
                 self._process(*sample)
         return on_message
 
@@ -116,7 +77,7 @@ class DetectorNode(Node):
     def _status(self) -> None:
         now = time.monotonic()
         t0, done0, drop0 = self._window
-        done, drop = self.pairer.completed, self.pairer.dropped
+        done, drop = self.pairer.released, self.pairer.dropped
         rate = (done - done0) / max(now - t0, 1e-9)
         self._window = (now, done, drop)
         status = DiagnosticStatus(name=f"{self.get_fully_qualified_name()}: inputs", hardware_id="eha")

@@ -109,6 +109,7 @@ class EvaluatorNode(Node):
                   ("variance threshold [(N/s)^2]", f"{d.variance_threshold_n2_per_s2:.4g}"),
                   ("moving average |e| [m]", "" if ev is None else f"{ev.error_mean_m:.4g}"),
                   ("error threshold [m]", f"{d.error_threshold_m:.4g}"),
+                  ("last stamp [s]", "" if self.last_stamp is None else f"{self.last_stamp / 1e9:.3f}"),
                   ("samples", str(self.samples)), ("dropped", str(self.dropped)), ("missing", str(self.missing))]
         status.values = [KeyValue(key=k, value=v) for k, v in values]
         msg = DiagnosticArray(status=[status])

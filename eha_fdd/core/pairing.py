@@ -1,0 +1,86 @@
+"""Pairing the four input topics by ``header.stamp``: one rule for live, replayed and offline input.
+
+Parts arrive on separate topics in any order. Samples are released strictly in
+stamp order as soon as they are complete; an incomplete sample is given up
+(dropped) once a complete sample more than ``reorder_window_ns`` newer exists, or
+when more than ``limit`` samples are pending. A part for a stamp at or before the
+last released one is late and dropped; a second part for the same stamp and topic
+is a duplicate and dropped (each late or duplicated sample counted once, however
+many of its parts repeat); a complete sample with a non-finite value is dropped.
+"""
+from __future__ import annotations
+
+import math
+
+
+class StampPairer:
+    def __init__(self, n_parts: int, reorder_window_ns: int, limit: int):
+        self.n = n_parts
+        self.window = reorder_window_ns
+        self.limit = limit
+        self.pending: dict[int, list] = {}
+        self.complete: set[int] = set()
+        self.last: int | None = None
+        self.released = 0
+        self.dropped = 0
+        self._rejected: set[int] = set()   # stamps already counted as dropped
+
+    def add(self, stamp: int, index: int, value: float) -> list[tuple[int, list]]:
+        """Record one part; return the samples (stamp, values) released by it, in stamp order."""
+        if self.last is not None and stamp <= self.last:
+            self._drop(stamp)
+            return []
+        parts = self.pending.get(stamp)
+        if parts is None:
+            parts = self.pending[stamp] = [None] * self.n
+        elif parts[index] is not None:
+            self._drop(stamp)
+            return []
+        parts[index] = value
+        if None not in parts:
+            self.complete.add(stamp)
+        return self._release()
+
+    def _drop(self, stamp: int) -> None:
+        """Count a dropped sample once, however many of its parts arrive (late or again)."""
+        if stamp not in self._rejected:
+            if len(self._rejected) > 10_000:
+                self._rejected.clear()
+            self._rejected.add(stamp)
+            self.dropped += 1
+
+    def _release(self) -> list[tuple[int, list]]:
+        out = []
+        while self.pending:
+            oldest = min(self.pending)
+            if oldest in self.complete:
+                values = self.pending.pop(oldest)
+                self.complete.discard(oldest)
+                self.last = oldest
+                if all(math.isfinite(v) for v in values):
+                    self.released += 1
+                    out.append((oldest, values))
+                else:
+                    self._drop(oldest)
+                continue
+            newest = max(self.complete) if self.complete else None
+            if len(self.pending) > self.limit or (newest is not None and newest - oldest > self.window):
+                del self.pending[oldest]   # never completed in time
+                self.last = oldest
+                self._drop(oldest)
+                continue
+            break
+        return out
+
+    def finish(self) -> list[tuple[int, list]]:
+        """End of input: release what is complete, drop what never completed."""
+        out = []
+        while self.pending:
+            oldest = min(self.pending)
+            if oldest in self.complete:
+                out += self._release()
+            else:
+                del self.pending[oldest]
+                self.last = oldest
+                self._drop(oldest)
+        return out

@@ -1,0 +1,111 @@
+"""``eha-fdd run``: bench, detector and evaluator as three processes, plus a monitor that prints
+the jam flag's changes and the nodes' last diagnostics (no ros2 launch on this machine)."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+NODES = ("bench", "detector", "evaluator")
+LEVELS = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
+
+
+def node_command(node: str, params_file: str | None, overrides: dict[str, object]) -> list[str]:
+    cmd = [sys.executable, "-m", f"eha_fdd.nodes.{node}", "--ros-args"]
+    if params_file:
+        cmd += ["--params-file", str(params_file)]
+    for name, value in overrides.items():
+        cmd += ["-p", f"{name}:={str(value).lower() if isinstance(value, bool) else value}"]
+    return cmd
+
+
+STARTUP_TIMEOUT_S = 60.0
+
+
+def _last_stamp(result: dict) -> float:
+    for name, (_, _, values) in result["diagnostics"].items():
+        if name.endswith("evaluator: jam") and values.get("last stamp [s]"):
+            return float(values["last stamp [s]"])
+    return -1.0
+
+
+def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=sys.stdout,
+        until_stamp_s: float | None = None) -> dict:
+    """Start the three nodes, watch /eha_fdd/jam and /diagnostics for ``duration_s`` of wall time
+    after the bench's first sample (its latched bench/locked message), stop them. With
+    ``until_stamp_s``, run instead until the evaluator reports that stamp (``duration_s`` then
+    bounds the wait), so a slow machine still covers the whole scenario.
+
+    Returns {'jam': bool, 'jam_changes': [(s, value)], 'lock_changes': [(s, value)],
+    'diagnostics': {name: (level, message, values)}}; times in s since the monitor started.
+    """
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from std_msgs.msg import Bool
+
+    from .nodes.common import LATCHED_QOS
+
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    procs = []
+    rclpy.init()
+    node = rclpy.create_node("eha_fdd_run_monitor")
+    result = {"jam": False, "jam_changes": [], "lock_changes": [], "diagnostics": {}}
+    t0 = time.monotonic()
+
+    def on_jam(msg: Bool) -> None:
+        if not result["jam_changes"] or result["jam_changes"][-1][1] != msg.data:
+            result["jam_changes"].append((time.monotonic() - t0, msg.data))
+            result["jam"] = result["jam"] or msg.data
+            print(f"[{time.monotonic() - t0:7.3f} s] /eha_fdd/jam = {msg.data}", file=out, flush=True)
+
+    def on_lock(msg: Bool) -> None:
+        result["lock_changes"].append((time.monotonic() - t0, msg.data))
+        print(f"[{time.monotonic() - t0:7.3f} s] bench lock {'engaged' if msg.data else 'released'}",
+              file=out, flush=True)
+
+    def on_diag(msg: DiagnosticArray) -> None:
+        for s in msg.status:
+            level = s.level[0] if isinstance(s.level, bytes) else s.level  # uint8 arrives as bytes
+            result["diagnostics"][s.name] = (LEVELS.get(level, level), s.message,
+                                             {kv.key: kv.value for kv in s.values})
+
+    node.create_subscription(Bool, "eha_fdd/jam", on_jam, LATCHED_QOS)
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+    node.create_subscription(Bool, "bench/locked", on_lock, LATCHED_QOS)
+    try:
+        # the receivers first, so that the bench's first sample is not lost to discovery
+        for name in ("evaluator", "detector", "bench"):
+            overrides = bench_overrides if name == "bench" else {}
+            procs.append(subprocess.Popen(node_command(name, params_file, overrides), env=env))
+            if name != "bench":
+                time.sleep(1.0)
+        while True:
+            rclpy.spin_once(node, timeout_sec=0.05)
+            now = time.monotonic() - t0
+            started = result["lock_changes"][0][0] if result["lock_changes"] else None
+            if started is None and now > STARTUP_TIMEOUT_S:
+                raise RuntimeError(f"the bench published nothing within {STARTUP_TIMEOUT_S:g} s")
+            if started is not None and now - started >= duration_s:
+                if until_stamp_s is None:
+                    break
+                raise RuntimeError(f"the evaluator did not reach stamp {until_stamp_s:g} s in {duration_s:g} s")
+            if until_stamp_s is not None and _last_stamp(result) >= until_stamp_s:
+                break
+            for p in procs:
+                if p.poll() is not None:
+                    raise RuntimeError(f"node process {p.args[2]} exited with status {p.returncode}")
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        node.destroy_node()
+        rclpy.shutdown()
+    return result

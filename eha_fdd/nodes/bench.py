@@ -1,0 +1,153 @@
+"""bench node: the simulated rig (bench.BenchRun) in real time at 1 kHz, publishing the contract inputs.
+
+Publishes   eha/position, eha/motor_speed, eha/torque_command, eha/position_reference (JointState),
+            eha/load_force (WrenchStamped), and with bench.publish_optional eha/pressure_a|b,
+            load_sim/pressure_a|b (FluidPressure), load_sim/position, load_sim/valve_command
+            bench/locked (std_msgs/Bool, latched): ground truth of the mechanical lock
+            /diagnostics: timer jitter and late samples
+Service     bench/lock (std_srvs/SetBool): engage (true) or release (false) the lock now
+Parameters  scenario.* (bench.params.ScenarioParams; changeable at run time except case), bench.*
+Stamps are scenario time (first sample at 17.000 s, as ``eha-fdd simulate``), 1 ms apart; a
+late timer catches up by publishing every sample that is due, so the rate stays 1 kHz on average.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import WrenchStamped
+from rclpy.node import Node
+from sensor_msgs.msg import FluidPressure, JointState
+from std_msgs.msg import Bool
+from std_srvs.srv import SetBool
+
+from ..bench.params import BenchParams, LiveBenchParams, ScenarioParams
+from ..bench.scenarios import from_params
+from ..bench.simulate import SIGNALS, BenchRun
+from .common import LATCHED_QOS, SENSOR_QOS, ParameterBinding, run_node
+
+_I = {name: i for i, name in enumerate(SIGNALS)}
+JOINT_TOPICS = (("eha/position", "position", "position_m"), ("eha/motor_speed", "velocity", "speed_rad_per_s"),
+                ("eha/torque_command", "effort", "torque_n_m"), ("eha/position_reference", "position", "reference_m"))
+OPTIONAL_JOINT = (("load_sim/position", "position", "load_sim_position_m"),
+                  ("load_sim/valve_command", "effort", "valve_command"))
+PRESSURES = (("eha/pressure_a", "pressure_a_pa"), ("eha/pressure_b", "pressure_b_pa"),
+             ("load_sim/pressure_a", "load_sim_pressure_a_pa"), ("load_sim/pressure_b", "load_sim_pressure_b_pa"))
+
+
+class BenchNode(Node):
+    def __init__(self):
+        super().__init__("bench")
+        self.params = ParameterBinding(
+            self, {"bench": BenchParams(), "scenario": ScenarioParams(), "live": LiveBenchParams()},
+            mutable=("scenario.reference", "scenario.amplitude", "scenario.frequency", "scenario.position",
+                     "scenario.load", "scenario.jam_s", "scenario.duration_s"),
+            on_change=self._on_change)
+        v = self.params.values
+        self.run = BenchRun(from_params(v["scenario"]), v["bench"])
+        self.T = self.run.T
+        self.pubs = {t: self.create_publisher(JointState, t, SENSOR_QOS) for t, _, _ in JOINT_TOPICS}
+        self.pub_force = self.create_publisher(WrenchStamped, "eha/load_force", SENSOR_QOS)
+        self.optional = v["live"].publish_optional
+        if self.optional:
+            self.pubs.update({t: self.create_publisher(JointState, t, SENSOR_QOS) for t, _, _ in OPTIONAL_JOINT})
+            self.pub_p = {t: self.create_publisher(FluidPressure, t, SENSOR_QOS) for t, _ in PRESSURES}
+        self.pub_locked = self.create_publisher(Bool, "bench/locked", LATCHED_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_service(SetBool, "bench/lock", self._on_lock)
+        self._locked = None
+        self._t0 = time.monotonic()
+        self._waiting = True
+        self._k0 = self.run.k
+        self._ticks: list[float] = []
+        self._late = 0
+        self._behind_max = 0
+        self.create_timer(self.T, self._tick)
+        self.create_timer(1.0, self._status)
+
+    def _on_change(self, values: dict) -> None:
+        self.run.set_scenario(from_params(values["scenario"]))
+
+    def _on_lock(self, request, response):
+        if request.data:
+            self.run.rig.engage_lock(self.run.x)
+        else:
+            self.run.rig.release_lock()
+            self.run.set_scenario(replace(self.run.scenario, jam_s=None))  # or the scenario re-locks it
+        response.success, response.message = True, f"lock {'engaged' if request.data else 'released'}"
+        return response
+
+    def _tick(self) -> None:
+        now = time.monotonic()
+        if self._waiting:
+            # start the clock once every input topic has a reader (or after the wait): samples
+            # published before discovery completes are lost to the detector
+            matched = all(self.pubs[t].get_subscription_count() > 0 for t, _, _ in JOINT_TOPICS)
+            if not matched and now - self._t0 < self.params.values["live"].wait_for_subscribers_s:
+                return
+            self._waiting = False
+            self._t0 = now
+        self._ticks.append(now)
+        due = int((now - self._t0) / self.T) + 1 + self._k0
+        behind = due - self.run.k
+        self._behind_max = max(self._behind_max, behind)
+        if behind > 1:
+            self._late += behind - 1
+        for _ in range(min(behind, self.params.values["live"].max_catch_up)):
+            if self.run.time_s() >= self.run.scenario.end_s:
+                return
+            self._publish(self.run.step())
+
+    def _publish(self, row: tuple) -> None:
+        # messages are built once and refilled: construction costs as much as publishing
+        if not hasattr(self, "_msgs"):
+            joints = JOINT_TOPICS + (OPTIONAL_JOINT if self.optional else ())
+            self._msgs = [(self.pubs[t], JointState(name=["eha"]), f, _I[k]) for t, f, k in joints]
+            self._force = WrenchStamped()
+            self._press = [(self.pub_p[t], FluidPressure(), _I[k]) for t, k in PRESSURES] if self.optional else []
+        ns = int(round(row[0] * 1e9))
+        sec, nsec = divmod(ns, 1_000_000_000)
+        for pub, m, field, i in self._msgs:
+            m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
+            setattr(m, field, [row[i]])
+            pub.publish(m)
+        f = self._force
+        f.header.stamp.sec, f.header.stamp.nanosec = sec, nsec
+        f.wrench.force.x = row[_I["load_force_n"]]
+        self.pub_force.publish(f)
+        for pub, m, i in self._press:
+            m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
+            m.fluid_pressure = row[i]
+            pub.publish(m)
+        locked = bool(row[_I["locked"]])
+        if locked != self._locked:
+            self._locked = locked
+            self.pub_locked.publish(Bool(data=locked))
+            if locked:
+                self.get_logger().info(f"lock engaged at stamp {row[0]:.3f} s")
+
+    def _status(self) -> None:
+        ticks, self._ticks = np.diff(self._ticks[-1001:]) * 1e3 if len(self._ticks) > 1 else np.zeros(1), []
+        p50, p99, mx = np.percentile(ticks, 50), np.percentile(ticks, 99), ticks.max()
+        status = DiagnosticStatus(name=f"{self.get_fully_qualified_name()}: timer", hardware_id="bench")
+        lag = self._behind_max
+        self._behind_max = 0
+        status.level = DiagnosticStatus.WARN if lag > 20 else DiagnosticStatus.OK
+        status.message = f"timer period p50 {p50:.3f} ms, p99 {p99:.3f} ms"
+        status.values = [KeyValue(key=k, value=v) for k, v in (
+            ("period p50 [ms]", f"{p50:.3f}"), ("period p99 [ms]", f"{p99:.3f}"), ("period max [ms]", f"{mx:.3f}"),
+            ("samples behind max", str(lag)), ("late samples total", str(self._late)),
+            ("stamp [s]", f"{self.run.time_s():.3f}"), ("locked", str(self.run.rig.locked)))]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(msg)
+
+
+def main(args=None) -> int:
+    return run_node(BenchNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

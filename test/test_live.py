@@ -1,0 +1,51 @@
+"""End to end over DDS on localhost: bench, detector and evaluator as separate processes."""
+import os
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+from eha_fdd import live  # noqa: E402
+
+DOMAIN = 60  # unique per test module: tests of other modules may run DDS at the same time
+
+
+@pytest.fixture(autouse=True)
+def _isolated_dds(monkeypatch):
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(DOMAIN))
+
+
+def _free(load_n: float) -> dict:
+    # 20 s at full load: the load is in from stamp 19.5 s; wait (up to 90 s) for stamp 39.5 s
+    return live.run(None, 90.0, until_stamp_s=39.5, bench_overrides={"scenario.reference": "sine", "scenario.amplitude_m": 0.5e-3,
+                                 "scenario.frequency_hz": 1.0, "scenario.load_n": load_n})
+
+
+def _evaluator(result) -> tuple:
+    return next(v for k, v in result["diagnostics"].items() if k.endswith("evaluator: jam"))
+
+
+def test_jam_raised_within_one_second_and_diagnostics_error():
+    # lock engaged at stamp 20.5 s, 0.5 s into a 0.5 mm 1 Hz sine at 4 kN
+    result = live.run(None, 5.0, {"scenario.reference": "sine", "scenario.amplitude_m": 0.5e-3,
+                                  "scenario.frequency_hz": 1.0, "scenario.load_n": 4000.0,
+                                  "scenario.position_m": 0.05, "scenario.jam_s": 20.5})
+    locks = [t for t, v in result["lock_changes"] if v]
+    jams = [t for t, v in result["jam_changes"] if v]
+    assert locks and jams, result
+    assert 0.0 < jams[0] - locks[0] < 1.0
+    level, message, values = _evaluator(result)
+    assert level == "ERROR" and values["jam"] == "True"
+    assert 20.5 < float(values["jam stamp [s]"]) < 21.5
+
+
+@pytest.mark.parametrize("load_n", [4000.0, 14000.0])
+def test_no_flag_in_twenty_free_seconds(load_n):
+    result = _free(load_n)
+    assert not result["jam"], result["jam_changes"]
+    level, message, values = _evaluator(result)
+    assert level in ("OK", "WARN"), (level, message)
+    assert float(values["last stamp [s]"]) >= 39.5 and int(values["samples"]) >= 22_000  # all evaluated
+    det = next(v for k, v in result["diagnostics"].items() if k.endswith("detector: inputs"))
+    assert int(det[2]["dropped"]) == 0, det
