@@ -38,8 +38,10 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            # the detector/evaluator/bench node scripts join here with the ROS 2 nodes (issue 4)
             'eha-fdd = eha_fdd.cli:main',
+            'detector = eha_fdd.nodes.detector:main',
+            'evaluator = eha_fdd.nodes.evaluator:main',
+            'bench = eha_fdd.nodes.bench:main',
         ],
     },
 )

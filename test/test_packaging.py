@@ -13,7 +13,7 @@ REPO = Path(__file__).resolve().parents[1]
 PKG = 'eha_fdd'
 EXEC_DEPENDS = {'rclpy', 'std_msgs', 'sensor_msgs', 'geometry_msgs', 'diagnostic_msgs',
                 'std_srvs', 'python3-numpy', 'python3-scipy'}
-SCRIPTS = ['eha-fdd']  # the node scripts (detector, evaluator, bench) join with the ROS 2 nodes
+SCRIPTS = ['eha-fdd', 'detector', 'evaluator', 'bench']
 # What a ROS workspace's src/eha_fdd would contain (no venv / build artefacts / git).
 PACKAGE_ENTRIES = ['package.xml', 'setup.py', 'setup.cfg', 'resource', PKG, 'config', 'bags']
 COPY_IGNORE = shutil.ignore_patterns('.venv', 'build', 'install', 'log', '.git',
@@ -92,3 +92,15 @@ def test_colcon_build_installs_ament_layout(tmp_path):
                             '"import eha_fdd; print(eha_fdd.__file__)"'],
                            cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
     assert where.stdout.strip().startswith(str(prefix)), f'eha_fdd imported from {where.stdout!r}\n{where.stderr}'
+    # `ros2 run eha_fdd detector` executes lib/eha_fdd/detector: run it as ros2 would, with the
+    # installed parameter file plus a bad override, and expect the node's one-line refusal.
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('/**:\n  ros__parameters:\n    detection:\n      rate_cutoff_hz: -1.0\n')
+    node = prefix / 'lib' / PKG / 'detector'
+    share_cfg = prefix / 'share' / PKG / 'config' / 'eha_fdd.yaml'
+    env_ros = dict(env, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    run = subprocess.run(['bash', '-c', f'. install/setup.sh && "{node}" --ros-args --params-file "{share_cfg}" '
+                          f'--params-file "{bad}"'], cwd=tmp_path, env=env_ros, capture_output=True, text=True,
+                         timeout=120)
+    assert run.returncode == 2 and 'detection.rate_cutoff_hz' in run.stderr, run.stderr
+    assert 'Traceback' not in run.stderr
