@@ -53,12 +53,14 @@ def cmd_simulate(args) -> int:
     from dataclasses import asdict
 
     from . import config_file
-    from .bench.scenarios import table_case
+    from .bench.scenarios import table_case, with_
     from .bench.simulate import simulate
     from .recordings import write_recording
 
     _, bench_params = config_file.load(args.params_file)
     scenario = table_case(args.case, counterpart=args.counterpart)
+    if args.duration is not None:
+        scenario = with_(scenario, end_s=scenario.start_s + args.duration)
     out = Path(args.out)
     if out.exists():
         return _fail(f"recording '{out}': already exists, not overwritten")
@@ -66,7 +68,8 @@ def cmd_simulate(args) -> int:
     truth = dict(scenario=asdict(scenario), jammed=scenario.jammed, jam_stamp=scenario.jam_s,
                  motion_start_stamp=scenario.motion_start_s,
                  note="jam_stamp: header.stamp (s) at which the mechanical lock engaged; null if free")
-    write_recording(out, sig, storage=args.storage, ground_truth=truth)
+    write_recording(out, sig, storage=args.storage, ground_truth=truth, with_optional=not args.contract_only,
+                    compress=args.compress)
     print(f"wrote {out} ({scenario.name}, {len(sig['t'])} samples, {args.storage})", file=sys.stderr)
     return 0
 
@@ -89,7 +92,7 @@ def cmd_replay(args) -> int:
     n = len(s.stamp_s)
     verdict = {"jam": k >= 0, "jam_stamp": float(s.stamp_s[k]) if k >= 0 else None, "samples": n,
                "dropped": s.dropped,
-               "duration_s": float(s.stamp_s[-1] - s.stamp_s[0] + det_params.detection.sample_time_s) if n else 0.0}
+               "duration_s": round(float(s.stamp_s[-1] - s.stamp_s[0]) + det_params.detection.sample_time_s, 6) if n else 0.0}
     if args.json:
         print(json.dumps(verdict))
     else:
@@ -216,6 +219,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--counterpart", action="store_true", help="odd cases free at 14 kN, even jammed at 4 kN")
     sim.add_argument("--out", required=True, metavar="DIR", help="new recording directory (never overwritten)")
     sim.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    sim.add_argument("--duration", type=float, metavar="S", help="seconds from the start (default: the case's 13 s)")
+    sim.add_argument("--contract-only", action="store_true", help="only the required topics and /eha/load_force")
+    sim.add_argument("--compress", action="store_true", help="zstd-compress the storage file (rosbag2 file mode)")
     sim.set_defaults(func=cmd_simulate)
     replay = sub.add_parser("replay", help="run the detector over a recording")
     replay.add_argument("bag", metavar="BAG_DIR")

@@ -114,7 +114,7 @@ def read_recording(path: str | Path, service: ServiceParams | None = None) -> Sa
 
 
 def write_recording(path: str | Path, signals: dict[str, np.ndarray], storage: str = "mcap",
-                    ground_truth: dict | None = None, with_optional: bool = True) -> Path:
+                    ground_truth: dict | None = None, with_optional: bool = True, compress: bool = False) -> Path:
     """Write bench ``signals`` (``bench.simulate.SIGNALS``) as a contract recording.
 
     Refuses to touch an existing path. ``ground_truth`` is stored beside the
@@ -149,7 +149,11 @@ def write_recording(path: str | Path, signals: dict[str, np.ndarray], storage: s
     optional = [("/eha/pressure_a", "pressure_a_pa"), ("/eha/pressure_b", "pressure_b_pa"),
                 ("/load_sim/pressure_a", "load_sim_pressure_a_pa"),
                 ("/load_sim/pressure_b", "load_sim_pressure_b_pa")]
-    with Writer(path, version=9, storage_plugin=plugin) as writer:
+    writer = Writer(path, version=9, storage_plugin=plugin)
+    if compress:
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode
+        writer.set_compression(CompressionMode.FILE, CompressionFormat.ZSTD)
+    with writer:
         conns = {t: writer.add_connection(t, mt, typestore=store) for t, mt, _, _ in topics}
         conns[LOAD_FORCE_TOPIC] = writer.add_connection(LOAD_FORCE_TOPIC, WrenchStamped.__msgtype__,
                                                         typestore=store)

@@ -1,0 +1,62 @@
+rosbag2_bagfile_information:
+  compression_format: zstd
+  compression_mode: file
+  custom_data: null
+  duration:
+    nanoseconds: 12999000000
+  files:
+  - duration:
+      nanoseconds: 12999000000
+    message_count: 65000
+    path: case9.mcap.zstd
+    starting_time:
+      nanoseconds_since_epoch: 17000000000
+  message_count: 65000
+  relative_file_paths:
+  - case9.mcap.zstd
+  ros_distro: rosbags
+  starting_time:
+    nanoseconds_since_epoch: 17000000000
+  storage_identifier: mcap
+  topics_with_message_count:
+  - message_count: 13000
+    topic_metadata:
+      name: /eha/position
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: sensor_msgs/msg/JointState
+      type_description_hash: 
+        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+  - message_count: 13000
+    topic_metadata:
+      name: /eha/motor_speed
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: sensor_msgs/msg/JointState
+      type_description_hash: 
+        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+  - message_count: 13000
+    topic_metadata:
+      name: /eha/torque_command
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: sensor_msgs/msg/JointState
+      type_description_hash: 
+        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+  - message_count: 13000
+    topic_metadata:
+      name: /eha/position_reference
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: sensor_msgs/msg/JointState
+      type_description_hash: 
+        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+  - message_count: 13000
+    topic_metadata:
+      name: /eha/load_force
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: geometry_msgs/msg/WrenchStamped
+      type_description_hash: 
+        RIHS01_8dc3deaf06b2ab281f9f9a742a8961c328ca7cec16e3fd6586d3a5c83fa78f77
+  version: 9
