@@ -12,8 +12,11 @@ NODES = ("bench", "detector", "evaluator")
 LEVELS = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
 
 
-def node_command(node: str, params_file: str | None, overrides: dict[str, object]) -> list[str]:
+def node_command(node: str, params_file: str | None, overrides: dict[str, object],
+                 namespace: str | None = None) -> list[str]:
     cmd = [sys.executable, "-m", f"eha_fdd.nodes.{node}", "--ros-args"]
+    if namespace:
+        cmd += ["-r", f"__ns:={namespace}"]
     if params_file:
         cmd += ["--params-file", str(params_file)]
     for name, value in overrides.items():

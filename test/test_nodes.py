@@ -1,0 +1,115 @@
+"""The nodes as a user drives them: run-time parameters, latch reset, namespaces."""
+import os
+import subprocess
+import time
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from geometry_msgs.msg import Vector3Stamped  # noqa: E402
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue  # noqa: E402
+from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
+from std_msgs.msg import Bool  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from eha_fdd.live import node_command  # noqa: E402
+from eha_fdd.nodes.common import LATCHED_QOS, SENSOR_QOS  # noqa: E402
+
+DOMAIN = 61
+
+
+@pytest.fixture
+def ros(monkeypatch):
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(DOMAIN))
+    rclpy.init()
+    node = rclpy.create_node("test_client")
+    procs = []
+
+    def start(name, overrides=None, namespace=None):
+        procs.append(subprocess.Popen(node_command(name, None, overrides or {}, namespace), env=dict(os.environ)))
+
+    yield node, start
+    for p in procs:
+        p.terminate()
+        p.wait(timeout=10)
+    node.destroy_node()
+    rclpy.shutdown()
+
+
+def _spin_until(node, predicate, timeout):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.02)
+        if predicate():
+            return True
+    return False
+
+
+def _call(node, client, request, timeout=15.0):
+    assert client.wait_for_service(timeout_sec=timeout), client.srv_name
+    future = client.call_async(request)
+    assert _spin_until(node, future.done, timeout)
+    return future.result()
+
+
+def _double(name, value):
+    return Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value))
+
+
+def test_runtime_threshold_change_reset_and_rejection(ros):
+    node, start = ros
+    start("evaluator", {"detection.warmup_s": 0.0})
+    jam = []
+    node.create_subscription(Bool, "eha_fdd/jam", lambda m: jam.append(m.data), LATCHED_QOS)
+    pub = node.create_publisher(Vector3Stamped, "eha_fdd/residuals", SENSOR_QOS)
+    assert _spin_until(node, lambda: pub.get_subscription_count() > 0 and jam, 20.0)
+    stamp = [0]
+
+    def feed(n, rate_amplitude, error_m):
+        for k in range(n):
+            stamp[0] += 1_000_000
+            m = Vector3Stamped()
+            m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp[0], 1_000_000_000)
+            m.vector.x = rate_amplitude * (1 if k % 2 else -1)   # variance ~ amplitude^2
+            m.vector.y = error_m
+            pub.publish(m)
+            if k % 50 == 0:
+                rclpy.spin_once(node, timeout_sec=0.0)
+
+    feed(400, 1e6, 1e-3)             # variance 1e12 >> 5.6e8, error 1 mm >> 0.098 mm
+    assert _spin_until(node, lambda: jam[-1] is True, 10.0)
+    _spin_until(node, lambda: False, 1.0)     # let the evaluator work through the rest of the feed
+    res = _call(node, node.create_client(Trigger, "eha_fdd/reset"), Trigger.Request())
+    assert res.success
+    assert _spin_until(node, lambda: jam[-1] is False, 5.0)
+
+    set_client = node.create_client(SetParameters, "evaluator/set_parameters")
+    bad = _call(node, set_client, SetParameters.Request(parameters=[_double("detection.error_threshold_m", -1.0)]))
+    assert not bad.results[0].successful and "detection.error_threshold_m" in bad.results[0].reason
+    good = _call(node, set_client, SetParameters.Request(
+        parameters=[_double("detection.variance_threshold_n2_per_s2", 1e13)]))
+    assert good.results[0].successful, good.results[0].reason
+    get = _call(node, node.create_client(GetParameters, "evaluator/get_parameters"),
+                GetParameters.Request(names=["detection.error_threshold_m", "detection.variance_threshold_n2_per_s2"]))
+    assert [v.double_value for v in get.values] == [9.8e-05, 1e13]   # rejected value left the old one
+    feed(400, 1e6, 1e-3)             # same input, threshold now above it: no new jam
+    _spin_until(node, lambda: False, 1.0)
+    assert jam[-1] is False
+
+
+def test_two_actuators_side_by_side_in_namespaces(ros):
+    node, start = ros
+    flags = {"/left": [], "/right": []}
+    for ns in flags:
+        node.create_subscription(Bool, f"{ns}/eha_fdd/jam", lambda m, ns=ns: flags[ns].append(m.data), LATCHED_QOS)
+    common = {"scenario.reference": "sine", "scenario.amplitude_m": 0.5e-3, "scenario.frequency_hz": 1.0,
+              "scenario.load_n": 4000.0, "live.wait_for_subscribers_s": 20.0}
+    for ns, jam_s in (("/left", 20.3), ("/right", -1.0)):
+        for name in ("evaluator", "detector"):
+            start(name, namespace=ns)
+        start("bench", dict(common, **{"scenario.jam_s": jam_s}), namespace=ns)
+    assert _spin_until(node, lambda: True in flags["/left"], 60.0), flags
+    _spin_until(node, lambda: False, 1.0)
+    assert flags["/right"] and True not in flags["/right"], flags
