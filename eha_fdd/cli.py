@@ -20,31 +20,42 @@ def _fail(message: str) -> int:
 
 
 def cmd_demo(args) -> int:
-    """Simulate Table 5.1 case 5 jammed and the same run free at the same 14 kN; detect."""
+    """Table 5.1 case N jammed, and the same run free at the same load: live over ROS 2
+    (bench, detector, evaluator processes) unless --offline; the offline verdict beside it."""
+    import io
+
     from . import config_file
-    from .bench.scenarios import MOTION_START_S, table_case
+    from .bench.scenarios import MOTION_START_S, table_case, with_
     from .bench.simulate import simulate
     from .core.pipeline import Detector
 
     det_params, bench_params = config_file.load(args.params_file)
-    case = args.case
-    jammed = table_case(case if case % 2 else case - 1)
-    free = table_case(jammed_number := (case if case % 2 else case - 1), counterpart=True)
-    print(f"eha-fdd demo: Table 5.1 case {jammed_number} ({jammed.reference}, "
-          f"{jammed.amplitude_m * 1e3:g} mm, {jammed.frequency_hz:g} Hz, {jammed.load_n / 1e3:g} kN), "
-          f"simulated at 1 ms with RK4; motion starts at t = {MOTION_START_S:g} s")
-    for scenario in (jammed, free):
+    number = args.case if args.case % 2 else args.case - 1
+    end_s = MOTION_START_S + 4.0
+    pair = [with_(table_case(number), end_s=end_s), with_(table_case(number, counterpart=True), end_s=end_s)]
+    sc = pair[0]
+    print(f"eha-fdd demo: Table 5.1 case {number} ({sc.reference}, {sc.amplitude_m * 1e3:g} mm, "
+          f"{sc.frequency_hz:g} Hz, {sc.load_n / 1e3:g} kN) jammed (lock at stamp {sc.jam_s:g} s) and free; "
+          f"1 ms bench with RK4, motion from stamp {MOTION_START_S:g} s")
+    for scenario in pair:
         sig = simulate(scenario, bench_params)
         out = Detector(det_params).run(sig["torque_n_m"], sig["position_m"], sig["speed_rad_per_s"],
                                        sig["reference_m"])
-        label = f"  {'jammed' if scenario.jammed else 'free  '} ({scenario.name}):"
         k = out["jam_index"]
-        if k >= 0:
-            t = sig["t"][k]
-            print(f"{label} JAM detected at t = {t:.3f} s ({t - MOTION_START_S:.3f} s after motion start"
-                  + (f", lock engaged at {scenario.jam_s:g} s)" if scenario.jammed else ")"))
-        else:
-            print(f"{label} no jam detected over {sig['t'][-1] - sig['t'][0]:.0f} s")
+        offline = f"JAM at stamp {sig['t'][k]:.3f} s" if k >= 0 else "no jam"
+        label = f"  {'jammed' if scenario.jammed else 'free  '} ({scenario.name}):"
+        if args.offline:
+            print(f"{label} offline: {offline} over stamps {sig['t'][0]:g}-{sig['t'][-1]:.3f} s")
+            continue
+        from .live import run
+
+        overrides = {"scenario.case": number, "scenario.counterpart": scenario is pair[1]}
+        result = run(args.params_file, 60.0, overrides, out=io.StringIO(), until_stamp_s=end_s)
+        ev = next(v for n, v in result["diagnostics"].items() if n.endswith("evaluator: jam"))
+        det = next(v for n, v in result["diagnostics"].items() if n.endswith("detector: inputs"))
+        live = f"JAM at stamp {ev[2]['jam stamp [s]']} s" if result["jam"] else "no jam"
+        print(f"{label} live: {live} (/diagnostics {ev[0]}; {det[2]['samples']} samples, "
+              f"{det[2]['dropped']} dropped) | offline: {offline}")
     return 0
 
 
@@ -210,6 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="simulate a jam and the same run free, and detect")
     demo.add_argument("--case", type=int, default=5, choices=range(1, 13), metavar="N",
                       help="Table 5.1 case (1-12); its jammed/free pair is run (default 5)")
+    demo.add_argument("--offline", action="store_true", help="no ROS: simulate and detect in this process")
     demo.set_defaults(func=cmd_demo)
     params = sub.add_parser("params", help="print the parameter file with units and sources")
     params.add_argument("--write", metavar="FILE", help="write it to FILE instead")

@@ -124,7 +124,7 @@ def phase1(work):
     """The simulations: case 1 (jammed) and case 2 (free) in MCAP, case 1 in SQLite3; demo; plot."""
     paths = {"c1": work / "case1", "c2": work / "case2", "c1sql": work / "case1-sqlite3"}
     procs = run_parallel({
-        "demo": ("demo",),
+        "demo": ("demo", "--offline"),
         "plot": ("plot", "--case", 1, "--out", work / "plots"),
         "c1": ("simulate", "--case", 1, "--out", paths["c1"]),
         "c2": ("simulate", "--case", 2, "--out", paths["c2"]),
@@ -336,10 +336,10 @@ def test_demo_detects_the_jam_and_not_the_free_run(demo_and_plot):
     proc = demo_and_plot["demo"]
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
-    jam_lines = [ln for ln in lines if "jammed" in ln and "JAM detected" in ln]
-    free_lines = [ln for ln in lines if ln.strip().startswith("free") and "no jam detected" in ln]
+    jam_lines = [ln for ln in lines if ln.strip().startswith("jammed") and "offline: JAM at stamp" in ln]
+    free_lines = [ln for ln in lines if ln.strip().startswith("free") and "offline: no jam" in ln]
     assert len(jam_lines) == 1 and len(free_lines) == 1, proc.stdout
-    t = float(jam_lines[0].split("at t = ")[1].split()[0])
+    t = float(jam_lines[0].split("JAM at stamp ")[1].split()[0])
     assert 20.0 < t < 21.0
     assert "JAM" not in free_lines[0]
 

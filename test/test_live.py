@@ -49,3 +49,19 @@ def test_no_flag_in_twenty_free_seconds(load_n):
     assert float(values["last stamp [s]"]) >= 39.5 and int(values["samples"]) >= 22_000  # all evaluated
     det = next(v for k, v in result["diagnostics"].items() if k.endswith("detector: inputs"))
     assert int(det[2]["dropped"]) == 0, det
+
+
+def test_readme_demo_live_agrees_with_offline():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    cli = Path(sys.executable).with_name("eha-fdd")
+    run = subprocess.run([str(cli), "demo"], capture_output=True, text=True, timeout=300, env=dict(os.environ))
+    assert run.returncode == 0, run.stderr
+    jammed = next(ln for ln in run.stdout.splitlines() if ln.strip().startswith("jammed"))
+    free = next(ln for ln in run.stdout.splitlines() if ln.strip().startswith("free"))
+    live_stamp = float(jammed.split("live: JAM at stamp ")[1].split()[0])
+    offline_stamp = float(jammed.split("offline: JAM at stamp ")[1].split()[0])
+    assert abs(live_stamp - offline_stamp) <= 0.2     # one moving-average window (200 samples)
+    assert "live: no jam" in free and "offline: no jam" in free and "ERROR" not in free
