@@ -187,7 +187,9 @@ def cmd_run(args) -> int:
     """Live: bench, detector and evaluator over DDS on this machine; print the jam flag."""
     from .live import run
 
-    overrides = {"scenario.case": args.case, "scenario.counterpart": args.counterpart}
+    # the bench's scenario lasts the whole run (Table 5.1 cases otherwise end at stamp 30 s)
+    overrides = {"scenario.case": args.case, "scenario.counterpart": args.counterpart,
+                 "scenario.duration_s": args.duration + 60.0}
     if args.jam_at is not None:
         overrides["scenario.jam_s"] = args.jam_at
     if args.load is not None:

@@ -27,6 +27,12 @@ def node_command(node: str, params_file: str | None, overrides: dict[str, object
 STARTUP_TIMEOUT_S = 60.0
 
 
+def _check_alive(procs) -> None:
+    for p in procs:
+        if p.poll() is not None:
+            raise RuntimeError(f"node process {p.args[2]} exited with status {p.returncode}")
+
+
 def _last_stamp(result: dict) -> float:
     for name, (_, _, values) in result["diagnostics"].items():
         if name.endswith("evaluator: jam") and values.get("last stamp [s]"):
@@ -79,12 +85,18 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
     node.create_subscription(Bool, "bench/locked", on_lock, LATCHED_QOS)
     try:
-        # the receivers first, so that the bench's first sample is not lost to discovery
-        for name in ("evaluator", "detector", "bench"):
-            overrides = bench_overrides if name == "bench" else {}
-            procs.append(subprocess.Popen(node_command(name, params_file, overrides), env=env))
-            if name != "bench":
-                time.sleep(1.0)
+        # the receivers first, and the bench only once the graph is connected, so that its
+        # first samples are not lost to discovery
+        for name in ("evaluator", "detector"):
+            procs.append(subprocess.Popen(node_command(name, params_file, {}), env=env))
+        while not (node.count_publishers("eha_fdd/residuals") and node.count_subscribers("eha_fdd/residuals")
+                   and node.count_subscribers("eha/position")):
+            rclpy.spin_once(node, timeout_sec=0.05)
+            _check_alive(procs)
+            if time.monotonic() - t0 > STARTUP_TIMEOUT_S:
+                raise RuntimeError(f"detector and evaluator not up within {STARTUP_TIMEOUT_S:g} s")
+        time.sleep(0.5)
+        procs.append(subprocess.Popen(node_command("bench", params_file, bench_overrides), env=env))
         while True:
             rclpy.spin_once(node, timeout_sec=0.05)
             now = time.monotonic() - t0
@@ -97,9 +109,7 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
                 raise RuntimeError(f"the evaluator did not reach stamp {until_stamp_s:g} s in {duration_s:g} s")
             if until_stamp_s is not None and _last_stamp(result) >= until_stamp_s:
                 break
-            for p in procs:
-                if p.poll() is not None:
-                    raise RuntimeError(f"node process {p.args[2]} exited with status {p.returncode}")
+            _check_alive(procs)
     finally:
         for p in procs:
             if p.poll() is None:

@@ -90,6 +90,8 @@ class BenchNode(Node):
             self._waiting = False
             self._t0 = now
         self._ticks.append(now)
+        if self.run.time_s() >= self.run.scenario.end_s:
+            return
         due = int((now - self._t0) / self.T) + 1 + self._k0
         behind = due - self.run.k
         self._behind_max = max(self._behind_max, behind)
