@@ -16,7 +16,7 @@ import time
 from dataclasses import replace
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, JointState
@@ -26,7 +26,7 @@ from std_srvs.srv import SetBool
 from ..bench.params import BenchParams, LiveBenchParams, ScenarioParams
 from ..bench.scenarios import from_params
 from ..bench.simulate import SIGNALS, BenchRun
-from .common import LATCHED_QOS, SENSOR_QOS, ParameterBinding, run_node
+from .common import LATCHED_QOS, SENSOR_QOS, ParameterBinding, publish_status, run_node
 
 _I = {name: i for i, name in enumerate(SIGNALS)}
 JOINT_TOPICS = (("eha/position", "position", "position_m"), ("eha/motor_speed", "velocity", "speed_rad_per_s"),
@@ -133,18 +133,14 @@ class BenchNode(Node):
     def _status(self) -> None:
         ticks, self._ticks = np.diff(self._ticks[-1001:]) * 1e3 if len(self._ticks) > 1 else np.zeros(1), []
         p50, p99, mx = np.percentile(ticks, 50), np.percentile(ticks, 99), ticks.max()
-        status = DiagnosticStatus(name=f"{self.get_fully_qualified_name()}: timer", hardware_id="bench")
         lag = self._behind_max
         self._behind_max = 0
-        status.level = DiagnosticStatus.WARN if lag > 20 else DiagnosticStatus.OK
-        status.message = f"timer period p50 {p50:.3f} ms, p99 {p99:.3f} ms"
-        status.values = [KeyValue(key=k, value=v) for k, v in (
-            ("period p50 [ms]", f"{p50:.3f}"), ("period p99 [ms]", f"{p99:.3f}"), ("period max [ms]", f"{mx:.3f}"),
-            ("samples behind max", str(lag)), ("late samples total", str(self._late)),
-            ("stamp [s]", f"{self.run.time_s():.3f}"), ("locked", str(self.run.rig.locked)))]
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self.pub_diag.publish(msg)
+        publish_status(self, self.pub_diag, "timer", "bench", DiagnosticStatus.WARN if lag > 20 else DiagnosticStatus.OK,
+                       f"timer period p50 {p50:.3f} ms, p99 {p99:.3f} ms", (
+                           ("period p50 [ms]", f"{p50:.3f}"), ("period p99 [ms]", f"{p99:.3f}"),
+                           ("period max [ms]", f"{mx:.3f}"), ("samples behind max", str(lag)),
+                           ("late samples total", str(self._late)), ("stamp [s]", f"{self.run.time_s():.3f}"),
+                           ("locked", str(self.run.rig.locked))))
 
 
 def main(args=None) -> int:

@@ -6,6 +6,7 @@ import math
 import sys
 from typing import Callable
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -98,6 +99,17 @@ class ParameterBinding:
             return SetParametersResult(successful=True)
         except ParameterError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
+
+
+def publish_status(node, publisher, task: str, hardware_id: str, level, message: str, values) -> None:
+    """One diagnostics task (summary level + message, then key/values), as the diagnostics
+    package structures them; the status name is the node's full name and the task."""
+    status = DiagnosticStatus(name=f"{node.get_fully_qualified_name()}: {task}", hardware_id=hardware_id,
+                              level=level, message=message,
+                              values=[KeyValue(key=k, value=v) for k, v in values])
+    msg = DiagnosticArray(status=[status])
+    msg.header.stamp = node.get_clock().now().to_msg()
+    publisher.publish(msg)
 
 
 def finite(*values: float) -> bool:

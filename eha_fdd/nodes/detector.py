@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -20,7 +20,7 @@ from ..core.observers import design_observer
 from ..core.pairing import StampPairer
 from ..core.params import DetectorParams
 from ..core.pipeline import Estimator
-from .common import SENSOR_QOS, ParameterBinding, run_node, set_stamp, stamp_ns
+from .common import SENSOR_QOS, ParameterBinding, publish_status, run_node, set_stamp, stamp_ns
 
 # topic -> (index in the sample, JointState field); order = Estimator.step's arguments
 INPUTS = {"eha/torque_command": (0, "effort"), "eha/position": (1, "position"),
@@ -80,20 +80,16 @@ class DetectorNode(Node):
         done, drop = self.pairer.released, self.pairer.dropped
         rate = (done - done0) / max(now - t0, 1e-9)
         self._window = (now, done, drop)
-        status = DiagnosticStatus(name=f"{self.get_fully_qualified_name()}: inputs", hardware_id="eha")
         stale = self._last_input is None or now - self._last_input > self.params.values["service"].stale_timeout_s
         if stale:
-            status.level, status.message = DiagnosticStatus.STALE, "no input samples"
+            level, message = DiagnosticStatus.STALE, "no input samples"
         elif drop > drop0:
-            status.level, status.message = DiagnosticStatus.WARN, f"{drop - drop0} samples dropped"
+            level, message = DiagnosticStatus.WARN, f"{drop - drop0} samples dropped"
         else:
-            status.level, status.message = DiagnosticStatus.OK, "inputs complete"
-        status.values = [KeyValue(key=k, value=v) for k, v in (
+            level, message = DiagnosticStatus.OK, "inputs complete"
+        publish_status(self, self.pub_diag, "inputs", "eha", level, message, (
             ("sample rate [Hz]", f"{rate:.1f}"), ("samples", str(done)), ("dropped", str(drop)),
-            ("pending", str(len(self.pairer.pending))))]
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self.pub_diag.publish(msg)
+            ("pending", str(len(self.pairer.pending)))))
 
 
 def main(args=None) -> int:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from rclpy.node import Node
 from std_msgs.msg import Bool
@@ -21,7 +21,7 @@ from std_srvs.srv import Trigger
 
 from ..core.params import DetectorParams
 from ..core.pipeline import Evaluator
-from .common import LATCHED_QOS, SENSOR_QOS, ParameterBinding, finite, run_node, set_stamp, stamp_ns
+from .common import LATCHED_QOS, SENSOR_QOS, ParameterBinding, finite, publish_status, run_node, set_stamp, stamp_ns
 
 
 class EvaluatorNode(Node):
@@ -85,7 +85,6 @@ class EvaluatorNode(Node):
     def _status(self) -> None:
         self._publish_jam()
         d = self.params.values["detection"]
-        status = DiagnosticStatus(name=f"{self.get_fully_qualified_name()}: jam", hardware_id="eha")
         now = time.monotonic()
         stale = self._last_input is None or now - self._last_input > self.params.values["service"].stale_timeout_s
         ev = self.last
@@ -94,15 +93,15 @@ class EvaluatorNode(Node):
         new_missing = self.missing - self._missing_reported
         self._missing_reported = self.missing
         if self.evaluator.latch.jam:
-            status.level, status.message = DiagnosticStatus.ERROR, "JAM"
+            level, message = DiagnosticStatus.ERROR, "JAM"
         elif stale:
-            status.level, status.message = DiagnosticStatus.STALE, "no residuals from the detector"
+            level, message = DiagnosticStatus.STALE, "no residuals from the detector"
         elif over or new_missing:
-            status.level = DiagnosticStatus.WARN
-            status.message = (f"jam suspected: {' and '.join(over)} over threshold" if over
-                              else f"{new_missing} samples missing")
+            level = DiagnosticStatus.WARN
+            message = (f"jam suspected: {' and '.join(over)} over threshold" if over
+                       else f"{new_missing} samples missing")
         else:
-            status.level, status.message = DiagnosticStatus.OK, "no jam"
+            level, message = DiagnosticStatus.OK, "no jam"
         values = [("jam", str(self.evaluator.latch.jam)),
                   ("jam stamp [s]", "" if self.jam_stamp is None else f"{self.jam_stamp / 1e9:.3f}"),
                   ("variance of disturbance rate [(N/s)^2]", "" if ev is None else f"{ev.variance_n2_per_s2:.4g}"),
@@ -111,10 +110,7 @@ class EvaluatorNode(Node):
                   ("error threshold [m]", f"{d.error_threshold_m:.4g}"),
                   ("last stamp [s]", "" if self.last_stamp is None else f"{self.last_stamp / 1e9:.3f}"),
                   ("samples", str(self.samples)), ("dropped", str(self.dropped)), ("missing", str(self.missing))]
-        status.values = [KeyValue(key=k, value=v) for k, v in values]
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self.pub_diag.publish(msg)
+        publish_status(self, self.pub_diag, "jam", "eha", level, message, values)
 
 
 def main(args=None) -> int:
