@@ -27,6 +27,11 @@
       variance_threshold_n2_per_s2: 560000000.0  # [(N/s)^2] threshold on the variance of the disturbance rate; Eq. 5.20 tau (not printed): 3x the max over the 12 free bench runs (Table 5.1 even cases at 4 kN + odd counterparts at 14 kN; README, Calibration)
       error_threshold_m: 9.8e-05  # [m] threshold on the moving average of |reference - position|; Eq. 5.25 tau_j (not printed): 1.25x the max over the same 12 free bench runs
       warmup_s: 0.5  # [s] time after the first sample before a jam may be raised; chosen: observer transient after start-up
+      method: thesis  # [-] first indicator: variance of the disturbance rate (thesis) or RMS of the pump/rod flow mismatch (flow); both AND the moving average of |e|; thesis: Sec. 5.1.4; flow: project (README, Detection methods)
+      flow_cutoff_hz: 10.0  # [Hz] low-pass of both velocities in the flow mismatch; chosen: above the 0.2-3 Hz demands, below quantization noise
+      flow_leak_time_constant_s: 1.0  # [s] high-pass time constant removing the leakage flow from the flow mismatch; chosen: loads change over seconds; the jam signature within 0.2 s
+      flow_window: 100  # [samples] window of the RMS flow mismatch; chosen: 0.1 s
+      flow_threshold_m_per_s: 0.001  # [m/s] threshold on the RMS flow mismatch (method flow); calibrated on free runs (README, Detection methods)
     service:  # Live-service behaviour of the nodes (no effect on the numbers).
       stale_timeout_s: 0.5  # [s] no input for this long -> STALE; chosen: 500 missed samples
       status_period_s: 1.0  # [s] period of /diagnostics and of the jam re-publication; interface contract (jam at >= 1 Hz)

@@ -136,7 +136,7 @@ def estimate(design, run: Run, detection=None) -> np.ndarray:
     from eha_fdd.core.params import DetectionParams
     from eha_fdd.core.pipeline import Estimator
 
-    est = Estimator(design, detection or DetectionParams())
+    est = Estimator(design, detection or DetectionParams(), EhaParams())
     return np.array([est.step(u, y, w, r).disturbance_n for u, y, w, r in
                      zip(run.torque_n_m.tolist(), run.position_m.tolist(),
                          run.speed_rad_per_s.tolist(), run.reference_m.tolist())])

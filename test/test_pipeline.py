@@ -40,16 +40,16 @@ def inputs(r):
     return r.torque_n_m, r.position_m, r.speed_rad_per_s, r.reference_m
 
 
-def params(structure="augmented"):
-    return DetectorParams(observer=ObserverParams(structure=structure))
+def params(structure="augmented", method="thesis"):
+    return DetectorParams(observer=ObserverParams(structure=structure), detection=DetectionParams(method=method))
 
 
 def step_columns(det, cols):
     rows = []
     for u, y, w, r in zip(*cols):          # numpy float64 scalars, as a node might pass them
         out = det.step(u, y, w, r)
-        rows.append((*out.estimate, out.evaluation.variance_n2_per_s2,
-                     out.evaluation.error_mean_m, *out.evaluation.decision))
+        ev = out.evaluation
+        rows.append((*out.estimate, ev.variance_n2_per_s2, ev.error_mean_m, ev.flow_rms_m_per_s, *ev.decision))
     table = np.array(rows, dtype=float)
     return {name: table[:, i] for i, name in enumerate(BATCH_FIELDS)}
 
@@ -63,12 +63,12 @@ def assert_bit_identical(a: dict, b: dict):
 
 
 # --- streaming == batch -------------------------------------------------------------------
-@pytest.mark.parametrize("structure", ["augmented", "thesis"])
-def test_run_equals_step_loop_bit_for_bit(jammed, structure):
+@pytest.mark.parametrize("structure,method", [("augmented", "thesis"), ("thesis", "thesis"), ("augmented", "flow")])
+def test_run_equals_step_loop_bit_for_bit(jammed, structure, method):
     cols = inputs(jammed)
     assert len(cols[0]) >= 10_000
-    batch = Detector(params(structure)).run(*cols)
-    stream = step_columns(Detector(params(structure)), cols)
+    batch = Detector(params(structure, method)).run(*cols)
+    stream = step_columns(Detector(params(structure, method)), cols)
     assert_bit_identical(batch, stream)
     for name in ("detect", "confirm", "jam"):
         assert batch[name].dtype == bool

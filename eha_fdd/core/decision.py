@@ -5,7 +5,7 @@ from typing import NamedTuple
 
 
 class Decision(NamedTuple):
-    detect: bool    # i(t), Eq. 5.20: variance of the disturbance rate >= tau
+    detect: bool    # i(t), Eq. 5.20: variance of the disturbance rate >= tau (or method flow's indicator)
     confirm: bool   # mu(t), Eq. 5.25: moving average of |e| >= tau_j
     jam: bool       # latched i AND mu
 
@@ -17,17 +17,17 @@ class JamLatch:
     on a partial window, whatever the indicators say.
     """
 
-    def __init__(self, variance_threshold: float, error_threshold: float):
-        self.variance_threshold = variance_threshold
+    def __init__(self, detect_threshold: float, error_threshold: float):
+        self.detect_threshold = detect_threshold
         self.error_threshold = error_threshold
         self.jam = False
 
     def reset(self) -> None:
         self.jam = False
 
-    def step(self, variance: float, error_mean: float, armed: bool) -> Decision:
+    def step(self, indicator: float, error_mean: float, armed: bool) -> Decision:
         # comparisons with nan are False: a nan indicator never raises the flag
-        detect = armed and variance >= self.variance_threshold
+        detect = armed and indicator >= self.detect_threshold
         confirm = armed and error_mean >= self.error_threshold
         if detect and confirm:
             self.jam = True

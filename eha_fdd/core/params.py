@@ -154,6 +154,18 @@ class DetectionParams:
         "threshold on the moving average of |reference - position|", 0.0, low_open=True)
     warmup_s: float = spec(0.5, "s", "chosen: observer transient after start-up",
                            "time after the first sample before a jam may be raised", 0.0, 60.0)
+    method: str = spec("thesis", "-", "thesis: Sec. 5.1.4; flow: project (README, Detection methods)",
+                       "first indicator: variance of the disturbance rate (thesis) or RMS of the pump/rod "
+                       "flow mismatch (flow); both AND the moving average of |e|", choices=("thesis", "flow"))
+    flow_cutoff_hz: float = spec(10.0, "Hz", "chosen: above the 0.2-3 Hz demands, below quantization noise",
+                                 "low-pass of both velocities in the flow mismatch", 0.0, 500.0, low_open=True)
+    flow_leak_time_constant_s: float = spec(
+        1.0, "s", "chosen: loads change over seconds; the jam signature within 0.2 s",
+        "high-pass time constant removing the leakage flow from the flow mismatch", 0.0, 600.0, low_open=True)
+    flow_window: int = spec(100, "samples", "chosen: 0.1 s", "window of the RMS flow mismatch", 1, 1_000_000)
+    flow_threshold_m_per_s: float = spec(
+        1.0e-3, "m/s", "calibrated on free runs (README, Detection methods)",
+        "threshold on the RMS flow mismatch (method flow)", 0.0, low_open=True)
 
 
 @dataclass

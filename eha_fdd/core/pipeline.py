@@ -8,14 +8,15 @@ identical numbers (tested bit for bit).
 """
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
 
 from .decision import Decision, JamLatch
 from .observers import ObserverDesign, design_observer
-from .params import DetectionParams, DetectorParams
-from .residuals import MovingAverage, RateFilter, WindowedVariance
+from .params import DetectionParams, DetectorParams, EhaParams
+from .residuals import FlowMismatch, MovingAverage, RateFilter, WindowedVariance
 
 
 class Estimate(NamedTuple):
@@ -24,23 +25,28 @@ class Estimate(NamedTuple):
     abs_error_m: float
     velocity_m_per_s: float
     load_pressure_pa: float
+    flow_mismatch_m_per_s: float
 
 
 class Estimator:
     """Observer (Sec. 5.1.2-5.1.3), disturbance rate and |reference - position| (Eq. 5.24)."""
 
-    def __init__(self, design: ObserverDesign, detection: DetectionParams):
+    def __init__(self, design: ObserverDesign, detection: DetectionParams, eha: EhaParams):
         self.design = design
         self._phi = tuple(tuple(float(v) for v in row) for row in design.phi)
         self._gamma = tuple(tuple(float(v) for v in row) for row in design.gamma)
         self._h = tuple(float(v) for v in design.h)
         self.rate = RateFilter(detection.rate_cutoff_hz, detection.sample_time_s)
+        self.flow = FlowMismatch(eha.pump_displacement_m3_per_rad, eha.piston_area_m2, eha.area_ratio,
+                                 detection.flow_cutoff_hz, detection.flow_leak_time_constant_s,
+                                 detection.sample_time_s)
         self.reset()
 
     def reset(self) -> None:
         """Forget the observer state: the next sample re-initialises it at equilibrium."""
         self._z: list[float] | None = None
         self.rate.reset()
+        self.flow.reset()
 
     def step(self, torque_n_m: float, position_m: float, speed_rad_per_s: float,
              reference_m: float) -> Estimate:
@@ -49,7 +55,9 @@ class Estimator:
             z = [float(v) for v in self.design.initial_state(torque_n_m, position_m, speed_rad_per_s)]
         # estimate at this sample's instant (from data up to the previous one) ...
         d = sum(hi * zi for hi, zi in zip(self._h, z))
-        out = Estimate(d, self.rate.step(d), abs(reference_m - position_m), z[1], z[2])
+        # z[2] follows the pump's torque balance, i.e. p_a - p_b: its sign says which chamber is loaded
+        out = Estimate(d, self.rate.step(d), abs(reference_m - position_m), z[1], z[2],
+                       self.flow.step(speed_rad_per_s, position_m, z[2]))
         # ... then the exact-ZOH update with this sample's inputs held over the step
         self._z = [p0 * z[0] + p1 * z[1] + p2 * z[2] + p3 * z[3] + p4 * z[4]
                    + g0 * torque_n_m + g1 * position_m + g2 * speed_rad_per_s
@@ -60,41 +68,49 @@ class Estimator:
 class Evaluation(NamedTuple):
     variance_n2_per_s2: float
     error_mean_m: float
+    flow_rms_m_per_s: float
     decision: Decision
 
 
 class Evaluator:
-    """Windowed variance of the rate (Eq. 5.26-5.28), moving average of |e|, latch."""
+    """Windowed variance of the rate (Eq. 5.26-5.28), RMS flow mismatch, moving average of |e|,
+    and the latch on (variance, or flow RMS with ``method: flow``) AND |e|."""
 
     def __init__(self, detection: DetectionParams):
-        self.latch = JamLatch(detection.variance_threshold_n2_per_s2, detection.error_threshold_m)
+        self.latch = JamLatch(0.0, 0.0)
         self.configure(detection)
 
     def configure(self, detection: DetectionParams) -> None:
-        """Apply new thresholds at once; new windows or warm-up restart the windows."""
-        self.latch.variance_threshold = detection.variance_threshold_n2_per_s2
+        """Apply new thresholds at once; new windows, warm-up or method restart the windows."""
+        self.flow_method = detection.method == "flow"
+        self.latch.detect_threshold = (detection.flow_threshold_m_per_s if self.flow_method
+                                       else detection.variance_threshold_n2_per_s2)
         self.latch.error_threshold = detection.error_threshold_m
         warmup = int(round(detection.warmup_s / detection.sample_time_s))
-        windows = (detection.variance_window, detection.error_window, warmup)
+        windows = (detection.variance_window, detection.error_window, detection.flow_window, warmup,
+                   detection.method)
         if getattr(self, "_windows", None) != windows:
             self._windows = windows
             self.variance = WindowedVariance(detection.variance_window)
             self.error = MovingAverage(detection.error_window)
+            self.flow_sq = MovingAverage(detection.flow_window)
             self._warmup = warmup
             self._seen = 0
 
     def restart(self) -> None:
         """Inputs restarted (gap, observer reset): refill windows before deciding again; keep the latch."""
-        self.variance.reset()
-        self.error.reset()
+        for window in (self.variance, self.error, self.flow_sq):
+            window.reset()
         self._seen = 0
 
-    def step(self, rate_n_per_s: float, abs_error_m: float) -> Evaluation:
+    def step(self, rate_n_per_s: float, abs_error_m: float, flow_mismatch_m_per_s: float = 0.0) -> Evaluation:
         var = self.variance.step(rate_n_per_s)
         err = self.error.step(abs_error_m)
+        flow = math.sqrt(self.flow_sq.step(flow_mismatch_m_per_s * flow_mismatch_m_per_s))
         self._seen += 1
-        armed = self._seen > self._warmup and self.variance.full and self.error.full
-        return Evaluation(var, err, self.latch.step(var, err, armed))
+        first, window = (flow, self.flow_sq) if self.flow_method else (var, self.variance)
+        armed = self._seen > self._warmup and window.full and self.error.full
+        return Evaluation(var, err, flow, self.latch.step(first, err, armed))
 
 
 class Output(NamedTuple):
@@ -103,7 +119,8 @@ class Output(NamedTuple):
 
 
 BATCH_FIELDS = ("disturbance_n", "rate_n_per_s", "abs_error_m", "velocity_m_per_s",
-                "load_pressure_pa", "variance_n2_per_s2", "error_mean_m", "detect", "confirm", "jam")
+                "load_pressure_pa", "flow_mismatch_m_per_s", "variance_n2_per_s2", "error_mean_m",
+                "flow_rms_m_per_s", "detect", "confirm", "jam")
 
 
 class Detector:
@@ -112,7 +129,7 @@ class Detector:
     def __init__(self, params: DetectorParams):
         self.params = params
         design = design_observer(params.eha, params.observer, params.detection.sample_time_s)
-        self.estimator = Estimator(design, params.detection)
+        self.estimator = Estimator(design, params.detection, params.eha)
         self.evaluator = Evaluator(params.detection)
 
     def reset(self) -> None:
@@ -124,7 +141,7 @@ class Detector:
     def step(self, torque_n_m: float, position_m: float, speed_rad_per_s: float,
              reference_m: float) -> Output:
         est = self.estimator.step(torque_n_m, position_m, speed_rad_per_s, reference_m)
-        return Output(est, self.evaluator.step(est.rate_n_per_s, est.abs_error_m))
+        return Output(est, self.evaluator.step(est.rate_n_per_s, est.abs_error_m, est.flow_mismatch_m_per_s))
 
     def run(self, torque_n_m, position_m, speed_rad_per_s, reference_m) -> dict[str, np.ndarray]:
         """Batch form: arrays in, a dict of arrays (``BATCH_FIELDS``) out, continuing from the
@@ -137,8 +154,8 @@ class Detector:
         est_step, eval_step = self.estimator.step, self.evaluator.step
         for k, (u, y, w, r) in enumerate(zip(*(c.tolist() for c in cols))):
             e = est_step(u, y, w, r)
-            v = eval_step(e.rate_n_per_s, e.abs_error_m)
-            rows[k] = (*e, v.variance_n2_per_s2, v.error_mean_m, *v.decision)
+            v = eval_step(e.rate_n_per_s, e.abs_error_m, e.flow_mismatch_m_per_s)
+            rows[k] = (*e, v.variance_n2_per_s2, v.error_mean_m, v.flow_rms_m_per_s, *v.decision)
         table = np.array(rows, dtype=float).reshape(n, len(BATCH_FIELDS))
         out = {name: table[:, i] for i, name in enumerate(BATCH_FIELDS)}
         for name in ("detect", "confirm", "jam"):

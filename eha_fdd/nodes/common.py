@@ -119,6 +119,7 @@ def finite(*values: float) -> bool:
 def run_node(factory, args=None) -> int:
     """Entry point of a node: rclpy init, spin until Ctrl-C, one-line errors, clean shutdown."""
     import rclpy
+    from rclpy._rclpy_pybind11 import RCLError
     from rclpy.executors import ExternalShutdownException
 
     rclpy.init(args=args if args is not None else sys.argv)
@@ -132,7 +133,7 @@ def run_node(factory, args=None) -> int:
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
-    except Exception:
+    except RCLError:
         if not rclpy.ok():  # a signal shut the context down mid-spin: a normal stop
             return 0
         raise

@@ -51,7 +51,7 @@ class DetectorNode(Node):
     def _rebuild(self, values: dict) -> None:
         """New model/observer parameters: design first (may reject), then restart the estimator."""
         design = design_observer(values["eha"], values["observer"], values["detection"].sample_time_s)
-        self.estimator = Estimator(design, values["detection"])
+        self.estimator = Estimator(design, values["detection"], values["eha"])
 
     def _callback(self, index: int, field: str):
         def on_message(msg: JointState) -> None:

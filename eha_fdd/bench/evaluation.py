@@ -1,0 +1,195 @@
+"""Monte-Carlo verification of a detection method on the randomized bench.
+
+N jammed and N free seeded runs (``scenarios.random_scenario``: references, loads up to
++-14 kN with sinusoids, plant spread). A jam is *detectable* when the reference, in the
+second after the lock engages, demands motion of at least ``DETECTABLE_DEMAND_M`` away
+from where the rod is held: with no demanded motion a locked rod looks exactly like a
+held one, to any method. Runs are independent and reproducible from their seed.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..core.params import DetectorParams
+from .params import BenchParams
+from .scenarios import random_scenario
+from .simulate import simulate
+from .table import detect
+
+# 10x the encoder resolution (Section 4.2: 5 um): demand any position sensor can resolve
+DETECTABLE_DEMAND_M = 50e-6
+DEMAND_HORIZON_S = 1.0
+
+
+@dataclass
+class RunResult:
+    seed: int
+    jammed: bool
+    detectable: bool
+    reference: str
+    amplitude_mm: float
+    frequency_hz: float
+    load_kn: float
+    load_sine_kn: float
+    jam_s: float | None
+    flag_s: float | None          # stamp of the first jam flag, None if never
+    delay_s: float | None         # flag - lock, for jammed runs
+    max_variance: float
+    max_error_mm: float
+    max_flow_mm_s: float
+    duration_s: float
+
+    @property
+    def false_alarm(self) -> bool:
+        return self.flag_s is not None and (not self.jammed or self.flag_s < self.jam_s)
+
+
+def run_one(job) -> dict[str, RunResult]:
+    """Simulate one seeded scenario once; evaluate every method on it."""
+    seed, jammed, methods, bench_params = job
+    scenario, plant = random_scenario(seed, jammed, bench_params)
+    sig = simulate(scenario, plant)
+    t = sig["t"]
+    detectable = False
+    if jammed:
+        after = (t >= scenario.jam_s) & (t <= scenario.jam_s + DEMAND_HORIZON_S)
+        held = sig["true_position_m"][after][0]
+        detectable = bool(np.max(np.abs(sig["reference_m"][after] - held)) >= DETECTABLE_DEMAND_M)
+    results = {}
+    for name, det_params in methods.items():
+        out = detect(sig, det_params)
+        k = out["jam_index"]
+        flag = float(t[k]) if k >= 0 else None
+        d = det_params.detection
+        armed = np.arange(len(t)) >= max(d.variance_window, d.error_window, d.flow_window,
+                                         int(round(d.warmup_s / d.sample_time_s)))
+        results[name] = RunResult(
+            seed=seed, jammed=jammed, detectable=detectable, reference=scenario.reference,
+            amplitude_mm=round(scenario.amplitude_m * 1e3, 4), frequency_hz=round(scenario.frequency_hz, 4),
+            load_kn=round(scenario.load_n / 1e3, 4), load_sine_kn=round(scenario.load_sine_n / 1e3, 4),
+            jam_s=scenario.jam_s, flag_s=flag,
+            delay_s=None if (flag is None or not jammed) else flag - scenario.jam_s,
+            max_variance=float(np.nanmax(out["variance_n2_per_s2"][armed])),
+            max_error_mm=float(np.max(out["error_mean_m"][armed]) * 1e3),
+            max_flow_mm_s=float(np.max(out["flow_rms_m_per_s"][armed]) * 1e3),
+            duration_s=float(t[-1] - t[0]))
+    return results
+
+
+def evaluate(runs: int, seed: int, methods: dict[str, DetectorParams], bench_params: BenchParams | None = None,
+             workers: int = 2, progress: bool = False) -> dict[str, list[RunResult]]:
+    """``runs`` jammed and ``runs`` free scenarios from seeds ``seed .. seed + runs - 1``, each
+    simulated once and evaluated with every method of ``methods`` (name -> parameters)."""
+    bench_params = bench_params or BenchParams()
+    jobs = [(seed + i, jammed, methods, bench_params) for i in range(runs) for jammed in (False, True)]
+    results: dict[str, list[RunResult]] = {name: [] for name in methods}
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for i, per_method in enumerate(pool.map(run_one, jobs, chunksize=2)):
+            for name, r in per_method.items():
+                results[name].append(r)
+            if progress:
+                done = (i + 1) / len(jobs)
+                print(f"\r  [{'#' * int(30 * done):<30}] {i + 1}/{len(jobs)} runs", end="", file=sys.stderr,
+                      flush=True)
+    if progress:
+        print(file=sys.stderr)
+    return results
+
+
+def summarise(results: list[RunResult]) -> dict:
+    free = [r for r in results if not r.jammed]
+    jammed = [r for r in results if r.jammed]
+    detectable = [r for r in jammed if r.detectable]
+    hit = [r for r in detectable if r.flag_s is not None and not r.false_alarm]
+    delays = np.array([r.delay_s for r in hit]) if hit else np.zeros(0)
+    fa_free = [r for r in free if r.false_alarm]
+    fa_early = [r for r in jammed if r.false_alarm]
+    hours = sum(r.duration_s for r in free) / 3600 + sum((r.jam_s - 17.0) for r in jammed) / 3600
+    n_fa = len(fa_free) + len(fa_early)
+
+    def pct(q):
+        return float(np.percentile(delays, q)) if delays.size else math.nan
+
+    return dict(
+        free_runs=len(free), jammed_runs=len(jammed), detectable_jams=len(detectable),
+        detection_rate=len(hit) / len(detectable) if detectable else math.nan,
+        missed=[r.seed for r in detectable if r not in hit],
+        false_alarms=n_fa, false_alarm_rate_per_run=n_fa / max(len(free), 1),
+        # rule of three: no event in n trials bounds the rate below 3/n at 95 % confidence
+        false_alarm_rate_95_upper=(3.0 if n_fa == 0 else n_fa * 1.96) / max(len(free), 1),
+        nominal_hours=hours, false_alarms_per_hour=n_fa / hours if hours else math.nan,
+        false_alarm_seeds=[(r.seed, r.jammed) for r in fa_free + fa_early],
+        delay_p50_s=pct(50), delay_p95_s=pct(95), delay_max_s=float(delays.max()) if delays.size else math.nan)
+
+
+def failure_features(results: list[RunResult]) -> list[str]:
+    """One line per failure: what kind of scenario it was."""
+    lines = []
+    for r in results:
+        kind = ("FALSE ALARM" if r.false_alarm else
+                "MISSED" if r.jammed and r.detectable and r.flag_s is None else
+                "SLOW" if r.delay_s is not None and r.delay_s > 0.5 else None)
+        if kind:
+            lines.append(f"{kind}: seed {r.seed} {'jammed' if r.jammed else 'free'} {r.reference} "
+                         f"{r.amplitude_mm:.2f} mm {r.frequency_hz:.2f} Hz, load {r.load_kn:+.1f} kN "
+                         f"+ {r.load_sine_kn:.1f} kN sine"
+                         + (f", delay {r.delay_s:.3f} s" if r.delay_s is not None else ""))
+    return lines
+
+
+def write_report(results: list[RunResult], out_dir: Path, title: str) -> dict:
+    """JSON (every run + summary), Markdown summary and plots in ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summary = summarise(results)
+    (out_dir / "runs.json").write_text(json.dumps(dict(summary=summary, runs=[asdict(r) for r in results]),
+                                                  indent=1) + "\n")
+    lines = [f"# {title}", "", "| figure | value |", "|---|---|"]
+    for key in ("free_runs", "jammed_runs", "detectable_jams", "detection_rate", "false_alarms",
+                "false_alarm_rate_per_run", "false_alarm_rate_95_upper", "false_alarms_per_hour",
+                "delay_p50_s", "delay_p95_s", "delay_max_s"):
+        v = summary[key]
+        lines.append(f"| {key} | {v:.4g} |" if isinstance(v, float) else f"| {key} | {v} |")
+    lines += ["", "## Failures", ""] + (failure_features(results) or ["none"])
+    (out_dir / "summary.md").write_text("\n".join(lines) + "\n")
+    _plots(results, out_dir)
+    return summary
+
+
+def _plots(results: list[RunResult], out_dir: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4))
+    delays = [r.delay_s for r in results if r.delay_s is not None and not r.false_alarm]
+    ax[0].hist(delays, bins=30, color="tab:red")
+    ax[0].set_title("detection delay after the lock [s]")
+    for r_set, colour, label in (([r for r in results if not r.jammed], "tab:blue", "free"),
+                                 ([r for r in results if r.jammed and r.detectable], "tab:red", "jammed")):
+        ax[1].scatter([r.max_variance for r in r_set], [r.max_error_mm for r in r_set], s=8, c=colour, label=label)
+    ax[1].set_xscale("log")
+    ax[1].set_yscale("log")
+    ax[1].set_xlabel("max variance of disturbance rate [(N/s)^2]")
+    ax[1].set_ylabel("max moving average |e| [mm]")
+    ax[1].legend()
+    ax[1].set_title("indicators: free vs jammed runs")
+    free_v = np.sort([max(r.max_variance, 1e-9) for r in results if not r.jammed])
+    jam_v = np.sort([max(r.max_variance, 1e-9) for r in results if r.jammed and r.detectable])
+    if free_v.size and jam_v.size:
+        taus = np.logspace(np.log10(min(free_v[0], jam_v[0])), np.log10(max(free_v[-1], jam_v[-1])), 200)
+        fpr = [(free_v >= x).mean() for x in taus]
+        tpr = [(jam_v >= x).mean() for x in taus]
+        ax[2].plot(fpr, tpr)
+    ax[2].set_xlabel("free runs over threshold")
+    ax[2].set_ylabel("jammed runs over threshold")
+    ax[2].set_title("ROC of the variance indicator alone")
+    fig.tight_layout()
+    fig.savefig(out_dir / "evaluation.png", dpi=80)
+    plt.close(fig)
