@@ -65,3 +65,33 @@ def test_readme_demo_live_agrees_with_offline():
     offline_stamp = float(jammed.split("offline: JAM at stamp ")[1].split()[0])
     assert abs(live_stamp - offline_stamp) <= 0.2     # one moving-average window (200 samples)
     assert "live: no jam" in free and "offline: no jam" in free and "ERROR" not in free
+
+
+def test_live_recording_replays_to_the_live_verdict(tmp_path):
+    """eha-fdd record beside the live pipeline; the recording, replayed offline, gives the live jam stamp."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    cli = Path(sys.executable).with_name("eha-fdd")
+    bag = tmp_path / "live"
+    rec = subprocess.Popen([str(cli), "record", str(bag), "--topics", "/eha/position", "/eha/motor_speed",
+                            "/eha/torque_command", "/eha/position_reference", "/eha_fdd/jam"],
+                           stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    first = rec.stderr.readline()             # "recording ..." once subscribed
+    assert "recording" in first, first
+    try:
+        result = live.run(None, 60.0, {"scenario.case": 5, "scenario.duration_s": 60.0}, until_stamp_s=21.0)
+    finally:
+        rec.send_signal(signal.SIGINT)
+        rec.wait(timeout=30)
+    assert rec.returncode == 0, rec.stderr.read()
+    rec.stderr.close()
+    live_stamp = float(_evaluator(result)[2]["jam stamp [s]"])
+    replay = subprocess.run([str(cli), "replay", str(bag), "--json"], capture_output=True, text=True, timeout=120)
+    verdict = json.loads(replay.stdout)
+    assert verdict["jam"] and verdict["dropped"] == 0, verdict
+    # the recorder may join a few samples late, which only shifts the warm-up: stamps agree to a window
+    assert abs(verdict["jam_stamp"] - live_stamp) <= 0.2, (verdict, live_stamp)

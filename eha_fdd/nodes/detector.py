@@ -4,7 +4,7 @@ Subscribes  eha/position, eha/motor_speed, eha/torque_command, eha/position_refe
             (sensor_msgs/JointState; relative names, so a namespace moves them all)
 Publishes   eha_fdd/disturbance  geometry_msgs/WrenchStamped  force.x = estimated disturbance [N]
             eha_fdd/residuals    geometry_msgs/Vector3Stamped x = disturbance rate [N/s],
-                                 y = |reference - position| [m], z = estimated disturbance [N]
+                                 y = |reference - position| [m], z = pump/rod flow mismatch [m/s]
             /diagnostics         input status: rate, completed and dropped samples, STALE
 """
 from __future__ import annotations
@@ -34,7 +34,8 @@ class DetectorNode(Node):
         self.params = ParameterBinding(
             self, {"eha": defaults.eha, "observer": defaults.observer, "detection": defaults.detection,
                    "service": defaults.service},
-            mutable=("eha.", "observer.", "detection.rate_cutoff_hz", "service.stale_timeout_s"),
+            mutable=("eha.", "observer.", "detection.rate_cutoff_hz", "detection.flow_cutoff_hz",
+                     "detection.flow_leak_time_constant_s", "service.stale_timeout_s"),
             on_change=self._rebuild)
         self._rebuild(self.params.values)
         svc = self.params.values["service"]
@@ -71,7 +72,7 @@ class DetectorNode(Node):
         self.pub_dist.publish(d)
         r = Vector3Stamped()
         r.header = d.header
-        r.vector.x, r.vector.y, r.vector.z = est.rate_n_per_s, est.abs_error_m, est.disturbance_n
+        r.vector.x, r.vector.y, r.vector.z = est.rate_n_per_s, est.abs_error_m, est.flow_mismatch_m_per_s
         self.pub_res.publish(r)
 
     def _status(self) -> None:

@@ -4,7 +4,7 @@ Subscribes  eha_fdd/residuals    geometry_msgs/Vector3Stamped (from the detector
 Publishes   eha_fdd/jam          std_msgs/Bool, reliable + transient_local depth 1, on change and
                                  every service.status_period_s
             eha_fdd/indicators   geometry_msgs/Vector3Stamped x = variance of the disturbance rate
-                                 [(N/s)^2], y = moving average of |e| [m], z = jam flag (0/1)
+                                 [(N/s)^2], y = moving average of |e| [m], z = RMS flow mismatch [m/s]
             /diagnostics         OK / WARN (one indicator over threshold, or samples missing) /
                                  ERROR (jam) / STALE (no residuals), indicator values as key/values
 Service     eha_fdd/reset        std_srvs/Trigger: clear the latch
@@ -30,7 +30,8 @@ class EvaluatorNode(Node):
         defaults = DetectorParams()
         self.params = ParameterBinding(
             self, {"detection": defaults.detection, "service": defaults.service},
-            mutable=("detection.variance_", "detection.error_", "detection.warmup_s", "service.stale_timeout_s"),
+            mutable=("detection.variance_", "detection.error_", "detection.warmup_s", "detection.method",
+                     "detection.flow_window", "detection.flow_threshold", "service.stale_timeout_s"),
             on_change=lambda v: self.evaluator.configure(v["detection"]))
         self.evaluator = Evaluator(self.params.values["detection"])
         self.pub_jam = self.create_publisher(Bool, "eha_fdd/jam", LATCHED_QOS)
@@ -50,8 +51,8 @@ class EvaluatorNode(Node):
     def _on_residual(self, msg: Vector3Stamped) -> None:
         self._last_input = time.monotonic()
         stamp = stamp_ns(msg.header)
-        rate, err = msg.vector.x, msg.vector.y
-        if (self.last_stamp is not None and stamp <= self.last_stamp) or not finite(rate, err):
+        rate, err, flow = msg.vector.x, msg.vector.y, msg.vector.z
+        if (self.last_stamp is not None and stamp <= self.last_stamp) or not finite(rate, err, flow):
             self.dropped += 1
             return
         step_ns = int(round(self.params.values["detection"].sample_time_s * 1e9))
@@ -59,13 +60,13 @@ class EvaluatorNode(Node):
             self.missing += max(0, round((stamp - self.last_stamp) / step_ns) - 1)
         self.last_stamp = stamp
         was = self.evaluator.latch.jam
-        ev = self.evaluator.step(rate, err)
+        ev = self.evaluator.step(rate, err, flow)
         self.last = ev
         self.samples += 1
         out = Vector3Stamped()
         set_stamp(out.header, stamp)
         out.header.frame_id = msg.header.frame_id
-        out.vector.x, out.vector.y, out.vector.z = ev.variance_n2_per_s2, ev.error_mean_m, float(ev.decision.jam)
+        out.vector.x, out.vector.y, out.vector.z = ev.variance_n2_per_s2, ev.error_mean_m, ev.flow_rms_m_per_s
         self.pub_ind.publish(out)
         if ev.decision.jam and not was:
             self.jam_stamp = stamp
@@ -88,7 +89,8 @@ class EvaluatorNode(Node):
         now = time.monotonic()
         stale = self._last_input is None or now - self._last_input > self.params.values["service"].stale_timeout_s
         ev = self.last
-        over = [] if ev is None else [name for name, on in (("variance", ev.decision.detect),
+        first = "flow mismatch" if d.method == "flow" else "variance"
+        over = [] if ev is None else [name for name, on in ((first, ev.decision.detect),
                                                             ("tracking error", ev.decision.confirm)) if on]
         new_missing = self.missing - self._missing_reported
         self._missing_reported = self.missing
@@ -106,6 +108,8 @@ class EvaluatorNode(Node):
                   ("jam stamp [s]", "" if self.jam_stamp is None else f"{self.jam_stamp / 1e9:.3f}"),
                   ("variance of disturbance rate [(N/s)^2]", "" if ev is None else f"{ev.variance_n2_per_s2:.4g}"),
                   ("variance threshold [(N/s)^2]", f"{d.variance_threshold_n2_per_s2:.4g}"),
+                  ("RMS flow mismatch [m/s]", "" if ev is None else f"{ev.flow_rms_m_per_s:.4g}"),
+                  ("flow threshold [m/s]", f"{d.flow_threshold_m_per_s:.4g}"), ("method", d.method),
                   ("moving average |e| [m]", "" if ev is None else f"{ev.error_mean_m:.4g}"),
                   ("error threshold [m]", f"{d.error_threshold_m:.4g}"),
                   ("last stamp [s]", "" if self.last_stamp is None else f"{self.last_stamp / 1e9:.3f}"),
