@@ -92,6 +92,7 @@ def test_live_recording_replays_to_the_live_verdict(tmp_path):
     live_stamp = float(_evaluator(result)[2]["jam stamp [s]"])
     replay = subprocess.run([str(cli), "replay", str(bag), "--json"], capture_output=True, text=True, timeout=120)
     verdict = json.loads(replay.stdout)
-    assert verdict["jam"] and verdict["dropped"] == 0, verdict
+    # SIGINT can cut the last sample between its topics: at most that one is incomplete
+    assert verdict["jam"] and verdict["dropped"] <= 1, verdict
     # the recorder may join a few samples late, which only shifts the warm-up: stamps agree to a window
     assert abs(verdict["jam_stamp"] - live_stamp) <= 0.2, (verdict, live_stamp)
