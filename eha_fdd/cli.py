@@ -204,6 +204,39 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_evaluate(args) -> int:
+    """Monte-Carlo verification: N jammed + N free randomized bench runs per method."""
+    import json
+    from dataclasses import replace
+
+    from . import config_file
+    from .bench.evaluation import evaluate, failure_features, write_report
+
+    det_params, bench_params = config_file.load(args.params_file)
+    names = args.method or [det_params.detection.method]
+    methods = {m: replace(det_params, detection=replace(det_params.detection, method=m)) for m in names}
+    results = evaluate(args.runs, args.seed, methods, bench_params, workers=args.workers,
+                       progress=sys.stderr.isatty() and not args.json)
+    out = Path(args.out)
+    summaries = {m: write_report(r, out / m, f"method {m}: {args.runs} jammed + {args.runs} free runs, "
+                                 f"seeds {args.seed}-{args.seed + args.runs - 1}") for m, r in results.items()}
+    if args.json:
+        print(json.dumps(summaries))
+        return 0
+    keys = ("detection_rate", "false_alarms", "false_alarm_rate_95_upper", "false_alarms_per_hour",
+            "delay_p50_s", "delay_p95_s", "delay_max_s")
+    print("| method | detectable jams | " + " | ".join(keys) + " |")
+    print("|---|---|" + "---|" * len(keys))
+    for m, s in summaries.items():
+        print(f"| {m} | {s['detectable_jams']} | " + " | ".join(
+            f"{s[k]:.4g}" if isinstance(s[k], float) else str(s[k]) for k in keys) + " |")
+    for m, r in results.items():
+        lines = failure_features(r)
+        print(f"\n{m}: {len(lines)} failures" + "".join(f"\n  {ln}" for ln in lines[:20]))
+    print(f"\nreports (runs.json, summary.md, evaluation.png) in {out}/<method>/")
+    return 0
+
+
 def cmd_params(args) -> int:
     """Print (or write) the parameter file generated from the declarations."""
     from . import config_file
@@ -275,7 +308,16 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_argument("--load", type=float, metavar="N", help="counter load [N] (free cases)")
     live.add_argument("--duration", type=float, default=8.0, metavar="S", help="wall time to run (default 8)")
     live.set_defaults(func=cmd_run)
-    for p in (demo, params, sim, replay, table, plot, cal, live):
+    ev = sub.add_parser("evaluate", help="Monte-Carlo verification on randomized bench runs")
+    ev.add_argument("--runs", type=int, default=200, help="jammed and as many free runs (default 200)")
+    ev.add_argument("--seed", type=int, default=0, help="first seed (runs are reproducible from it)")
+    ev.add_argument("--method", action="append", choices=("thesis", "flow"),
+                    help="method(s) to compare on the same runs (default: the parameter file's)")
+    ev.add_argument("--out", default="out/evaluation", metavar="DIR")
+    ev.add_argument("--workers", type=int, default=2)
+    ev.add_argument("--json", action="store_true", help="print the summaries as one JSON object")
+    ev.set_defaults(func=cmd_evaluate)
+    for p in (demo, params, sim, replay, table, plot, cal, live, ev):
         p.add_argument("--params-file", metavar="FILE.yaml", help="ROS 2 parameter file (node: ros__parameters:)")
     return parser
 

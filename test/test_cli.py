@@ -359,3 +359,21 @@ def test_plot_writes_a_png(demo_and_plot, work):
     assert height > width > 300
     # not a blank canvas
     assert np.std(img[..., :3]) > 0.05
+
+
+def test_evaluate_tiny_harness_is_reproducible(tmp_path):
+    """A few Monte-Carlo runs through the command, twice: same numbers, reports written."""
+    import json
+    outs = []
+    for i in range(2):
+        run = subprocess.run([str(_SCRIPT), "evaluate", "--runs", "2", "--seed", "7", "--method", "thesis",
+                              "--method", "flow", "--out", str(tmp_path / f"e{i}"), "--json"],
+                             capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr
+        outs.append(json.loads(run.stdout))
+    assert outs[0] == outs[1]
+    for m in ("thesis", "flow"):
+        s = outs[0][m]
+        assert s["free_runs"] == 2 and s["jammed_runs"] == 2
+        for f in ("runs.json", "summary.md", "evaluation.png"):
+            assert (tmp_path / "e0" / m / f).is_file()

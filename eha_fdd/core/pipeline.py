@@ -38,7 +38,7 @@ class Estimator:
         self._h = tuple(float(v) for v in design.h)
         self.rate = RateFilter(detection.rate_cutoff_hz, detection.sample_time_s)
         self.flow = FlowMismatch(eha.pump_displacement_m3_per_rad, eha.piston_area_m2, eha.area_ratio,
-                                 detection.flow_cutoff_hz, detection.flow_leak_time_constant_s,
+                                 eha.capacitance_m3_per_pa, detection.flow_cutoff_hz, detection.flow_leak_time_constant_s,
                                  detection.sample_time_s)
         self.reset()
 

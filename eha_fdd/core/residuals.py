@@ -42,7 +42,9 @@ class FlowMismatch:
     minus the measured one. The pump feeds the high-pressure chamber while the shuttle valve
     puts the other on the accumulator (Section 3.2), so the delivered velocity is
     D_p w / A_p with the piston side loaded (load pressure >= 0) and D_p w / (a A_p) with the
-    rod side loaded (Eq. 3.59-3.60 without compressibility and leakage).
+    rod side loaded. Compressibility is taken out with the estimated pressure difference
+    p (the observer's load-pressure state, which follows the pump torque): with the loaded
+    chamber at p_acc + |p|, Eq. 3.59 and 3.60 both give A_eff v = D_p w - C dp/dt - leakage.
 
     Free, the two agree up to leakage and compressibility; jammed, the pump turns against the
     lock and the rod does not move. Both velocities pass the same first-order low-pass
@@ -52,9 +54,12 @@ class FlowMismatch:
     """
 
     def __init__(self, displacement_m3_per_rad: float, piston_area_m2: float, area_ratio: float,
-                 cutoff_hz: float, leak_time_constant_s: float, sample_time_s: float):
-        self.ratio_a = displacement_m3_per_rad / piston_area_m2
-        self.ratio_b = self.ratio_a / area_ratio
+                 capacitance_m3_per_pa: float, cutoff_hz: float, leak_time_constant_s: float,
+                 sample_time_s: float):
+        self.dp = displacement_m3_per_rad
+        self.c = capacitance_m3_per_pa
+        self.area_a = piston_area_m2
+        self.area_b = piston_area_m2 * area_ratio
         self.alpha = math.exp(-2.0 * math.pi * cutoff_hz * sample_time_s)
         self.beta = math.exp(-sample_time_s / leak_time_constant_s)
         self.inv_t = 1.0 / sample_time_s
@@ -62,17 +67,19 @@ class FlowMismatch:
 
     def reset(self) -> None:
         self._y: float | None = None
+        self._p = 0.0
         self._u = 0.0
         self._slow = 0.0
 
-    def step(self, speed_rad_per_s: float, position_m: float, load_pressure_pa: float) -> float:
-        ratio = self.ratio_a if load_pressure_pa >= 0.0 else self.ratio_b
+    def step(self, speed_rad_per_s: float, position_m: float, pressure_pa: float) -> float:
+        area = self.area_a if pressure_pa >= 0.0 else self.area_b
         if self._y is None:  # start assuming the pump just feeds leakage
-            self._y = position_m
-            self._u = self._slow = ratio * speed_rad_per_s
+            self._y, self._p = position_m, pressure_pa
+            self._u = self._slow = self.dp * speed_rad_per_s / area
             return 0.0
-        raw = ratio * speed_rad_per_s - (position_m - self._y) * self.inv_t
-        self._y = position_m
+        pump = self.dp * speed_rad_per_s - self.c * (pressure_pa - self._p) * self.inv_t
+        raw = pump / area - (position_m - self._y) * self.inv_t
+        self._y, self._p = position_m, pressure_pa
         self._u = self.alpha * self._u + (1.0 - self.alpha) * raw
         self._slow = self.beta * self._slow + (1.0 - self.beta) * self._u
         return self._u - self._slow
