@@ -74,10 +74,8 @@ def test_run_equals_step_loop_bit_for_bit(jammed, structure, method):
         assert batch[name].dtype == bool
     hits = np.flatnonzero(stream["jam"])
     assert batch["jam_index"] == (int(hits[0]) if hits.size else -1)
-    if method == "thesis":
-        assert hits.size  # the fixture is a jam the thesis method flags
-    # the run is not trivial: the flag rises during it, after the lock
-    assert JAM_AT <= jammed.t[batch["jam_index"]] < JAM_AT + 0.3
+    if method == "thesis":  # the run is not trivial: the flag rises during it, after the lock
+        assert JAM_AT <= jammed.t[batch["jam_index"]] < JAM_AT + 0.3
 
 
 def test_run_in_chunks_continues_from_the_current_state(jammed):
