@@ -31,7 +31,7 @@
       flow_cutoff_hz: 10.0  # [Hz] low-pass of both velocities in the flow mismatch; chosen: above the 0.2-3 Hz demands, below quantization noise
       flow_leak_time_constant_s: 1.0  # [s] high-pass time constant removing the leakage flow from the flow mismatch; chosen: loads change over seconds; the jam signature within 0.2 s
       flow_window: 100  # [samples] window of the RMS flow mismatch; chosen: 0.1 s
-      flow_threshold_m_per_s: 0.001  # [m/s] threshold on the RMS flow mismatch (method flow); calibrated on free runs (README, Detection methods)
+      flow_threshold_m_per_s: 0.0126  # [m/s] threshold on the RMS flow mismatch (method flow); 1.25x the max over 40 free randomized bench runs (seeds 1000-1039; README)
     service:  # Live-service behaviour of the nodes (no effect on the numbers).
       stale_timeout_s: 0.5  # [s] no input for this long -> STALE; chosen: 500 missed samples
       status_period_s: 1.0  # [s] period of /diagnostics and of the jam re-publication; interface contract (jam at >= 1 Hz)

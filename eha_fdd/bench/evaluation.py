@@ -2,9 +2,9 @@
 
 N jammed and N free seeded runs (``scenarios.random_scenario``: references, loads up to
 +-14 kN with sinusoids, plant spread). A jam is *detectable* when the reference, in the
-second after the lock engages, demands motion of at least ``DETECTABLE_DEMAND_M`` away
-from where the rod is held: with no demanded motion a locked rod looks exactly like a
-held one, to any method. Runs are independent and reproducible from their seed.
+second after the lock engages, moves by at least ``DETECTABLE_DEMAND_M`` from its value at
+the lock: with no new demand a locked rod looks exactly like a held one, to any method
+(a 'hold' reference is never detectable). Runs are independent and reproducible from their seed.
 """
 from __future__ import annotations
 
@@ -60,8 +60,8 @@ def run_one(job) -> dict[str, RunResult]:
     detectable = False
     if jammed:
         after = (t >= scenario.jam_s) & (t <= scenario.jam_s + DEMAND_HORIZON_S)
-        held = sig["true_position_m"][after][0]
-        detectable = bool(np.max(np.abs(sig["reference_m"][after] - held)) >= DETECTABLE_DEMAND_M)
+        ref = sig["reference_m"][after]
+        detectable = bool(np.max(np.abs(ref - ref[0])) >= DETECTABLE_DEMAND_M)
     results = {}
     for name, det_params in methods.items():
         out = detect(sig, det_params)

@@ -164,7 +164,7 @@ class DetectionParams:
         "high-pass time constant removing the leakage flow from the flow mismatch", 0.0, 600.0, low_open=True)
     flow_window: int = spec(100, "samples", "chosen: 0.1 s", "window of the RMS flow mismatch", 1, 1_000_000)
     flow_threshold_m_per_s: float = spec(
-        1.0e-3, "m/s", "calibrated on free runs (README, Detection methods)",
+        1.26e-2, "m/s", "1.25x the max over 40 free randomized bench runs (seeds 1000-1039; README)",
         "threshold on the RMS flow mismatch (method flow)", 0.0, low_open=True)
 
 
