@@ -209,7 +209,8 @@ def test_configure_new_thresholds_take_effect_at_once_without_restarting_windows
     d = detection(warmup_s=0.0, variance_threshold_n2_per_s2=1e20)
     ev, ref = Evaluator(d), Evaluator(d)
     rates, errors = huge_rates(400), np.full(400, 1.0)
-    a, b = eval_run(ev, rates[:200], errors[:200]), eval_run(ref, rates[:200], errors[:200])
+    a = eval_run(ev, rates[:200], errors[:200])
+    eval_run(ref, rates[:200], errors[:200])  # the reference evaluator sees the same first 200
     assert not any(o.decision.jam for o in a)
     ev.configure(dataclasses.replace(d, variance_threshold_n2_per_s2=1e6))
     nxt = ev.step(float(rates[200]), float(errors[200]))
