@@ -102,8 +102,7 @@ def format_markdown(results: list[CaseResult]) -> str:
         lines += ["", "Counterparts the thesis never ran (odd cases free at 14 kN, even cases jammed at 4 kN):", "",
                   "| case | jammed | load [kN] | max variance [(N/s)^2] | max moving average abs(e) [mm] "
                   "| detection time [s] | correct |", "|---|---|---|---|---|---|---|"]
-        extra += []
-    for r in (extra if extra else []):
+    for r in extra:
         lines.append(f"| {r.name} | {r.jammed} | {r.load_n / 1e3:g} | {r.max_variance:.2g} "
                      f"| {r.max_error_mean_m * 1e3:.3f} | {_fmt_time(r)} | {'yes' if r.correct else 'NO'} |")
     ok = sum(r.correct for r in results)
