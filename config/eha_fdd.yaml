@@ -36,6 +36,7 @@
       stale_timeout_s: 0.5  # [s] no input for this long -> STALE; chosen: 500 missed samples
       status_period_s: 1.0  # [s] period of /diagnostics and of the jam re-publication; interface contract (jam at >= 1 Hz)
       pending_limit: 1000  # [samples] incomplete samples kept while waiting for their other topics; chosen: 1 s of 1 kHz input
+      max_gap_s: 0.05  # [s] a longer gap between samples restarts the observer and the windows; chosen: 50 missing samples
       reorder_window_s: 0.05  # [s] an incomplete sample is dropped once a complete one this much newer exists; chosen: 50 samples; topics are delivered independently
     bench:  # the simulated rig (bench node, simulate/table commands)
       plant:  # The true EHA of the bench: the model's parameters plus what the model leaves out.

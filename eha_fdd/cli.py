@@ -98,7 +98,7 @@ def cmd_replay(args) -> int:
 
     det_params, _ = config_file.load(args.params_file)
     s = read_recording(args.bag, det_params.service)
-    out = Detector(det_params).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m)
+    out = Detector(det_params).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns)
     k = out["jam_index"]
     n = len(s.stamp_s)
     verdict = {"jam": k >= 0, "jam_stamp": float(s.stamp_s[k]) if k >= 0 else None, "samples": n,
@@ -165,7 +165,7 @@ def cmd_calibrate(args) -> int:
     d = det_params.detection
     for bag in args.bags:
         s = read_recording(bag, det_params.service)
-        o = Detector(det_params).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m)
+        o = Detector(det_params).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns)
         # armed as in core.pipeline.Evaluator: past the warm-up and with both windows full
         mask = np.arange(len(s.stamp_s)) >= max(int(round(d.warmup_s / d.sample_time_s)), d.variance_window - 1,
                                                  d.error_window - 1)

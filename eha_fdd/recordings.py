@@ -40,6 +40,7 @@ class Samples:
     """Complete input samples in processing order (SI)."""
 
     stamp_s: np.ndarray
+    stamp_ns: np.ndarray
     torque_n_m: np.ndarray
     position_m: np.ndarray
     speed_rad_per_s: np.ndarray
@@ -108,7 +109,7 @@ def read_recording(path: str | Path, service: ServiceParams | None = None) -> Sa
     rows += pairer.finish()
     stamps = np.array([r[0] for r in rows], dtype=np.int64)
     arr = np.array([r[1] for r in rows], dtype=float).reshape(-1, 4)
-    return Samples(stamp_s=stamps / 1e9, position_m=arr[:, 0], speed_rad_per_s=arr[:, 1],
+    return Samples(stamp_s=stamps / 1e9, stamp_ns=stamps, position_m=arr[:, 0], speed_rad_per_s=arr[:, 1],
                    torque_n_m=arr[:, 2], reference_m=arr[:, 3], dropped=pairer.dropped,
                    load_force_n=np.array([force.get(int(s), math.nan) for s in stamps]) if force else None)
 

@@ -260,3 +260,26 @@ def test_restart_refills_windows_but_keeps_the_latch():
     assert math.isnan(out[0].variance_n2_per_s2)
     assert all(o.decision.jam for o in out)                        # latched
     assert not any(o.decision.detect for o in out[:49])            # not armed while refilling
+
+
+def test_stamp_gap_restarts_observer_and_windows_without_false_jam():
+    """Samples of two different runs joined by a 2 s stamp gap (a rig restart under another load):
+    with the stamps, observer and windows restart and nothing is flagged; without them the
+    stale observer state produces the disturbance transient the restart avoids."""
+    from eha_fdd.bench.scenarios import table_case, with_
+    from eha_fdd.bench.simulate import simulate
+
+    a = simulate(with_(table_case(6), end_s=23.0))                       # free, 4 kN
+    b = simulate(with_(table_case(5, counterpart=True), end_s=26.0))     # free, 14 kN
+    keys = ("torque_n_m", "position_m", "speed_rad_per_s", "reference_m")
+    cols = [np.concatenate([a[k], b[k][3000:]]) for k in keys]
+    stamps = np.concatenate([np.round(a["t"] * 1e9), np.round(b["t"][3000:] * 1e9) + 5e9]).astype(np.int64)
+    det = Detector(params())
+    out = det.run(*cols, stamps_ns=stamps)
+    assert det.gaps.gaps == 1 and out["jam_index"] == -1
+    n = len(a["t"])
+    after = slice(n, n + 500)
+    blind = Detector(params()).run(*cols)
+    assert np.max(np.abs(blind["rate_n_per_s"][after])) > 10 * np.max(np.abs(out["rate_n_per_s"][after]))
+    # after the restart the decision waits for the warm-up and full windows again
+    assert not out["detect"][n:n + 499].any() and not out["confirm"][n:n + 499].any()

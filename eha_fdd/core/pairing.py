@@ -84,3 +84,20 @@ class StampPairer:
                 self.last = oldest
                 self._drop(oldest)
         return out
+
+
+class GapWatch:
+    """Tells when consecutive sample stamps are more than ``max_gap_ns`` apart: after such a gap
+    (a sensor or node restart, a stamp jump) the observer state is stale and the windows hold
+    data of another time, so both restart -- and no jam is raised until they have refilled."""
+
+    def __init__(self, max_gap_ns: int):
+        self.max_gap_ns = max_gap_ns
+        self.last: int | None = None
+        self.gaps = 0
+
+    def check(self, stamp: int) -> bool:
+        gap = self.last is not None and stamp - self.last > self.max_gap_ns
+        self.last = stamp
+        self.gaps += gap
+        return gap

@@ -178,6 +178,8 @@ class ServiceParams:
                                   "period of /diagnostics and of the jam re-publication", 0.01, 1.0)
     pending_limit: int = spec(1000, "samples", "chosen: 1 s of 1 kHz input",
                               "incomplete samples kept while waiting for their other topics", 10, 1_000_000)
+    max_gap_s: float = spec(0.05, "s", "chosen: 50 missing samples",
+                            "a longer gap between samples restarts the observer and the windows", 0.002, 3600.0)
     reorder_window_s: float = spec(0.05, "s", "chosen: 50 samples; topics are delivered independently",
                                    "an incomplete sample is dropped once a complete one this much newer exists",
                                    0.0, 10.0)

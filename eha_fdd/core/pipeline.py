@@ -15,6 +15,7 @@ import numpy as np
 
 from .decision import Decision, JamLatch
 from .observers import ObserverDesign, design_observer
+from .pairing import GapWatch
 from .params import DetectionParams, DetectorParams, EhaParams
 from .residuals import FlowMismatch, MovingAverage, RateFilter, WindowedVariance
 
@@ -131,6 +132,7 @@ class Detector:
         design = design_observer(params.eha, params.observer, params.detection.sample_time_s)
         self.estimator = Estimator(design, params.detection, params.eha)
         self.evaluator = Evaluator(params.detection)
+        self.gaps = GapWatch(int(round(params.service.max_gap_s * 1e9)))
 
     def reset(self) -> None:
         """Back to the freshly built state, latch included."""
@@ -143,16 +145,22 @@ class Detector:
         est = self.estimator.step(torque_n_m, position_m, speed_rad_per_s, reference_m)
         return Output(est, self.evaluator.step(est.rate_n_per_s, est.abs_error_m, est.flow_mismatch_m_per_s))
 
-    def run(self, torque_n_m, position_m, speed_rad_per_s, reference_m) -> dict[str, np.ndarray]:
+    def run(self, torque_n_m, position_m, speed_rad_per_s, reference_m, stamps_ns=None) -> dict[str, np.ndarray]:
         """Batch form: arrays in, a dict of arrays (``BATCH_FIELDS``) out, continuing from the
-        current state. ``jam_index`` is the first sample with the flag raised, or -1."""
+        current state. ``jam_index`` is the first sample with the flag raised, or -1. With
+        ``stamps_ns``, a gap longer than ``service.max_gap_s`` restarts observer and windows
+        (``pairing.GapWatch``), as the live nodes do."""
         cols = [np.asarray(a, dtype=float) for a in (torque_n_m, position_m, speed_rad_per_s, reference_m)]
         n = len(cols[0])
         if any(len(c) != n for c in cols):
             raise ValueError("run(): input arrays differ in length")
         rows = [None] * n
         est_step, eval_step = self.estimator.step, self.evaluator.step
+        stamps = None if stamps_ns is None else np.asarray(stamps_ns, dtype=np.int64).tolist()
         for k, (u, y, w, r) in enumerate(zip(*(c.tolist() for c in cols))):
+            if stamps is not None and self.gaps.check(stamps[k]):
+                self.estimator.reset()
+                self.evaluator.restart()
             e = est_step(u, y, w, r)
             v = eval_step(e.rate_n_per_s, e.abs_error_m, e.flow_mismatch_m_per_s)
             rows[k] = (*e, v.variance_n2_per_s2, v.error_mean_m, v.flow_rms_m_per_s, *v.decision)

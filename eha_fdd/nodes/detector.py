@@ -17,7 +17,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from ..core.observers import design_observer
-from ..core.pairing import StampPairer
+from ..core.pairing import GapWatch, StampPairer
 from ..core.params import DetectorParams
 from ..core.pipeline import Estimator
 from .common import SENSOR_QOS, ParameterBinding, publish_status, run_node, set_stamp, stamp_ns
@@ -40,6 +40,7 @@ class DetectorNode(Node):
         self._rebuild(self.params.values)
         svc = self.params.values["service"]
         self.pairer = StampPairer(4, int(round(svc.reorder_window_s * 1e9)), svc.pending_limit)
+        self.gaps = GapWatch(int(round(svc.max_gap_s * 1e9)))
         self.pub_dist = self.create_publisher(WrenchStamped, "eha_fdd/disturbance", SENSOR_QOS)
         self.pub_res = self.create_publisher(Vector3Stamped, "eha_fdd/residuals", SENSOR_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -64,6 +65,8 @@ class DetectorNode(Node):
         return on_message
 
     def _process(self, stamp: int, values: list) -> None:
+        if self.gaps.check(stamp):  # stale observer state: start again at equilibrium
+            self.estimator.reset()
         est = self.estimator.step(*values)
         d = WrenchStamped()
         set_stamp(d.header, stamp)
@@ -90,7 +93,7 @@ class DetectorNode(Node):
             level, message = DiagnosticStatus.OK, "inputs complete"
         publish_status(self, self.pub_diag, "inputs", "eha", level, message, (
             ("sample rate [Hz]", f"{rate:.1f}"), ("samples", str(done)), ("dropped", str(drop)),
-            ("pending", str(len(self.pairer.pending)))))
+            ("pending", str(len(self.pairer.pending))), ("restarts after gaps", str(self.gaps.gaps))))
 
 
 def main(args=None) -> int:

@@ -20,6 +20,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
 from ..core.params import DetectorParams
+from ..core.pairing import GapWatch
 from ..core.pipeline import Evaluator
 from .common import LATCHED_QOS, SENSOR_QOS, ParameterBinding, finite, publish_status, run_node, set_stamp, stamp_ns
 
@@ -34,6 +35,7 @@ class EvaluatorNode(Node):
                      "detection.flow_window", "detection.flow_threshold", "service.stale_timeout_s"),
             on_change=lambda v: self.evaluator.configure(v["detection"]))
         self.evaluator = Evaluator(self.params.values["detection"])
+        self.gaps = GapWatch(int(round(self.params.values["service"].max_gap_s * 1e9)))
         self.pub_jam = self.create_publisher(Bool, "eha_fdd/jam", LATCHED_QOS)
         self.pub_ind = self.create_publisher(Vector3Stamped, "eha_fdd/indicators", SENSOR_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -58,6 +60,8 @@ class EvaluatorNode(Node):
         step_ns = int(round(self.params.values["detection"].sample_time_s * 1e9))
         if self.last_stamp is not None:
             self.missing += max(0, round((stamp - self.last_stamp) / step_ns) - 1)
+        if self.gaps.check(stamp):  # windows would mix data of another time: refill first
+            self.evaluator.restart()
         self.last_stamp = stamp
         was = self.evaluator.latch.jam
         ev = self.evaluator.step(rate, err, flow)
@@ -113,7 +117,8 @@ class EvaluatorNode(Node):
                   ("moving average |e| [m]", "" if ev is None else f"{ev.error_mean_m:.4g}"),
                   ("error threshold [m]", f"{d.error_threshold_m:.4g}"),
                   ("last stamp [s]", "" if self.last_stamp is None else f"{self.last_stamp / 1e9:.3f}"),
-                  ("samples", str(self.samples)), ("dropped", str(self.dropped)), ("missing", str(self.missing))]
+                  ("samples", str(self.samples)), ("dropped", str(self.dropped)), ("missing", str(self.missing)),
+                  ("restarts after gaps", str(self.gaps.gaps))]
         publish_status(self, self.pub_diag, "jam", "eha", level, message, values)
 
 
