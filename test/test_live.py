@@ -59,6 +59,7 @@ def test_readme_demo_live_agrees_with_offline():
     cli = Path(sys.executable).with_name("eha-fdd")
     run = subprocess.run([str(cli), "demo"], capture_output=True, text=True, timeout=300, env=dict(os.environ))
     assert run.returncode == 0, run.stderr
+    assert "Traceback" not in run.stderr      # the nodes stop cleanly on SIGINT
     jammed = next(ln for ln in run.stdout.splitlines() if ln.strip().startswith("jammed"))
     free = next(ln for ln in run.stdout.splitlines() if ln.strip().startswith("free"))
     live_stamp = float(jammed.split("live: JAM at stamp ")[1].split()[0])

@@ -117,26 +117,32 @@ def finite(*values: float) -> bool:
 
 
 def run_node(factory, args=None) -> int:
-    """Entry point of a node: rclpy init, spin until Ctrl-C, one-line errors, clean shutdown."""
-    import rclpy
-    from rclpy._rclpy_pybind11 import RCLError
-    from rclpy.executors import ExternalShutdownException
+    """Entry point of a node: rclpy init, spin until SIGINT/SIGTERM, one-line errors, clean shutdown.
 
-    rclpy.init(args=args if args is not None else sys.argv)
+    The signals only set a flag that the spin loop checks (rclpy's own handlers are off): a
+    signal arriving inside a callback or a take would otherwise surface as a traceback.
+    """
+    import signal
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.append(True))
+    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         node = factory()
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop:
+            executor.spin_once(timeout_sec=0.1)
         return 0
     except ParameterError as exc:
         print(f"eha_fdd: {exc}", file=sys.stderr)
         return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    except RCLError:
-        if not rclpy.ok():  # a signal shut the context down mid-spin: a normal stop
-            return 0
-        raise
     finally:
         if node is not None:
             node.destroy_node()
