@@ -354,10 +354,7 @@ def load_detector_params(path: str | Path | None = None, extra_sections: dict[st
     ``extra_sections`` names further top-level sections the file may hold (e.g. the
     bench's), which are returned alongside: ``(DetectorParams, {section: obj})``.
     """
-    classes = {f.name: f.default_factory for f in dataclasses.fields(DetectorParams)}
-    classes.update(extra_sections or {})
+    own = {f.name: f.default_factory for f in dataclasses.fields(DetectorParams)}
     raw = read_parameter_file(path, DETECTOR_NODES + ("bench",)) if path else {}
-    parts = split_sections(raw, classes)
-    det = DetectorParams(**{k: parts.pop(k) for k in list(parts) if k in
-                            {f.name for f in dataclasses.fields(DetectorParams)}})
-    return det, parts
+    parts = split_sections(raw, {**own, **(extra_sections or {})})
+    return DetectorParams(**{k: parts.pop(k) for k in own}), parts
