@@ -36,6 +36,7 @@ class EvaluatorNode(Node):
             on_change=lambda v: self.evaluator.configure(v["detection"]))
         self.evaluator = Evaluator(self.params.values["detection"])
         self.gaps = GapWatch(int(round(self.params.values["service"].max_gap_s * 1e9)))
+        self._step_ns = int(round(self.params.values["detection"].sample_time_s * 1e9))  # not run-time mutable
         self.pub_jam = self.create_publisher(Bool, "eha_fdd/jam", LATCHED_QOS)
         self.pub_ind = self.create_publisher(Vector3Stamped, "eha_fdd/indicators", SENSOR_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -57,9 +58,8 @@ class EvaluatorNode(Node):
         if (self.last_stamp is not None and stamp <= self.last_stamp) or not finite(rate, err, flow):
             self.dropped += 1
             return
-        step_ns = int(round(self.params.values["detection"].sample_time_s * 1e9))
         if self.last_stamp is not None:
-            self.missing += max(0, round((stamp - self.last_stamp) / step_ns) - 1)
+            self.missing += max(0, round((stamp - self.last_stamp) / self._step_ns) - 1)
         if self.gaps.check(stamp):  # windows would mix data of another time: refill first
             self.evaluator.restart()
         self.last_stamp = stamp
