@@ -149,8 +149,6 @@ def cmd_plot(args) -> int:
 
 def cmd_calibrate(args) -> int:
     """Choose both thresholds from nominal (unjammed) recordings only; write a parameter file."""
-    import numpy as np
-
     from . import config_file
     from .bench.table import calibrate
     from .core.params import DetectionParams
@@ -161,19 +159,16 @@ def cmd_calibrate(args) -> int:
     out = Path(args.out)
     if out.exists():
         return _fail(f"parameter file '{out}': already exists, not overwritten")
-    outputs, armed = [], []
+    outputs = []
     d = det_params.detection
     for bag in args.bags:
         s = read_recording(bag, det_params.service)
         o = Detector(det_params).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns)
-        # armed as in core.pipeline.Evaluator: past the warm-up and with both windows full
-        mask = np.arange(len(s.stamp_s)) >= max(int(round(d.warmup_s / d.sample_time_s)), d.variance_window - 1,
-                                                 d.error_window - 1)
-        if not mask.any():
+        if not o["armed"].any():
             return _fail(f"recording '{bag}': shorter than the warm-up and windows, cannot calibrate")
         outputs.append(o)
-        armed.append(mask)
-    tau_v, tau_e, report = calibrate(outputs, armed, args.variance_factor, args.error_factor)
+    tau_v, tau_e, report = calibrate(outputs, [o["armed"] for o in outputs], args.variance_factor,
+                                     args.error_factor)
     fields = {**d.__dict__, "variance_threshold_n2_per_s2": tau_v, "error_threshold_m": tau_e}
     det_params.detection = DetectionParams(**fields)
     out.write_text(config_file.render(det_params, bench_params))

@@ -49,7 +49,8 @@ def step_columns(det, cols):
     for u, y, w, r in zip(*cols):          # numpy float64 scalars, as a node might pass them
         out = det.step(u, y, w, r)
         ev = out.evaluation
-        rows.append((*out.estimate, ev.variance_n2_per_s2, ev.error_mean_m, ev.flow_rms_m_per_s, *ev.decision))
+        rows.append((*out.estimate, ev.variance_n2_per_s2, ev.error_mean_m, ev.flow_rms_m_per_s, ev.armed,
+                     *ev.decision))
     table = np.array(rows, dtype=float)
     return {name: table[:, i] for i, name in enumerate(BATCH_FIELDS)}
 
@@ -283,3 +284,4 @@ def test_stamp_gap_restarts_observer_and_windows_without_false_jam():
     assert np.max(np.abs(blind["rate_n_per_s"][after])) > 10 * np.max(np.abs(out["rate_n_per_s"][after]))
     # after the restart the decision waits for the warm-up and full windows again
     assert not out["detect"][n:n + 499].any() and not out["confirm"][n:n + 499].any()
+    assert not out["armed"][n:n + 499].any() and out["armed"][n + 500:].all()

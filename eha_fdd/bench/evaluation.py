@@ -67,9 +67,7 @@ def run_one(job) -> dict[str, RunResult]:
         out = detect(sig, det_params)
         k = out["jam_index"]
         flag = float(t[k]) if k >= 0 else None
-        d = det_params.detection
-        armed = np.arange(len(t)) >= max(d.variance_window, d.error_window, d.flow_window,
-                                         int(round(d.warmup_s / d.sample_time_s)))
+        armed = out["armed"]
         results[name] = RunResult(
             seed=seed, jammed=jammed, detectable=detectable, reference=scenario.reference,
             amplitude_mm=round(scenario.amplitude_m * 1e3, 4), frequency_hz=round(scenario.frequency_hz, 4),

@@ -70,6 +70,7 @@ class Evaluation(NamedTuple):
     variance_n2_per_s2: float
     error_mean_m: float
     flow_rms_m_per_s: float
+    armed: bool          # warm-up passed and windows full: the decision may raise the flag
     decision: Decision
 
 
@@ -111,7 +112,7 @@ class Evaluator:
         self._seen += 1
         first, window = (flow, self.flow_sq) if self.flow_method else (var, self.variance)
         armed = self._seen > self._warmup and window.full and self.error.full
-        return Evaluation(var, err, flow, self.latch.step(first, err, armed))
+        return Evaluation(var, err, flow, armed, self.latch.step(first, err, armed))
 
 
 class Output(NamedTuple):
@@ -121,7 +122,7 @@ class Output(NamedTuple):
 
 BATCH_FIELDS = ("disturbance_n", "rate_n_per_s", "abs_error_m", "velocity_m_per_s",
                 "load_pressure_pa", "flow_mismatch_m_per_s", "variance_n2_per_s2", "error_mean_m",
-                "flow_rms_m_per_s", "detect", "confirm", "jam")
+                "flow_rms_m_per_s", "armed", "detect", "confirm", "jam")
 
 
 class Detector:
@@ -163,10 +164,10 @@ class Detector:
                 self.evaluator.restart()
             e = est_step(u, y, w, r)
             v = eval_step(e.rate_n_per_s, e.abs_error_m, e.flow_mismatch_m_per_s)
-            rows[k] = (*e, v.variance_n2_per_s2, v.error_mean_m, v.flow_rms_m_per_s, *v.decision)
+            rows[k] = (*e, v.variance_n2_per_s2, v.error_mean_m, v.flow_rms_m_per_s, v.armed, *v.decision)
         table = np.array(rows, dtype=float).reshape(n, len(BATCH_FIELDS))
         out = {name: table[:, i] for i, name in enumerate(BATCH_FIELDS)}
-        for name in ("detect", "confirm", "jam"):
+        for name in ("armed", "detect", "confirm", "jam"):
             out[name] = out[name].astype(bool)
         hits = np.flatnonzero(out["jam"])
         out["jam_index"] = int(hits[0]) if hits.size else -1
