@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from .recordings import LOAD_FORCE_TOPIC, REQUIRED, RecordingError
+from .recordings import LOAD_FORCE_TOPIC, REQUIRED, RecordingError, check_bag_dir, unreadable
 
 _JOINT = "sensor_msgs/msg/JointState"
 _PRESSURE = "sensor_msgs/msg/FluidPressure"
@@ -99,32 +99,6 @@ def message_class(msgtype: str):
     except (ImportError, AttributeError):
         raise LiveError(f"message type '{msgtype}': not installed (no Python module {parts[0]}.{parts[1]})") \
             from None
-
-
-class _StopFlag:
-    """SIGINT/SIGTERM set a flag (the spin loop checks it); the previous handlers come back on exit."""
-
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-    def __init__(self):
-        self.signal: int | None = None
-        self._old = {}
-
-    def __enter__(self):
-        for s in self.SIGNALS:
-            self._old[s] = signal.signal(s, self._handler)
-        return self
-
-    def _handler(self, signum, _frame):
-        self.signal = signum
-
-    def __bool__(self) -> bool:
-        return self.signal is not None
-
-    def __exit__(self, *exc):
-        for s, handler in self._old.items():
-            signal.signal(s, handler)
-        return False
 
 
 def _init_rclpy():
@@ -219,8 +193,10 @@ def record(out_dir: str | Path, duration_s: float | None = None, topics: list[st
     context = node = executor = None
     started = time.monotonic()
     reason = "stopped"
+    from .nodes.common import StopFlag
+
     try:
-        with _StopFlag() as stop:
+        with StopFlag() as stop:
             conns = {t: writer.add_connection(t, mt, typestore=store, offered_qos_profiles=_bag_qos(t))
                      for t, mt in selected.items()}
             from rclpy.executors import SingleThreadedExecutor
@@ -281,12 +257,6 @@ def record(out_dir: str | Path, duration_s: float | None = None, topics: list[st
     return 0
 
 
-def _unreadable(path: Path, exc: Exception) -> RecordingError:
-    """The one-line message read_recording gives for a storage file rosbags cannot read."""
-    first = str(exc).splitlines()[0] if str(exc) else "corrupt"
-    return RecordingError(f"recording '{path}': cannot be read ({type(exc).__name__}: {first})")
-
-
 def play(bag_dir: str | Path, rate: float = 1.0, stream=None) -> int:
     """Publish a recording onto its topics at the recorded pace x ``rate``; see the module."""
     from rosbags.rosbag2 import Reader
@@ -294,17 +264,12 @@ def play(bag_dir: str | Path, rate: float = 1.0, stream=None) -> int:
     stream = stream or sys.stderr
     if not (math.isfinite(rate) and rate >= 0):
         raise LiveError(f"--rate {rate:g}: must be >= 0 (0 = as fast as possible)")
-    path = Path(bag_dir)
-    # the same checks and messages as recordings.read_recording
-    if not path.is_dir():
-        raise RecordingError(f"recording '{path}': no such directory")
-    if not (path / "metadata.yaml").is_file():
-        raise RecordingError(f"recording '{path}': no metadata.yaml (not a rosbag2 directory)")
+    path = check_bag_dir(bag_dir)
     try:
         reader = Reader(path)
         reader.open()
     except Exception as exc:  # rosbags raises many types for damaged metadata/storage files
-        raise _unreadable(path, exc) from None
+        raise unreadable(path, exc) from None
     context = node = None
     published = 0
     lag_max = 0.0
@@ -329,7 +294,9 @@ def play(bag_dir: str | Path, rate: float = 1.0, stream=None) -> int:
         from rclpy.duration import Duration
         from rclpy.node import Node
 
-        with _StopFlag() as stop:
+        from .nodes.common import StopFlag
+
+        with StopFlag() as stop:
             context = _init_rclpy()
             node = Node("eha_fdd_player", context=context, start_parameter_services=False, enable_rosout=False)
             pubs = {key: node.create_publisher(cls, key[0], _qos(key[0])) for key, cls in classes.items()}
@@ -361,7 +328,7 @@ def play(bag_dir: str | Path, rate: float = 1.0, stream=None) -> int:
                 except StopIteration:
                     break
                 except Exception as exc:
-                    raise _unreadable(path, exc) from None
+                    raise unreadable(path, exc) from None
                 if first_log is None:
                     first_log, t0 = log_ns, time.perf_counter()
                 if rate > 0:

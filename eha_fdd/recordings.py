@@ -30,6 +30,22 @@ class RecordingError(ValueError):
     """A recording cannot be read or written; the message names the file or topic."""
 
 
+def check_bag_dir(path: str | Path) -> Path:
+    """The path, if it is a rosbag2 directory; RecordingError naming it otherwise."""
+    path = Path(path)
+    if not path.is_dir():
+        raise RecordingError(f"recording '{path}': no such directory")
+    if not (path / "metadata.yaml").is_file():
+        raise RecordingError(f"recording '{path}': no metadata.yaml (not a rosbag2 directory)")
+    return path
+
+
+def unreadable(path: Path, exc: Exception) -> RecordingError:
+    """The one-line error for a storage file rosbags cannot read (it raises many types)."""
+    first = str(exc).splitlines()[0] if str(exc) else "corrupt"
+    return RecordingError(f"recording '{path}': cannot be read ({type(exc).__name__}: {first})")
+
+
 def _typestore():
     from rosbags.typesys import Stores, get_typestore
     return get_typestore(Stores.ROS2_JAZZY)
@@ -62,11 +78,7 @@ def read_recording(path: str | Path, service: ServiceParams | None = None) -> Sa
     """
     from rosbags.rosbag2 import Reader
 
-    path = Path(path)
-    if not path.is_dir():
-        raise RecordingError(f"recording '{path}': no such directory")
-    if not (path / "metadata.yaml").is_file():
-        raise RecordingError(f"recording '{path}': no metadata.yaml (not a rosbag2 directory)")
+    path = check_bag_dir(path)
     svc = service or ServiceParams()
     pairer = StampPairer(len(REQUIRED), int(round(svc.reorder_window_s * 1e9)), svc.pending_limit)
     index = {topic: i for i, topic in enumerate(REQUIRED)}
@@ -104,8 +116,7 @@ def read_recording(path: str | Path, service: ServiceParams | None = None) -> Sa
     except RecordingError:
         raise
     except Exception as exc:  # rosbags raises many types for damaged storage files
-        raise RecordingError(f"recording '{path}': cannot be read ({type(exc).__name__}: "
-                             f"{str(exc).splitlines()[0] if str(exc) else 'corrupt'})") from None
+        raise unreadable(path, exc) from None
     rows += pairer.finish()
     stamps = np.array([r[0] for r in rows], dtype=np.int64)
     arr = np.array([r[1] for r in rows], dtype=float).reshape(-1, 4)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import signal
 import sys
 from typing import Callable
 
@@ -116,29 +117,49 @@ def finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
+class StopFlag:
+    """SIGINT/SIGTERM set a flag that a spin loop checks (rclpy's own handlers off): a signal arriving
+    inside a callback or a take would otherwise surface as a traceback. Old handlers return on exit."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.signal: int | None = None
+        self._old = {}
+
+    def __enter__(self):
+        for s in self.SIGNALS:
+            self._old[s] = signal.signal(s, self._handler)
+        return self
+
+    def _handler(self, signum, _frame):
+        self.signal = signum
+
+    def __bool__(self) -> bool:
+        return self.signal is not None
+
+    def __exit__(self, *exc):
+        for s, handler in self._old.items():
+            signal.signal(s, handler)
+        return False
+
+
 def run_node(factory, args=None) -> int:
-    """Entry point of a node: rclpy init, spin until SIGINT/SIGTERM, one-line errors, clean shutdown.
-
-    The signals only set a flag that the spin loop checks (rclpy's own handlers are off): a
-    signal arriving inside a callback or a take would otherwise surface as a traceback.
-    """
-    import signal
-
+    """Entry point of a node: rclpy init, spin until SIGINT/SIGTERM (``StopFlag``), one-line
+    errors, clean shutdown."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    stop = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.append(True))
     rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         node = factory()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while not stop:
-            executor.spin_once(timeout_sec=0.1)
+        with StopFlag() as stop:
+            while not stop:
+                executor.spin_once(timeout_sec=0.1)
         return 0
     except ParameterError as exc:
         print(f"eha_fdd: {exc}", file=sys.stderr)
