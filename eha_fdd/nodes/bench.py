@@ -48,19 +48,23 @@ class BenchNode(Node):
         v = self.params.values
         self.run = BenchRun(from_params(v["scenario"]), v["bench"])
         self.T = self.run.T
-        self.pubs = {t: self.create_publisher(JointState, t, SENSOR_QOS) for t, _, _ in JOINT_TOPICS}
+        optional = v["live"].publish_optional
+        joints = JOINT_TOPICS + (OPTIONAL_JOINT if optional else ())
+        # messages are built once and refilled per sample: construction costs as much as publishing
+        self.pubs = {t: self.create_publisher(JointState, t, SENSOR_QOS) for t, _, _ in joints}
+        self._joint_msgs = [(self.pubs[t], JointState(name=["eha"]), f, _I[k]) for t, f, k in joints]
         self.pub_force = self.create_publisher(WrenchStamped, "eha/load_force", SENSOR_QOS)
-        self.optional = v["live"].publish_optional
-        if self.optional:
-            self.pubs.update({t: self.create_publisher(JointState, t, SENSOR_QOS) for t, _, _ in OPTIONAL_JOINT})
-            self.pub_p = {t: self.create_publisher(FluidPressure, t, SENSOR_QOS) for t, _ in PRESSURES}
+        self._force = WrenchStamped()
+        self._pressure_msgs = [(self.create_publisher(FluidPressure, t, SENSOR_QOS), FluidPressure(), _I[k])
+                               for t, k in (PRESSURES if optional else ())]
+        for msg in [m for _, m, *_ in self._joint_msgs + self._pressure_msgs] + [self._force]:
+            msg.header.frame_id = "eha"
         self.pub_locked = self.create_publisher(Bool, "bench/locked", LATCHED_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_service(SetBool, "bench/lock", self._on_lock)
         self._locked = None
         self._t0 = time.monotonic()
         self._waiting = True
-        self._k0 = self.run.k
         self._ticks: list[float] = []
         self._late = 0
         self._behind_max = 0
@@ -92,26 +96,17 @@ class BenchNode(Node):
         self._ticks.append(now)
         if self.run.time_s() >= self.run.scenario.end_s:
             return
-        due = int((now - self._t0) / self.T) + 1 + self._k0
-        behind = due - self.run.k
+        behind = int((now - self._t0) / self.T) + 1 - self.run.k
         self._behind_max = max(self._behind_max, behind)
-        if behind > 1:
-            self._late += behind - 1
-        for _ in range(min(behind, self.params.values["live"].max_catch_up)):
+        for n in range(min(behind, self.params.values["live"].max_catch_up)):
             if self.run.time_s() >= self.run.scenario.end_s:
                 return
+            self._late += n > 0           # published after its own tick: caught up
             self._publish(self.run.step())
 
     def _publish(self, row: tuple) -> None:
-        # messages are built once and refilled: construction costs as much as publishing
-        if not hasattr(self, "_msgs"):
-            joints = JOINT_TOPICS + (OPTIONAL_JOINT if self.optional else ())
-            self._msgs = [(self.pubs[t], JointState(name=["eha"]), f, _I[k]) for t, f, k in joints]
-            self._force = WrenchStamped()
-            self._press = [(self.pub_p[t], FluidPressure(), _I[k]) for t, k in PRESSURES] if self.optional else []
-        ns = int(round(row[0] * 1e9))
-        sec, nsec = divmod(ns, 1_000_000_000)
-        for pub, m, field, i in self._msgs:
+        sec, nsec = divmod(int(round(row[0] * 1e9)), 1_000_000_000)
+        for pub, m, field, i in self._joint_msgs:
             m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
             setattr(m, field, [row[i]])
             pub.publish(m)
@@ -119,7 +114,7 @@ class BenchNode(Node):
         f.header.stamp.sec, f.header.stamp.nanosec = sec, nsec
         f.wrench.force.x = row[_I["load_force_n"]]
         self.pub_force.publish(f)
-        for pub, m, i in self._press:
+        for pub, m, i in self._pressure_msgs:
             m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
             m.fluid_pressure = row[i]
             pub.publish(m)
