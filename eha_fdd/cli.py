@@ -19,6 +19,15 @@ def _fail(message: str) -> int:
     return 2
 
 
+def _replay(bag, det_params):
+    """A recording's samples and the detector's batch output over them (gaps from the stamps)."""
+    from .core.pipeline import Detector
+    from .recordings import read_recording
+
+    s = read_recording(bag, det_params.service)
+    return s, Detector(det_params).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns)
+
+
 def cmd_demo(args) -> int:
     """Table 5.1 case N jammed, and the same run free at the same load: live over ROS 2
     (bench, detector, evaluator processes) unless --offline; the offline verdict beside it."""
@@ -27,7 +36,7 @@ def cmd_demo(args) -> int:
     from . import config_file
     from .bench.scenarios import MOTION_START_S, table_case, with_
     from .bench.simulate import simulate
-    from .core.pipeline import Detector
+    from .bench.table import detect
 
     det_params, bench_params = config_file.load(args.params_file)
     number = args.case if args.case % 2 else args.case - 1
@@ -39,8 +48,7 @@ def cmd_demo(args) -> int:
           f"1 ms bench with RK4, motion from stamp {MOTION_START_S:g} s")
     for scenario in pair:
         sig = simulate(scenario, bench_params)
-        out = Detector(det_params).run(sig["torque_n_m"], sig["position_m"], sig["speed_rad_per_s"],
-                                       sig["reference_m"])
+        out = detect(sig, det_params)
         k = out["jam_index"]
         offline = f"JAM at stamp {sig['t'][k]:.3f} s" if k >= 0 else "no jam"
         label = f"  {'jammed' if scenario.jammed else 'free  '} ({scenario.name}):"
@@ -93,12 +101,9 @@ def cmd_replay(args) -> int:
     import json
 
     from . import config_file
-    from .core.pipeline import Detector
-    from .recordings import read_recording
 
     det_params, _ = config_file.load(args.params_file)
-    s = read_recording(args.bag, det_params.service)
-    out = Detector(det_params).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns)
+    s, out = _replay(args.bag, det_params)
     k = out["jam_index"]
     n = len(s.stamp_s)
     verdict = {"jam": k >= 0, "jam_stamp": float(s.stamp_s[k]) if k >= 0 else None, "samples": n,
@@ -152,8 +157,6 @@ def cmd_calibrate(args) -> int:
     from . import config_file
     from .bench.table import calibrate
     from .core.params import DetectionParams
-    from .core.pipeline import Detector
-    from .recordings import read_recording
 
     det_params, bench_params = config_file.load(args.params_file)
     out = Path(args.out)
@@ -162,8 +165,7 @@ def cmd_calibrate(args) -> int:
     outputs = []
     d = det_params.detection
     for bag in args.bags:
-        s = read_recording(bag, det_params.service)
-        o = Detector(det_params).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns)
+        _, o = _replay(bag, det_params)
         if not o["armed"].any():
             return _fail(f"recording '{bag}': shorter than the warm-up and windows, cannot calibrate")
         outputs.append(o)
