@@ -18,6 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
+import os
+
 import numpy as np
 import pytest
 from scipy.signal import cont2discrete
@@ -158,3 +160,9 @@ def sim():
     """The helper module's functions, for tests that prefer a fixture."""
     import sys
     return sys.modules[__name__]
+
+
+def dds_domain(n: int) -> int:
+    """ROS_DOMAIN_ID ``n`` shifted by $EHA_FDD_TEST_DOMAIN_OFFSET, so that two checkouts can run
+    their live tests at the same time on one machine without hearing each other."""
+    return n + int(os.environ.get("EHA_FDD_TEST_DOMAIN_OFFSET", "0"))

@@ -5,9 +5,11 @@ import pytest
 
 pytest.importorskip("rclpy")
 
+from conftest import dds_domain  # noqa: E402
+
 from eha_fdd import live  # noqa: E402
 
-DOMAIN = 60  # unique per test module: tests of other modules may run DDS at the same time
+DOMAIN = dds_domain(60)  # unique per test module: tests of other modules may run DDS at the same time
 
 
 @pytest.fixture(autouse=True)

@@ -23,13 +23,15 @@ import yaml
 
 pytest.importorskip("rclpy")
 
+from conftest import dds_domain  # noqa: E402
+
 from eha_fdd.bench.scenarios import table_case, with_  # noqa: E402
 from eha_fdd.bench.simulate import simulate  # noqa: E402
 from eha_fdd.recordings import read_recording, write_recording  # noqa: E402
 
 _SCRIPT = Path(sys.executable).parent / "eha-fdd"
 EHA_FDD = [str(_SCRIPT)] if _SCRIPT.is_file() else [sys.executable, "-m", "eha_fdd.cli"]
-DOMAIN_BASE = 50
+DOMAIN_BASE = dds_domain(50)
 TEST_BUDGET_S = 55.0
 A_SAMPLES = 2500          # 2.5 s at 1 kHz
 A_TOPICS = 11             # the 4 required inputs, the load force and the 6 optional bench topics

@@ -7,6 +7,8 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
+from conftest import dds_domain  # noqa: E402
+
 from geometry_msgs.msg import Vector3Stamped  # noqa: E402
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue  # noqa: E402
 from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
@@ -16,7 +18,7 @@ from std_srvs.srv import Trigger  # noqa: E402
 from eha_fdd.live import node_command  # noqa: E402
 from eha_fdd.nodes.common import LATCHED_QOS, SENSOR_QOS  # noqa: E402
 
-DOMAIN = 61
+DOMAIN = dds_domain(61)
 
 
 @pytest.fixture
