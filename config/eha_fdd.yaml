@@ -27,11 +27,17 @@
       variance_threshold_n2_per_s2: 560000000.0  # [(N/s)^2] threshold on the variance of the disturbance rate; Eq. 5.20 tau (not printed): 3x the max over the 12 free bench runs (Table 5.1 even cases at 4 kN + odd counterparts at 14 kN; README, Calibration)
       error_threshold_m: 9.8e-05  # [m] threshold on the moving average of |reference - position|; Eq. 5.25 tau_j (not printed): 1.25x the max over the same 12 free bench runs
       warmup_s: 0.5  # [s] time after the first sample before a jam may be raised; chosen: observer transient after start-up
-      method: thesis  # [-] first indicator: variance of the disturbance rate (thesis) or RMS of the pump/rod flow mismatch (flow); both AND the moving average of |e|; thesis: Sec. 5.1.4; flow: project (README, Detection methods)
+      method: thesis  # [-] thesis: variance of the disturbance rate AND moving average of |e|; flow: RMS of the pump/rod flow mismatch AND moving average of |e|; stall: reference travel while the rod stays put AND the drive pushing towards it; thesis: Sec. 5.1.4; flow, stall: project (README, Detection methods)
       flow_cutoff_hz: 10.0  # [Hz] low-pass of both velocities in the flow mismatch; chosen: above the 0.2-3 Hz demands, below quantization noise
       flow_leak_time_constant_s: 1.0  # [s] high-pass time constant removing the leakage flow from the flow mismatch; chosen: loads change over seconds; the jam signature within 0.2 s
       flow_window: 100  # [samples] window of the RMS flow mismatch; chosen: 0.1 s
       flow_threshold_m_per_s: 0.0126  # [m/s] threshold on the RMS flow mismatch (method flow); 1.25x the max over 40 free randomized bench runs (seeds 1000-1039; README)
+      stall_lag_s: 0.03  # [s] delay of the reference before it is compared with the rod (method stall); chosen: >= the position loop's lag on the randomized bench (gains 0.5-1.5x; README, Detection methods)
+      stall_band_m: 2.0e-05  # [m] rod motion that counts as moving, beyond the follow ratio (method stall); chosen: 2-4 encoder steps (Section 4.2: 5 um)
+      stall_follow_ratio: 0.2  # [1] fraction of the reference travel the rod must follow to count as free (method stall); chosen: a free rod follows >= 0.6 of its demand below 3 Hz
+      stall_travel_threshold_m: 0.0001  # [m] reference travel while the rod stays put that confirms a stall (method stall); chosen: above the ~65 um a rod sticks by friction on the randomized bench
+      stall_force_window_s: 0.1  # [s] horizon of the push (method stall); chosen: a lock builds kN within 0.1 s, a 2 kN 2 Hz load sine changes < 2.5 kN
+      stall_push_threshold_n: 5000.0  # [N] increase of the disturbance towards the reference over the force window (method stall); 0 false alarms on 200 randomized free runs, seeds 0-199 (README, Detection methods)
     service:  # Live-service behaviour of the nodes (no effect on the numbers).
       stale_timeout_s: 0.5  # [s] no input for this long -> STALE; chosen: 500 missed samples
       status_period_s: 1.0  # [s] period of /diagnostics and of the jam re-publication; interface contract (jam at >= 1 Hz)
@@ -75,6 +81,8 @@
         load_sim_mid_position_m: 0.1  # [m] EHA position at which the load simulator is at its mid stroke; chosen: both pistons at mid stroke (V_A0, V_B0 of Table 3.1) when the EHA is at 100 mm
         return_pressure_pa: 0.0  # [Pa] load-simulator return pressure; Eq. 3.8 p_r
         valve_max_v: 10.0  # [V] valve command saturation; chosen: +-10 V valve input, normalised on /load_sim/valve_command
+        lock_stiffness_n_per_m: 0.0  # [N/m] stiffness of the lock once engaged (0: rigid); > 0 models a compliant jam; chosen: 0 = rigid (the thesis's bronze-bush lock, Fig. 5.18)
+        lock_damping_n_s_per_m: 20000.0  # [N*s/m] damping of a compliant lock; chosen: ~0.3 of critical at 1e8 N/m and 10 kg
       controller:  # Position loop (P + velocity feed-forward) around the drive's PI speed loop; load-sim force PI.
         position_gain_rad_per_s_per_m: 67000.0  # [(rad/s)/m] P gain, position error -> speed command; chosen: ~30 rad/s position bandwidth
         feedforward: 1.0  # [1] fraction of the reference velocity fed forward; chosen: Section 4.1 (feedback + feed-forward)

@@ -64,7 +64,8 @@ def assert_bit_identical(a: dict, b: dict):
 
 
 # --- streaming == batch -------------------------------------------------------------------
-@pytest.mark.parametrize("structure,method", [("augmented", "thesis"), ("thesis", "thesis"), ("augmented", "flow")])
+@pytest.mark.parametrize("structure,method", [("augmented", "thesis"), ("thesis", "thesis"), ("augmented", "flow"),
+                                              ("augmented", "stall")])
 def test_run_equals_step_loop_bit_for_bit(jammed, structure, method):
     cols = inputs(jammed)
     assert len(cols[0]) >= 10_000
@@ -75,7 +76,7 @@ def test_run_equals_step_loop_bit_for_bit(jammed, structure, method):
         assert batch[name].dtype == bool
     hits = np.flatnonzero(stream["jam"])
     assert batch["jam_index"] == (int(hits[0]) if hits.size else -1)
-    if method == "thesis":  # the run is not trivial: the flag rises during it, after the lock
+    if method in ("thesis", "stall"):  # the run is not trivial: the flag rises during it, after the lock
         assert JAM_AT <= jammed.t[batch["jam_index"]] < JAM_AT + 0.3
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numpy.lib.stride_tricks import sliding_window_view
 
-from eha_fdd.core.residuals import MovingAverage, RateFilter, WindowedVariance, run
+from eha_fdd.core.residuals import MovingAverage, RateFilter, StallMonitor, WindowedVariance, run
 
 N = 20_000
 
@@ -170,3 +170,50 @@ def test_rate_filter_reset():
     run(r, np.arange(100.0))
     r.reset()
     assert r.step(5e3) == 0.0 and r.step(5e3) == 0.0
+
+
+def _stall(ref, pos, force, lag=30, band=20e-6, ratio=0.2, window=100):
+    m = StallMonitor(lag, band, ratio, window)
+    return np.array([m.step(r, y, f) for r, y, f in zip(ref, pos, force)])
+
+
+def test_stall_travel_grows_while_the_rod_stays_and_resets_when_it_follows():
+    k = np.arange(2000)
+    ref = 0.05 + 1e-3 * np.sin(2 * np.pi * k / 1000)            # 1 mm, 1 Hz
+    free = _stall(ref, np.concatenate([np.full(20, ref[0]), ref[:-20]]), np.zeros(k.size))
+    # a rod 20 ms behind keeps re-anchoring (30 ms lag); what is left is the turn-around at the peaks
+    assert free[:, 0].max() < 50e-6
+    locked = _stall(ref, np.full(k.size, ref[0]), np.zeros(k.size))
+    # the lagged reference travels 1 mm from the lock point within a quarter period
+    assert locked[280, 0] == pytest.approx(1e-3 * np.sin(2 * np.pi * 250 / 1000), rel=1e-9)
+    assert locked[:, 0].max() == pytest.approx(1e-3, rel=1e-3)   # the sine is centred on the lock
+
+
+def test_stall_push_is_the_force_change_towards_the_reference():
+    n = 400
+    ref = np.full(n, 0.05)
+    ramp = 10.0 * np.arange(n)                                 # 10 kN/s
+    above = _stall(ref, np.full(n, 0.049), ramp)               # reference above the rod: push +
+    below = _stall(ref, np.full(n, 0.051), ramp)
+    assert above[-1, 1] == pytest.approx(1000.0, rel=1e-9)     # 0.1 s of 10 kN/s
+    assert below[-1, 1] == pytest.approx(-1000.0, rel=1e-9)
+    assert above[0, 1] == 0.0 and above[0, 0] == 0.0           # starts as if at rest
+
+
+def test_stall_partial_following_below_the_ratio_is_a_stall():
+    n = 1500
+    ref = 0.05 + np.linspace(0.0, 1e-3, n)                     # 1 mm in 1.5 s
+    compliant = 0.05 + 0.1 * (ref - 0.05)                      # the rod gives 10 % of it
+    out = _stall(ref, compliant, np.zeros(n))
+    assert out[-1, 0] > 0.9e-3
+    following = 0.05 + 0.5 * (ref - 0.05)
+    # re-anchors once 0.5 x travel > band + 0.2 x travel, i.e. after band / 0.3 = 67 um of travel
+    assert _stall(ref, following, np.zeros(n))[:, 0].max() < 20e-6 / 0.3 * 1.05
+
+
+def test_stall_reset_forgets_the_anchor():
+    m = StallMonitor(0, 0.0, 0.0, 1)
+    m.step(0.0, 0.0, 0.0)
+    assert m.step(1e-3, 0.0, 0.0)[0] == pytest.approx(1e-3)
+    m.reset()
+    assert m.step(1e-3, 0.0, 0.0) == (0.0, 0.0)

@@ -55,6 +55,11 @@ class RigParams:
     return_pressure_pa: float = spec(0.0, "Pa", "Eq. 3.8 p_r", "load-simulator return pressure", 0.0)
     valve_max_v: float = spec(10.0, "V", "chosen: +-10 V valve input, normalised on /load_sim/valve_command",
                               "valve command saturation", 0.0, low_open=True)
+    lock_stiffness_n_per_m: float = spec(
+        0.0, "N/m", "chosen: 0 = rigid (the thesis's bronze-bush lock, Fig. 5.18)",
+        "stiffness of the lock once engaged (0: rigid); > 0 models a compliant jam", 0.0, 3e8)
+    lock_damping_n_s_per_m: float = spec(2e4, "N*s/m", "chosen: ~0.3 of critical at 1e8 N/m and 10 kg",
+                                         "damping of a compliant lock", 0.0)
 
 
 @dataclass
@@ -114,7 +119,7 @@ class ScenarioParams:
     counterpart: bool = spec(False, "-", "Issue: the runs the thesis never made",
                              "with case: odd cases free at 14 kN, even jammed at 4 kN")
     reference: str = spec("sine", "-", "Table 5.1", "reference kind",
-                          choices=("hold", "sine", "sawtooth", "steps", "random"))
+                          choices=("hold", "sine", "sawtooth", "steps", "random", "move"))
     amplitude_m: float = spec(0.5e-3, "m", "Table 5.1 (0.25-1 mm)", "reference amplitude", 0.0, 0.05)
     frequency_hz: float = spec(1.0, "Hz", "Table 5.1 (0.5-2 Hz)", "reference frequency", 0.0, 50.0)
     position_m: float = spec(0.05, "m", "Table 5.1 (50 mm)", "reference centre and initial position", 0.0, 0.2)

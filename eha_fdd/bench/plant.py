@@ -1,5 +1,5 @@
 """Nonlinear rig: EHA (two chambers, shuttle valve, accumulator) coupled through a spring to
-the valve-controlled load simulator (Section 3.1), with a mechanical lock.
+the valve-controlled load simulator (Section 3.1), with a mechanical lock (rigid, or a stiff spring to the frame for a compliant jam).
 
 Sign convention (interface contract): positions along EHA extension; the force on
 the EHA rod, k_s (y - x_p), is positive when it opposes extension. The load
@@ -43,6 +43,7 @@ class Rig:
                     ls.volume_b0_m3, ls.supply_pressure_pa, rig.return_pressure_pa, ls.bulk_modulus_pa,
                     rig.spring_n_per_m, rig.load_sim_mid_position_m)
         self.torque_limit = e.torque_limit_n_m
+        self._lock = (rig.lock_stiffness_n_per_m, rig.lock_damping_n_s_per_m)
         self.locked = False
         self.lock_position_m = 0.0
 
@@ -50,7 +51,8 @@ class Rig:
         """Lock the EHA rod where it is (the thesis's bronze-bush locking assembly, Fig. 5.18)."""
         self.locked = True
         self.lock_position_m = x[0]
-        x[1] = 0.0
+        if self._lock[0] == 0.0:
+            x[1] = 0.0
 
     def release_lock(self) -> None:
         self.locked = False
@@ -92,11 +94,14 @@ class Rig:
         q_rel_a = krel * (pa - prel) if pa > prel else 0.0
         q_rel_b = krel * (pb - prel) if pb > prel else 0.0
         dy = v
-        if self.locked:
+        k_lock, c_lock = self._lock
+        if self.locked and k_lock == 0.0:
             dv = 0.0
             dy = 0.0
         else:
             friction = b * v + fc * math.tanh(v / vc)
+            if self.locked:  # compliant jam: a stiff spring to the frame at the lock position
+                friction += k_lock * (y - self.lock_position_m) + c_lock * v
             dv = (ap * (pa - a * pb) - friction - spring) / m                   # Eq. 3.57
         va = v_mid + ap * (y - y_eq)
         vb = v_mid - a * ap * (y - y_eq)
@@ -137,6 +142,6 @@ class Rig:
                  for xi, a1, a2, a3, a4 in zip(x, k1, k2, k3, k4)]
             # the derivative's floor cannot stop an RK4 step overshooting below zero: clamp
             x[2], x[3], x[7], x[8] = max(x[2], 0.0), max(x[3], 0.0), max(x[7], 0.0), max(x[8], 0.0)
-        if self.locked:
+        if self.locked and self._lock[0] == 0.0:
             x[0], x[1] = self.lock_position_m, 0.0
         return x

@@ -26,7 +26,7 @@ class Scenario:
     """One bench run. Times in s from the recording's clock; positions in m; forces in N."""
 
     name: str
-    reference: str = "hold"          # hold | sine | sawtooth | steps | random
+    reference: str = "hold"          # hold | sine | sawtooth | steps | random | move
     amplitude_m: float = 0.0
     frequency_hz: float = 0.0
     position_m: float = JAM_POSITION_M
@@ -59,6 +59,12 @@ class Scenario:
             wave = signal.sawtooth(phase + np.pi / 2, width=0.5)
         elif self.reference == "steps":    # smoothed steps: no step demand (Section 5.2)
             wave = np.tanh(5.0 * np.sin(phase)) / np.tanh(5.0)
+        elif self.reference == "move":     # point-to-point moves and dwells: raised-cosine transfers
+            # over 40 % of each half period, out to +amplitude and back (large moves, up to 20 mm)
+            half = (phase / np.pi) % 2.0
+            ramp = 0.5 - 0.5 * np.cos(np.pi * np.clip(half / 0.4, 0.0, 1.0))
+            back = 0.5 - 0.5 * np.cos(np.pi * np.clip((half - 1.0) / 0.4, 0.0, 1.0))
+            wave = np.where(half < 1.0, ramp, 1.0 - back)
         elif self.reference == "random":   # band-limited: 6 seeded sines up to frequency_hz
             rng = np.random.default_rng(self.seed + 7919)
             f = rng.uniform(0.1, 1.0, 6) * self.frequency_hz
@@ -105,33 +111,47 @@ def with_(scenario: Scenario, **changes) -> Scenario:
 
 
 def random_scenario(seed: int, jammed: bool, base: BenchParams | None = None) -> tuple[Scenario, BenchParams]:
-    """A seeded random bench run and the plant it runs on.
+    """A seeded random bench run and the rig it runs on.
 
-    References sine/sawtooth/smoothed steps/band-limited random/hold, 0.1-2 mm at
-    0.2-3 Hz around 20-150 mm; loads -14..+14 kN, half of them with a 1-2 kN sine at
-    0.5-2 Hz (Figs. 5.6-5.7); jam at a random time in the motion phase. Plant spread:
-    friction +-30 %, bulk modulus +-20 %, leakage 0-2x, mass +-10 %.
+    References sine/sawtooth/smoothed steps/band-limited random (0.1-2 mm at 0.2-3 Hz),
+    large point-to-point moves (2-20 mm at 0.1-0.5 Hz) and holds, around 20-150 mm; loads
+    -14..+14 kN, half of them with a 1-2 kN sine at 0.5-2 Hz (Figs. 5.6-5.7); jam at a random
+    time in the motion phase, a third of them compliant (3e7-3e8 N/m). Rig spread, so that
+    no quirk of one bench is learned: friction +-30 %, bulk modulus +-20 %, leakage 0-2x,
+    mass +-10 %; position gain 0.5-1.5x, speed-loop gains 0.6-1.4x, feed-forward 0.6-1;
+    encoder resolution 1-10 um, speed noise 0.5-3x.
     """
     rng = np.random.default_rng(seed)
     base = base or BenchParams()
-    kind = str(rng.choice(["sine", "sawtooth", "steps", "random", "hold"], p=[0.3, 0.2, 0.15, 0.25, 0.1]))
+    kind = str(rng.choice(["sine", "sawtooth", "steps", "random", "move", "hold"],
+                          p=[0.25, 0.15, 0.15, 0.2, 0.15, 0.1]))
+    large = kind == "move"
     sine_load = rng.random() < 0.5
     end_s = 28.0
     scenario = Scenario(
         name=f"random{seed}-{'jammed' if jammed else 'free'}", reference=kind,
-        amplitude_m=float(rng.uniform(0.1e-3, 2e-3)), frequency_hz=float(rng.uniform(0.2, 3.0)),
-        position_m=float(rng.uniform(0.02, 0.15)), load_n=float(rng.uniform(-14e3, 14e3)),
+        amplitude_m=float(rng.uniform(2e-3, 20e-3) if large else rng.uniform(0.1e-3, 2e-3)),
+        frequency_hz=float(rng.uniform(0.1, 0.5) if large else rng.uniform(0.2, 3.0)),
+        position_m=float(rng.uniform(0.02, 0.13)), load_n=float(rng.uniform(-14e3, 14e3)),
         load_sine_n=float(rng.uniform(1e3, 2e3)) if sine_load else 0.0,
         load_sine_hz=float(rng.uniform(0.5, 2.0)) if sine_load else 0.0,
         jam_s=float(rng.uniform(MOTION_START_S + 0.5, end_s - 3.0)) if jammed else None,
         end_s=end_s, seed=seed)
-    e = base.plant
+    e, c, sn, rig = base.plant, base.controller, base.sensors, base.rig
     plant = replace(e, viscous_friction_n_s_per_m=e.viscous_friction_n_s_per_m * rng.uniform(0.7, 1.3),
                     coulomb_friction_n=e.coulomb_friction_n * rng.uniform(0.7, 1.3),
                     bulk_modulus_pa=e.bulk_modulus_pa * rng.uniform(0.8, 1.2),
                     leakage_m3_per_s_pa=e.leakage_m3_per_s_pa * rng.uniform(0.0, 2.0),
                     mass_kg=e.mass_kg * rng.uniform(0.9, 1.1))
-    return scenario, replace(base, plant=plant)
+    speed = rng.uniform(0.6, 1.4)
+    controller = replace(c, position_gain_rad_per_s_per_m=c.position_gain_rad_per_s_per_m * rng.uniform(0.5, 1.5),
+                         feedforward=float(rng.uniform(0.6, 1.0)),
+                         speed_gain_n_m_s_per_rad=c.speed_gain_n_m_s_per_rad * speed,
+                         speed_integral_n_m_per_rad=c.speed_integral_n_m_per_rad * speed * rng.uniform(0.7, 1.3))
+    sensors = replace(sn, position_resolution_m=float(rng.uniform(1e-6, 10e-6)),
+                      speed_noise_rad_per_s=sn.speed_noise_rad_per_s * rng.uniform(0.5, 3.0))
+    rig = replace(rig, lock_stiffness_n_per_m=float(10 ** rng.uniform(7.5, 8.5)) if rng.random() < 1 / 3 else 0.0)
+    return scenario, replace(base, plant=plant, controller=controller, sensors=sensors, rig=rig)
 
 
 def from_params(p) -> Scenario:

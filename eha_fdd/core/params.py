@@ -154,9 +154,10 @@ class DetectionParams:
         "threshold on the moving average of |reference - position|", 0.0, low_open=True)
     warmup_s: float = spec(0.5, "s", "chosen: observer transient after start-up",
                            "time after the first sample before a jam may be raised", 0.0, 60.0)
-    method: str = spec("thesis", "-", "thesis: Sec. 5.1.4; flow: project (README, Detection methods)",
-                       "first indicator: variance of the disturbance rate (thesis) or RMS of the pump/rod "
-                       "flow mismatch (flow); both AND the moving average of |e|", choices=("thesis", "flow"))
+    method: str = spec("thesis", "-", "thesis: Sec. 5.1.4; flow, stall: project (README, Detection methods)",
+                       "thesis: variance of the disturbance rate AND moving average of |e|; flow: RMS of the "
+                       "pump/rod flow mismatch AND moving average of |e|; stall: reference travel while the rod "
+                       "stays put AND the drive pushing towards it", choices=("thesis", "flow", "stall"))
     flow_cutoff_hz: float = spec(10.0, "Hz", "chosen: above the 0.2-3 Hz demands, below quantization noise",
                                  "low-pass of both velocities in the flow mismatch", 0.0, 500.0, low_open=True)
     flow_leak_time_constant_s: float = spec(
@@ -166,6 +167,23 @@ class DetectionParams:
     flow_threshold_m_per_s: float = spec(
         1.26e-2, "m/s", "1.25x the max over 40 free randomized bench runs (seeds 1000-1039; README)",
         "threshold on the RMS flow mismatch (method flow)", 0.0, low_open=True)
+    stall_lag_s: float = spec(0.03, "s", "chosen: >= the position loop's lag on the randomized bench "
+                              "(gains 0.5-1.5x; README, Detection methods)",
+                              "delay of the reference before it is compared with the rod (method stall)", 0.0, 1.0)
+    stall_band_m: float = spec(20e-6, "m", "chosen: 2-4 encoder steps (Section 4.2: 5 um)",
+                               "rod motion that counts as moving, beyond the follow ratio (method stall)", 0.0)
+    stall_follow_ratio: float = spec(0.2, "1", "chosen: a free rod follows >= 0.6 of its demand below 3 Hz",
+                                     "fraction of the reference travel the rod must follow to count as free "
+                                     "(method stall)", 0.0, 1.0)
+    stall_travel_threshold_m: float = spec(
+        1e-4, "m", "chosen: above the ~65 um a rod sticks by friction on the randomized bench",
+        "reference travel while the rod stays put that confirms a stall (method stall)", 0.0, low_open=True)
+    stall_force_window_s: float = spec(0.1, "s", "chosen: a lock builds kN within 0.1 s, a 2 kN 2 Hz load "
+                                       "sine changes < 2.5 kN", "horizon of the push (method stall)", 0.001, 10.0)
+    stall_push_threshold_n: float = spec(
+        5000.0, "N", "0 false alarms on 200 randomized free runs, seeds 0-199 (README, Detection methods)",
+        "increase of the disturbance towards the reference over the force window (method stall)",
+        0.0, low_open=True)
 
 
 @dataclass

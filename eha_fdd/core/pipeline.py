@@ -17,7 +17,7 @@ from .decision import Decision, JamLatch
 from .observers import ObserverDesign, design_observer
 from .pairing import GapWatch
 from .params import DetectionParams, DetectorParams, EhaParams
-from .residuals import FlowMismatch, MovingAverage, RateFilter, WindowedVariance
+from .residuals import FlowMismatch, MovingAverage, RateFilter, StallMonitor, WindowedVariance
 
 
 class Estimate(NamedTuple):
@@ -27,6 +27,8 @@ class Estimate(NamedTuple):
     velocity_m_per_s: float
     load_pressure_pa: float
     flow_mismatch_m_per_s: float
+    stall_travel_m: float
+    stall_push_n: float
 
 
 class Estimator:
@@ -41,6 +43,9 @@ class Estimator:
         self.flow = FlowMismatch(eha.pump_displacement_m3_per_rad, eha.piston_area_m2, eha.area_ratio,
                                  eha.capacitance_m3_per_pa, detection.flow_cutoff_hz, detection.flow_leak_time_constant_s,
                                  detection.sample_time_s)
+        self.stall = StallMonitor(int(round(detection.stall_lag_s / detection.sample_time_s)),
+                                  detection.stall_band_m, detection.stall_follow_ratio,
+                                  max(1, int(round(detection.stall_force_window_s / detection.sample_time_s))))
         self.reset()
 
     def reset(self) -> None:
@@ -48,6 +53,7 @@ class Estimator:
         self._z: list[float] | None = None
         self.rate.reset()
         self.flow.reset()
+        self.stall.reset()
 
     def step(self, torque_n_m: float, position_m: float, speed_rad_per_s: float,
              reference_m: float) -> Estimate:
@@ -58,7 +64,8 @@ class Estimator:
         d = sum(hi * zi for hi, zi in zip(self._h, z))
         # z[2] follows the pump's torque balance, i.e. p_a - p_b: its sign says which chamber is loaded
         out = Estimate(d, self.rate.step(d), abs(reference_m - position_m), z[1], z[2],
-                       self.flow.step(speed_rad_per_s, position_m, z[2]))
+                       self.flow.step(speed_rad_per_s, position_m, z[2]),
+                       *self.stall.step(reference_m, position_m, d))
         # ... then the exact-ZOH update with this sample's inputs held over the step
         self._z = [p0 * z[0] + p1 * z[1] + p2 * z[2] + p3 * z[3] + p4 * z[4]
                    + g0 * torque_n_m + g1 * position_m + g2 * speed_rad_per_s
@@ -76,7 +83,8 @@ class Evaluation(NamedTuple):
 
 class Evaluator:
     """Windowed variance of the rate (Eq. 5.26-5.28), RMS flow mismatch, moving average of |e|,
-    and the latch on (variance, or flow RMS with ``method: flow``) AND |e|."""
+    and the latch on (variance, or flow RMS with ``method: flow``) AND |e|; with ``method: stall``
+    on the stall push AND the stall travel."""
 
     def __init__(self, detection: DetectionParams):
         self.latch = JamLatch(0.0, 0.0)
@@ -84,10 +92,12 @@ class Evaluator:
 
     def configure(self, detection: DetectionParams) -> None:
         """Apply new thresholds at once; new windows, warm-up or method restart the windows."""
-        self.flow_method = detection.method == "flow"
-        self.latch.detect_threshold = (detection.flow_threshold_m_per_s if self.flow_method
-                                       else detection.variance_threshold_n2_per_s2)
-        self.latch.error_threshold = detection.error_threshold_m
+        self.method = detection.method
+        self.latch.detect_threshold = {"flow": detection.flow_threshold_m_per_s,
+                                       "stall": detection.stall_push_threshold_n}.get(
+                                           self.method, detection.variance_threshold_n2_per_s2)
+        self.latch.error_threshold = (detection.stall_travel_threshold_m if self.method == "stall"
+                                      else detection.error_threshold_m)
         warmup = int(round(detection.warmup_s / detection.sample_time_s))
         windows = (detection.variance_window, detection.error_window, detection.flow_window, warmup,
                    detection.method)
@@ -105,13 +115,17 @@ class Evaluator:
             window.reset()
         self._seen = 0
 
-    def step(self, rate_n_per_s: float, abs_error_m: float, flow_mismatch_m_per_s: float = 0.0) -> Evaluation:
+    def step(self, rate_n_per_s: float, abs_error_m: float, flow_mismatch_m_per_s: float = 0.0,
+             stall_travel_m: float = 0.0, stall_push_n: float = 0.0) -> Evaluation:
         var = self.variance.step(rate_n_per_s)
         err = self.error.step(abs_error_m)
         flow = math.sqrt(self.flow_sq.step(flow_mismatch_m_per_s * flow_mismatch_m_per_s))
         self._seen += 1
-        first, window = (flow, self.flow_sq) if self.flow_method else (var, self.variance)
-        armed = self._seen > self._warmup and window.full and self.error.full
+        warm = self._seen > self._warmup
+        if self.method == "stall":  # per-sample evidence: no window to fill
+            return Evaluation(var, err, flow, warm, self.latch.step(stall_push_n, stall_travel_m, warm))
+        first, window = (flow, self.flow_sq) if self.method == "flow" else (var, self.variance)
+        armed = warm and window.full and self.error.full
         return Evaluation(var, err, flow, armed, self.latch.step(first, err, armed))
 
 
@@ -121,7 +135,8 @@ class Output(NamedTuple):
 
 
 BATCH_FIELDS = ("disturbance_n", "rate_n_per_s", "abs_error_m", "velocity_m_per_s",
-                "load_pressure_pa", "flow_mismatch_m_per_s", "variance_n2_per_s2", "error_mean_m",
+                "load_pressure_pa", "flow_mismatch_m_per_s", "stall_travel_m", "stall_push_n",
+                "variance_n2_per_s2", "error_mean_m",
                 "flow_rms_m_per_s", "armed", "detect", "confirm", "jam")
 
 
@@ -144,7 +159,8 @@ class Detector:
     def step(self, torque_n_m: float, position_m: float, speed_rad_per_s: float,
              reference_m: float) -> Output:
         est = self.estimator.step(torque_n_m, position_m, speed_rad_per_s, reference_m)
-        return Output(est, self.evaluator.step(est.rate_n_per_s, est.abs_error_m, est.flow_mismatch_m_per_s))
+        return Output(est, self.evaluator.step(est.rate_n_per_s, est.abs_error_m, est.flow_mismatch_m_per_s,
+                                               est.stall_travel_m, est.stall_push_n))
 
     def run(self, torque_n_m, position_m, speed_rad_per_s, reference_m, stamps_ns=None) -> dict[str, np.ndarray]:
         """Batch form: arrays in, a dict of arrays (``BATCH_FIELDS``) out, continuing from the
@@ -163,7 +179,7 @@ class Detector:
                 self.estimator.reset()
                 self.evaluator.restart()
             e = est_step(u, y, w, r)
-            v = eval_step(e.rate_n_per_s, e.abs_error_m, e.flow_mismatch_m_per_s)
+            v = eval_step(e.rate_n_per_s, e.abs_error_m, e.flow_mismatch_m_per_s, e.stall_travel_m, e.stall_push_n)
             rows[k] = (*e, v.variance_n2_per_s2, v.error_mean_m, v.flow_rms_m_per_s, v.armed, *v.decision)
         table = np.array(rows, dtype=float).reshape(n, len(BATCH_FIELDS))
         out = {name: table[:, i] for i, name in enumerate(BATCH_FIELDS)}

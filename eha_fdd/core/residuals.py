@@ -85,6 +85,58 @@ class FlowMismatch:
         return self._u - self._slow
 
 
+class StallMonitor:
+    """Kinematic and force evidence of a jam: the rod stays put while the reference moves away
+    and the drive pushes harder towards it.
+
+    An *anchor* (rod position, lagged reference) is taken whenever the rod has moved by more
+    than ``band_m`` plus ``follow_ratio`` times the reference's travel since the last anchor:
+    a free rod, following its reference, keeps re-anchoring. The reference is delayed by
+    ``lag_samples`` so that a loop's response lag is not mistaken for a stall. Returned per
+    sample:
+
+    - excursion [m]: how far the lagged reference has travelled since the rod last moved
+      (0 on re-anchoring) -- stiction holds a rod only while the demand creeps by tens of um;
+    - push [N]: change of the disturbance estimate over the last ``force_samples``, signed so
+      that it is positive when the drive pushes towards the reference (positive force opposes
+      positive motion) -- a lock turns the controller's effort into force within ~0.1 s, a
+      load's own variation is not aligned with the tracking error.
+    """
+
+    def __init__(self, lag_samples: int, band_m: float, follow_ratio: float, force_samples: int):
+        self.band = band_m
+        self.ratio = follow_ratio
+        self._refs = [0.0] * (lag_samples + 1)
+        self._forces = [0.0] * (force_samples + 1)
+        self.reset()
+
+    def reset(self) -> None:
+        self._k = -1
+        self._anchor: tuple[float, float] | None = None
+
+    def step(self, reference_m: float, position_m: float, disturbance_n: float) -> tuple[float, float]:
+        self._k += 1
+        refs, forces = self._refs, self._forces
+        if self._k == 0:  # start as if at rest for the whole lag and force window
+            refs[:] = [reference_m] * len(refs)
+            forces[:] = [disturbance_n] * len(forces)
+        i, j = self._k % len(refs), self._k % len(forces)
+        refs[i], forces[j] = reference_m, disturbance_n
+        lagged = refs[(i + 1) % len(refs)]
+        push = disturbance_n - forces[(j + 1) % len(forces)]
+        if lagged < position_m:
+            push = -push
+        if self._anchor is None:
+            self._anchor = (position_m, lagged)
+            return 0.0, push
+        y0, r0 = self._anchor
+        travel = abs(lagged - r0)
+        if abs(position_m - y0) > self.band + self.ratio * travel:
+            self._anchor = (position_m, lagged)
+            return 0.0, push
+        return travel, push
+
+
 class _RingWindow:
     """The last ``n`` values in a ring buffer; subclasses keep their running statistics."""
 

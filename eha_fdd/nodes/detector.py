@@ -5,6 +5,7 @@ Subscribes  eha/position, eha/motor_speed, eha/torque_command, eha/position_refe
 Publishes   eha_fdd/disturbance  geometry_msgs/WrenchStamped  force.x = estimated disturbance [N]
             eha_fdd/residuals    geometry_msgs/Vector3Stamped x = disturbance rate [N/s],
                                  y = |reference - position| [m], z = pump/rod flow mismatch [m/s]
+            eha_fdd/stall        geometry_msgs/Vector3Stamped x = stall travel [m], y = stall push [N]
             /diagnostics         input status: rate, completed and dropped samples, STALE
 """
 from __future__ import annotations
@@ -43,6 +44,7 @@ class DetectorNode(Node):
         self.gaps = GapWatch(int(round(svc.max_gap_s * 1e9)))
         self.pub_dist = self.create_publisher(WrenchStamped, "eha_fdd/disturbance", SENSOR_QOS)
         self.pub_res = self.create_publisher(Vector3Stamped, "eha_fdd/residuals", SENSOR_QOS)
+        self.pub_stall = self.create_publisher(Vector3Stamped, "eha_fdd/stall", SENSOR_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         for topic, (index, field) in INPUTS.items():
             self.create_subscription(JointState, topic, self._callback(index, field), SENSOR_QOS)
@@ -77,6 +79,10 @@ class DetectorNode(Node):
         r.header = d.header
         r.vector.x, r.vector.y, r.vector.z = est.rate_n_per_s, est.abs_error_m, est.flow_mismatch_m_per_s
         self.pub_res.publish(r)
+        st = Vector3Stamped()
+        st.header = d.header
+        st.vector.x, st.vector.y = est.stall_travel_m, est.stall_push_n
+        self.pub_stall.publish(st)
 
     def _status(self) -> None:
         now = time.monotonic()

@@ -1,6 +1,7 @@
 """evaluator node: windows, thresholds and latch (core.Evaluator) over the detector's residuals.
 
-Subscribes  eha_fdd/residuals    geometry_msgs/Vector3Stamped (from the detector)
+Subscribes  eha_fdd/residuals, eha_fdd/stall   geometry_msgs/Vector3Stamped (from the detector),
+                                 paired by stamp
 Publishes   eha_fdd/jam          std_msgs/Bool, reliable + transient_local depth 1, on change and
                                  every service.status_period_s
             eha_fdd/indicators   geometry_msgs/Vector3Stamped x = variance of the disturbance rate
@@ -20,7 +21,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
 from ..core.params import DetectorParams
-from ..core.pairing import GapWatch
+from ..core.pairing import GapWatch, StampPairer
 from ..core.pipeline import Evaluator
 from .common import LATCHED_QOS, SENSOR_QOS, ParameterBinding, finite, publish_status, run_node, set_stamp, stamp_ns
 
@@ -32,7 +33,8 @@ class EvaluatorNode(Node):
         self.params = ParameterBinding(
             self, {"detection": defaults.detection, "service": defaults.service},
             mutable=("detection.variance_", "detection.error_", "detection.warmup_s", "detection.method",
-                     "detection.flow_window", "detection.flow_threshold", "service.stale_timeout_s"),
+                     "detection.flow_window", "detection.flow_threshold", "detection.stall_push_threshold_n",
+                     "detection.stall_travel_threshold_m", "service.stale_timeout_s"),
             on_change=lambda v: self.evaluator.configure(v["detection"]))
         self.evaluator = Evaluator(self.params.values["detection"])
         self.gaps = GapWatch(int(round(self.params.values["service"].max_gap_s * 1e9)))
@@ -40,22 +42,34 @@ class EvaluatorNode(Node):
         self.pub_jam = self.create_publisher(Bool, "eha_fdd/jam", LATCHED_QOS)
         self.pub_ind = self.create_publisher(Vector3Stamped, "eha_fdd/indicators", SENSOR_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(Vector3Stamped, "eha_fdd/residuals", self._on_residual, SENSOR_QOS)
+        svc = self.params.values["service"]
+        # residual x, y, z and stall x, y of one input sample arrive on two topics: pair by stamp
+        self.pairer = StampPairer(5, int(round(svc.reorder_window_s * 1e9)), svc.pending_limit)
+        self.create_subscription(Vector3Stamped, "eha_fdd/residuals", self._on_vectors(0, 3), SENSOR_QOS)
+        self.create_subscription(Vector3Stamped, "eha_fdd/stall", self._on_vectors(3, 2), SENSOR_QOS)
         self.create_service(Trigger, "eha_fdd/reset", self._on_reset)
         self.last_stamp: int | None = None
         self.jam_stamp: int | None = None
         self.samples = self.dropped = self.missing = 0
+        self._frame_id = ""
         self.last = None             # last Evaluation
         self._last_input = None
         self._missing_reported = 0
         self._publish_jam()
         self.create_timer(self.params.values["service"].status_period_s, self._status)
 
-    def _on_residual(self, msg: Vector3Stamped) -> None:
-        self._last_input = time.monotonic()
-        stamp = stamp_ns(msg.header)
-        rate, err, flow = msg.vector.x, msg.vector.y, msg.vector.z
-        if (self.last_stamp is not None and stamp <= self.last_stamp) or not finite(rate, err, flow):
+    def _on_vectors(self, first: int, count: int):
+        def on_message(msg: Vector3Stamped) -> None:
+            self._last_input = time.monotonic()
+            stamp = stamp_ns(msg.header)
+            self._frame_id = msg.header.frame_id
+            for index, value in zip(range(first, first + count), (msg.vector.x, msg.vector.y, msg.vector.z)):
+                for sample in self.pairer.add(stamp, index, value):
+                    self._on_sample(*sample)
+        return on_message
+
+    def _on_sample(self, stamp: int, values: list) -> None:
+        if (self.last_stamp is not None and stamp <= self.last_stamp) or not finite(*values):
             self.dropped += 1
             return
         if self.last_stamp is not None:
@@ -64,12 +78,12 @@ class EvaluatorNode(Node):
             self.evaluator.restart()
         self.last_stamp = stamp
         was = self.evaluator.latch.jam
-        ev = self.evaluator.step(rate, err, flow)
+        ev = self.evaluator.step(*values)
         self.last = ev
         self.samples += 1
         out = Vector3Stamped()
         set_stamp(out.header, stamp)
-        out.header.frame_id = msg.header.frame_id
+        out.header.frame_id = self._frame_id
         out.vector.x, out.vector.y, out.vector.z = ev.variance_n2_per_s2, ev.error_mean_m, ev.flow_rms_m_per_s
         self.pub_ind.publish(out)
         if ev.decision.jam and not was:
@@ -93,9 +107,10 @@ class EvaluatorNode(Node):
         now = time.monotonic()
         stale = self._last_input is None or now - self._last_input > self.params.values["service"].stale_timeout_s
         ev = self.last
-        first = "flow mismatch" if d.method == "flow" else "variance"
+        first, second = {"flow": ("flow mismatch", "tracking error"),
+                         "stall": ("stall push", "stall travel")}.get(d.method, ("variance", "tracking error"))
         over = [] if ev is None else [name for name, on in ((first, ev.decision.detect),
-                                                            ("tracking error", ev.decision.confirm)) if on]
+                                                            (second, ev.decision.confirm)) if on]
         new_missing = self.missing - self._missing_reported
         self._missing_reported = self.missing
         if self.evaluator.latch.jam:
@@ -116,8 +131,11 @@ class EvaluatorNode(Node):
                   ("flow threshold [m/s]", f"{d.flow_threshold_m_per_s:.4g}"), ("method", d.method),
                   ("moving average |e| [m]", "" if ev is None else f"{ev.error_mean_m:.4g}"),
                   ("error threshold [m]", f"{d.error_threshold_m:.4g}"),
+                  ("stall push threshold [N]", f"{d.stall_push_threshold_n:.4g}"),
+                  ("stall travel threshold [m]", f"{d.stall_travel_threshold_m:.4g}"),
                   ("last stamp [s]", "" if self.last_stamp is None else f"{self.last_stamp / 1e9:.3f}"),
-                  ("samples", str(self.samples)), ("dropped", str(self.dropped)), ("missing", str(self.missing)),
+                  ("samples", str(self.samples)), ("dropped", str(self.dropped + self.pairer.dropped)),
+                  ("missing", str(self.missing)),
                   ("restarts after gaps", str(self.gaps.gaps))]
         publish_status(self, self.pub_diag, "jam", "eha", level, message, values)
 
