@@ -38,6 +38,10 @@
       pending_limit: 1000  # [samples] incomplete samples kept while waiting for their other topics; chosen: 1 s of 1 kHz input
       max_gap_s: 0.05  # [s] a longer gap between samples restarts the observer and the windows; chosen: 50 missing samples
       reorder_window_s: 0.05  # [s] an incomplete sample is dropped once a complete one this much newer exists; chosen: 50 samples; topics are delivered independently
+    plausibility:  # Physical bounds of the input samples: a sample beyond one is a sensor or transport fault,
+      position_limit_m: 0.2  # [m] bound on |position| and |position reference|; Section 4.2: 200 mm total stroke
+      speed_limit_rad_per_s: 1000.0  # [rad/s] bound on |motor speed|; chosen: ~9550 rpm, beyond any servo motor of the 1FK7083's size (Section 4.2)
+      torque_limit_n_m: 100.0  # [N*m] bound on |torque command|; chosen: 3x the 31.8 N*m of 250 bar (transducer range, Section 4.2) on 8 cm^3/rev
     bench:  # the simulated rig (bench node, simulate/table commands)
       plant:  # The true EHA of the bench: the model's parameters plus what the model leaves out.
         mass_kg: 9.6  # [kg] piston and rod mass; Table 3.3 m_eha

@@ -22,9 +22,10 @@ def _fail(message: str) -> int:
 def _replay(bag, det_params):
     """A recording's samples and the detector's batch output over them (gaps from the stamps)."""
     from .core.pipeline import Detector
-    from .recordings import read_recording
+    from .recordings import check_samples, read_recording
 
-    s = read_recording(bag, det_params.service)
+    s = read_recording(bag, det_params.service, det_params.plausibility)
+    check_samples(bag, s, det_params.detection.sample_time_s)
     return s, Detector(det_params).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns)
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .core.pairing import StampPairer
-from .core.params import ServiceParams
+from .core.params import PlausibilityParams, ServiceParams
 
 REQUIRED = {
     "/eha/position": ("sensor_msgs/msg/JointState", "position"),
@@ -69,7 +69,8 @@ def _stamp_ns(header) -> int:
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
-def read_recording(path: str | Path, service: ServiceParams | None = None) -> Samples:
+def read_recording(path: str | Path, service: ServiceParams | None = None,
+                   plausibility: PlausibilityParams | None = None) -> Samples:
     """Read and pair a contract recording; RecordingError (one line) if it cannot be.
 
     Parts are fed in log-time order through the same ``StampPairer`` rule as the live
@@ -80,7 +81,9 @@ def read_recording(path: str | Path, service: ServiceParams | None = None) -> Sa
 
     path = check_bag_dir(path)
     svc = service or ServiceParams()
-    pairer = StampPairer(len(REQUIRED), int(round(svc.reorder_window_s * 1e9)), svc.pending_limit)
+    pairer = StampPairer(len(REQUIRED), int(round(svc.reorder_window_s * 1e9)), svc.pending_limit,
+                         (plausibility or PlausibilityParams()).bounds(("position", "speed", "torque", "reference")),
+                         int(round(svc.max_gap_s * 1e9)))
     index = {topic: i for i, topic in enumerate(REQUIRED)}
     store = _typestore()
     force: dict[int, float] = {}
@@ -196,3 +199,18 @@ def write_recording(path: str | Path, signals: dict[str, np.ndarray], storage: s
 def read_ground_truth(path: str | Path) -> dict | None:
     f = Path(path) / GROUND_TRUTH_FILE
     return json.loads(f.read_text()) if f.is_file() else None
+
+
+def check_samples(path: str | Path, samples: Samples, sample_time_s: float) -> None:
+    """Refuse what the fixed-step observers cannot process: no complete sample at all, or samples
+    at another rate (they are discretised for ``sample_time_s``; resampling would invent data)."""
+    topics = ", ".join(REQUIRED)
+    if len(samples.stamp_ns) == 0:
+        raise RecordingError(f"recording '{path}': no complete input sample on {topics}")
+    if len(samples.stamp_ns) > 1:
+        step_s = float(np.median(np.diff(samples.stamp_ns))) / 1e9
+        if abs(step_s - sample_time_s) > 0.1 * sample_time_s:
+            raise RecordingError(
+                f"recording '{path}': topic '{next(iter(REQUIRED))}' (and the other inputs) sampled at "
+                f"{1 / step_s:.4g} Hz, the observers run at {1 / sample_time_s:.4g} Hz "
+                f"(detection.sample_time_s {sample_time_s:g} s): resample the recording first")

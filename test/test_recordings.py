@@ -80,11 +80,11 @@ N = 40
 
 
 def value_of(topic: str, k: int) -> float:
-    return 1000.0 * list(CONTRACT).index(topic) + k + 0.25
+    return (1000.0 * list(CONTRACT).index(topic) + k + 0.25) * 1e-5   # within the plausibility bounds
 
 
 def regular_records(n=N, delay_ns=None, jitter=None, skip=(), rng=None):
-    """n samples at 1 kHz on the four topics; value = 1000*topic index + k + 0.25."""
+    """n samples at 1 kHz on the four topics; value = (1000*topic index + k + 0.25) * 1e-5."""
     delay_ns = delay_ns or {}
     recs = []
     for k in range(n):
@@ -101,7 +101,7 @@ def regular_records(n=N, delay_ns=None, jitter=None, skip=(), rng=None):
 
 def expected_columns(ks):
     ks = np.asarray(list(ks))
-    return {t: 1000.0 * i + ks + 0.25 for i, t in enumerate(CONTRACT)}
+    return {t: (1000.0 * i + ks + 0.25) * 1e-5 for i, t in enumerate(CONTRACT)}
 
 
 def assert_samples(s, ks):

@@ -6,7 +6,10 @@ stamp order as soon as they are complete; an incomplete sample is given up
 when more than ``limit`` samples are pending. A part for a stamp at or before the
 last released one is late and dropped; a second part for the same stamp and topic
 is a duplicate and dropped (each late or duplicated sample counted once, however
-many of its parts repeat); a complete sample with a non-finite value is dropped.
+many of its parts repeat); a complete sample with a non-finite value, or one beyond its
+plausibility bound (``bounds``: one absolute limit per part), is dropped. A part more than
+``restart_ns`` older than the last released sample means the source restarted with a new time
+base (a rig or replay restart): what is pending is dropped and pairing starts afresh.
 """
 from __future__ import annotations
 
@@ -14,10 +17,15 @@ import math
 
 
 class StampPairer:
-    def __init__(self, n_parts: int, reorder_window_ns: int, limit: int):
+    def __init__(self, n_parts: int, reorder_window_ns: int, limit: int,
+                 bounds: tuple[float, ...] | None = None, restart_ns: int | None = None):
         self.n = n_parts
         self.window = reorder_window_ns
         self.limit = limit
+        self.bounds = bounds or (math.inf,) * n_parts
+        self.restart_ns = restart_ns
+        self.implausible = 0   # of dropped: finite but beyond a bound
+        self.restarts = 0
         self.pending: dict[int, list] = {}
         self.complete: set[int] = set()
         self.last: int | None = None
@@ -28,8 +36,16 @@ class StampPairer:
     def add(self, stamp: int, index: int, value: float) -> list[tuple[int, list]]:
         """Record one part; return the samples (stamp, values) released by it, in stamp order."""
         if self.last is not None and stamp <= self.last:
-            self._drop(stamp)
-            return []
+            if self.restart_ns is None or self.last - stamp <= self.restart_ns:
+                self._drop(stamp)
+                return []
+            for old in list(self.pending):   # samples of the old time base never complete now
+                self._drop(old)
+            self.pending.clear()
+            self.complete.clear()
+            self._rejected.clear()
+            self.last = None
+            self.restarts += 1
         parts = self.pending.get(stamp)
         if parts is None:
             parts = self.pending[stamp] = [None] * self.n
@@ -57,10 +73,11 @@ class StampPairer:
                 values = self.pending.pop(oldest)
                 self.complete.discard(oldest)
                 self.last = oldest
-                if all(math.isfinite(v) for v in values):
+                if all(math.isfinite(v) and abs(v) <= b for v, b in zip(values, self.bounds)):
                     self.released += 1
                     out.append((oldest, values))
                 else:
+                    self.implausible += all(math.isfinite(v) for v in values)
                     self._drop(oldest)
                 continue
             newest = max(self.complete) if self.complete else None
@@ -97,7 +114,7 @@ class GapWatch:
         self.gaps = 0
 
     def check(self, stamp: int) -> bool:
-        gap = self.last is not None and stamp - self.last > self.max_gap_ns
+        gap = self.last is not None and abs(stamp - self.last) > self.max_gap_ns   # a jump back too
         self.last = stamp
         self.gaps += gap
         return gap

@@ -186,6 +186,27 @@ class ServiceParams:
 
 
 @dataclass
+class PlausibilityParams:
+    """Physical bounds of the input samples: a sample beyond one is a sensor or transport fault,
+    dropped and counted like a non-finite one (never fed to the observer)."""
+
+    position_limit_m: float = spec(0.2, "m", "Section 4.2: 200 mm total stroke",
+                                   "bound on |position| and |position reference|", 0.0, low_open=True)
+    speed_limit_rad_per_s: float = spec(
+        1000.0, "rad/s", "chosen: ~9550 rpm, beyond any servo motor of the 1FK7083's size (Section 4.2)",
+        "bound on |motor speed|", 0.0, low_open=True)
+    torque_limit_n_m: float = spec(
+        100.0, "N*m", "chosen: 3x the 31.8 N*m of 250 bar (transducer range, Section 4.2) on 8 cm^3/rev",
+        "bound on |torque command|", 0.0, low_open=True)
+
+    def bounds(self, parts: tuple[str, ...]) -> tuple[float, ...]:
+        """The bounds in the order of ``parts`` (names: position, reference, speed, torque)."""
+        by_part = {"position": self.position_limit_m, "reference": self.position_limit_m,
+                   "speed": self.speed_limit_rad_per_s, "torque": self.torque_limit_n_m}
+        return tuple(by_part[p] for p in parts)
+
+
+@dataclass
 class DetectorParams:
     """The whole detector: model, observer, evaluation, service."""
 
@@ -193,6 +214,7 @@ class DetectorParams:
     observer: ObserverParams = field(default_factory=ObserverParams)
     detection: DetectionParams = field(default_factory=DetectionParams)
     service: ServiceParams = field(default_factory=ServiceParams)
+    plausibility: PlausibilityParams = field(default_factory=PlausibilityParams)
 
 
 # --- generic dataclass <-> parameter-file machinery ---------------------------------------

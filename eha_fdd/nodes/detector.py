@@ -5,7 +5,8 @@ Subscribes  eha/position, eha/motor_speed, eha/torque_command, eha/position_refe
 Publishes   eha_fdd/disturbance  geometry_msgs/WrenchStamped  force.x = estimated disturbance [N]
             eha_fdd/residuals    geometry_msgs/Vector3Stamped x = disturbance rate [N/s],
                                  y = |reference - position| [m], z = pump/rod flow mismatch [m/s]
-            /diagnostics         input status: rate, completed and dropped samples, STALE
+            /diagnostics         input status: rate, completed and dropped samples (implausible among
+                                 them), STALE naming the silent topics
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ from .common import SENSOR_QOS, ParameterBinding, publish_status, run_node, set_
 # topic -> (index in the sample, JointState field); order = Estimator.step's arguments
 INPUTS = {"eha/torque_command": (0, "effort"), "eha/position": (1, "position"),
           "eha/motor_speed": (2, "velocity"), "eha/position_reference": (3, "position")}
+PARTS = ("torque", "position", "speed", "reference")   # the same order, as PlausibilityParams names them
 
 
 class DetectorNode(Node):
@@ -33,21 +35,24 @@ class DetectorNode(Node):
         defaults = DetectorParams()
         self.params = ParameterBinding(
             self, {"eha": defaults.eha, "observer": defaults.observer, "detection": defaults.detection,
-                   "service": defaults.service},
+                   "service": defaults.service, "plausibility": defaults.plausibility},
             mutable=("eha.", "observer.", "detection.rate_cutoff_hz", "detection.flow_cutoff_hz",
                      "detection.flow_leak_time_constant_s", "service.stale_timeout_s"),
             on_change=self._rebuild)
         self._rebuild(self.params.values)
         svc = self.params.values["service"]
-        self.pairer = StampPairer(4, int(round(svc.reorder_window_s * 1e9)), svc.pending_limit)
+        self.pairer = StampPairer(4, int(round(svc.reorder_window_s * 1e9)), svc.pending_limit,
+                                  self.params.values["plausibility"].bounds(PARTS), int(round(svc.max_gap_s * 1e9)))
         self.gaps = GapWatch(int(round(svc.max_gap_s * 1e9)))
         self.pub_dist = self.create_publisher(WrenchStamped, "eha_fdd/disturbance", SENSOR_QOS)
         self.pub_res = self.create_publisher(Vector3Stamped, "eha_fdd/residuals", SENSOR_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         for topic, (index, field) in INPUTS.items():
-            self.create_subscription(JointState, topic, self._callback(index, field), SENSOR_QOS)
-        self._last_input = None
+            self.create_subscription(JointState, topic, self._callback(topic, index, field), SENSOR_QOS)
+        self._last_input = dict.fromkeys(INPUTS)   # topic -> monotonic time of its last message
         self._window = (time.monotonic(), 0, 0)
+        self._steps: list[int] = []   # stamp steps [ns] between released samples since the last status
+        self._step_ns = int(round(self.params.values["detection"].sample_time_s * 1e9))  # not run-time mutable
         self.create_timer(self.params.values["service"].status_period_s, self._status)
 
     def _rebuild(self, values: dict) -> None:
@@ -55,9 +60,9 @@ class DetectorNode(Node):
         design = design_observer(values["eha"], values["observer"], values["detection"].sample_time_s)
         self.estimator = Estimator(design, values["detection"], values["eha"])
 
-    def _callback(self, index: int, field: str):
+    def _callback(self, topic: str, index: int, field: str):
         def on_message(msg: JointState) -> None:
-            self._last_input = time.monotonic()
+            self._last_input[topic] = time.monotonic()
             values = getattr(msg, field)
             value = float(values[0]) if len(values) else float("nan")
             for sample in self.pairer.add(stamp_ns(msg.header), index, value):
@@ -65,6 +70,8 @@ class DetectorNode(Node):
         return on_message
 
     def _process(self, stamp: int, values: list) -> None:
+        if self.gaps.last is not None:
+            self._steps.append(stamp - self.gaps.last)
         if self.gaps.check(stamp):  # stale observer state: start again at equilibrium
             self.estimator.reset()
         est = self.estimator.step(*values)
@@ -84,16 +91,23 @@ class DetectorNode(Node):
         done, drop = self.pairer.released, self.pairer.dropped
         rate = (done - done0) / max(now - t0, 1e-9)
         self._window = (now, done, drop)
-        stale = self._last_input is None or now - self._last_input > self.params.values["service"].stale_timeout_s
-        if stale:
-            level, message = DiagnosticStatus.STALE, "no input samples"
+        step_ns = sorted(self._steps)[len(self._steps) // 2] if self._steps else self._step_ns  # median
+        self._steps.clear()
+        timeout = self.params.values["service"].stale_timeout_s
+        silent = [t for t, last in self._last_input.items() if last is None or now - last > timeout]
+        if silent:
+            level, message = DiagnosticStatus.STALE, f"no input on {', '.join(silent)}"
         elif drop > drop0:
             level, message = DiagnosticStatus.WARN, f"{drop - drop0} samples dropped"
+        elif abs(step_ns - self._step_ns) > self._step_ns / 10:
+            level, message = DiagnosticStatus.WARN, (f"input stamps every {step_ns / 1e6:.3g} ms, the observers "
+                                                     f"are discretised for {self._step_ns / 1e6:g} ms")
         else:
             level, message = DiagnosticStatus.OK, "inputs complete"
         publish_status(self, self.pub_diag, "inputs", "eha", level, message, (
             ("sample rate [Hz]", f"{rate:.1f}"), ("samples", str(done)), ("dropped", str(drop)),
-            ("pending", str(len(self.pairer.pending))), ("restarts after gaps", str(self.gaps.gaps))))
+            ("implausible", str(self.pairer.implausible)), ("pending", str(len(self.pairer.pending))),
+            ("restarts after gaps", str(self.gaps.gaps)), ("stamp restarts", str(self.pairer.restarts))))
 
 
 def main(args=None) -> int:

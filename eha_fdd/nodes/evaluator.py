@@ -55,7 +55,9 @@ class EvaluatorNode(Node):
         self._last_input = time.monotonic()
         stamp = stamp_ns(msg.header)
         rate, err, flow = msg.vector.x, msg.vector.y, msg.vector.z
-        if (self.last_stamp is not None and stamp <= self.last_stamp) or not finite(rate, err, flow):
+        late = self.last_stamp is not None and stamp <= self.last_stamp
+        # a jump back beyond max_gap_s is a detector or rig restart: the gap watch restarts the windows
+        if (late and self.last_stamp - stamp <= self.gaps.max_gap_ns) or not finite(rate, err, flow):
             self.dropped += 1
             return
         if self.last_stamp is not None:
