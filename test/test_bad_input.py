@@ -1,0 +1,193 @@
+"""Bad recordings through ``eha-fdd replay BAG --json`` (the command's ``main``, in this process:
+a subprocess per bag would cost seconds of imports each; test_cli.py runs the installed script).
+
+Each either gives exit status != 0 with one line on stderr naming the file or topic (an escaping
+exception fails the test, so no traceback), or is processed with the contract's one JSON object.
+The bad bags are made in tmp_path from 3 s of the free reference recording
+(bags/case9-counterpart, 14 kN, motion from stamp 20 s) with plain ``rosbags``.
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from eha_fdd.cli import main
+from eha_fdd.recordings import REQUIRED, read_recording, write_recording
+from test_cli import REPO, assert_one_line_error, verdict
+
+STORE = get_typestore(Stores.ROS2_JAZZY)
+FREE_BAG = REPO / "bags" / "case9-counterpart"
+START_NS, END_NS = 19_500_000_000, 22_500_000_000   # 3000 samples around the motion start
+
+
+def _signals(step: int = 1) -> dict:
+    """The 3 s slice as write_recording's signals, every ``step``-th sample."""
+    s = read_recording(FREE_BAG)
+    keep = np.flatnonzero((s.stamp_ns >= START_NS) & (s.stamp_ns < END_NS))[::step]
+    return dict(t=s.stamp_s[keep], position_m=s.position_m[keep], speed_rad_per_s=s.speed_rad_per_s[keep],
+                torque_n_m=s.torque_n_m[keep], reference_m=s.reference_m[keep], load_force_n=s.load_force_n[keep])
+
+
+def _two_khz(sig: dict) -> dict:
+    """Each sample twice, 0.5 ms apart: a recording at 2 kHz of the same signals."""
+    out = {k: np.repeat(v, 2) for k, v in sig.items()}
+    out["t"] = out["t"] + np.tile([0.0, 0.5e-3], len(sig["t"]))
+    return out
+
+
+def _rewrite(src: Path, dst: Path, change=None, extra: dict | None = None,
+             storage=StoragePlugin.MCAP) -> Path:
+    """Copy a recording message by message; ``change(topic, msgtype, msg)`` returns a list of
+    (topic, msgtype, msg) to write instead (empty: drop it); ``extra``: topic -> msgtype declared."""
+    types = {}
+    records = []
+    with Reader(src) as reader:
+        for conn, log_ns, raw in reader.messages():
+            msg = STORE.deserialize_cdr(raw, conn.msgtype)
+            for topic, msgtype, new in (change(conn.topic, conn.msgtype, msg) if change
+                                        else [(conn.topic, conn.msgtype, msg)]):
+                types.setdefault(topic, msgtype)
+                records.append((topic, log_ns, msgtype, new))
+    types.update(extra or {})
+    with Writer(dst, version=9, storage_plugin=storage) as w:
+        conns = {t: w.add_connection(t, mt, typestore=STORE) for t, mt in types.items()}
+        for topic, log_ns, msgtype, msg in records:
+            w.write(conns[topic], log_ns, STORE.serialize_cdr(msg, msgtype))
+    return dst
+
+
+def _stamp(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def _with_stamp(msg, ns: int):
+    msg.header.stamp = STORE.types["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
+    return msg
+
+
+def _garble(data: bytes, start: int, n: int = 64) -> bytes:
+    rng = np.random.default_rng(start)
+    return data[:start] + rng.integers(0, 256, n, dtype=np.uint8).tobytes() + data[start + n:]
+
+
+IMPLAUSIBLE_EVERY = 100      # every 100th sample: position 5 m (beyond the 200 mm stroke)
+JUMP_BACK_AT = 21_000_000_000   # from here on the stamps restart 2 s earlier (a rig clock restart)
+
+
+@pytest.fixture(scope="module")
+def cases(tmp_path_factory):
+    """name -> (bag path, completed replay)."""
+    work = tmp_path_factory.mktemp("bad-input")
+    sig = _signals()
+    good = write_recording(work / "good", sig, with_optional=False)
+    sql = write_recording(work / "good-sqlite", sig, storage="sqlite3", with_optional=False)
+    bags = {"good": good, "missing-dir": work / "no-such-bag"}
+
+    bags["no-metadata"] = work / "no-metadata"
+    shutil.copytree(good, bags["no-metadata"])
+    (bags["no-metadata"] / "metadata.yaml").unlink()
+
+    bags["missing-topic"] = _rewrite(good, work / "missing-topic", lambda t, mt, m: [] if t == "/eha/motor_speed"
+                                     else [(t, mt, m)])
+
+    def as_float64(topic, msgtype, msg):
+        if topic == "/eha/torque_command":
+            return [(topic, "std_msgs/msg/Float64", STORE.types["std_msgs/msg/Float64"](data=float(msg.effort[0])))]
+        return [(topic, msgtype, msg)]
+    bags["wrong-type"] = _rewrite(good, work / "wrong-type", as_float64)
+
+    bags["truncated-mcap"] = work / "truncated-mcap"
+    shutil.copytree(good, bags["truncated-mcap"])
+    (f,) = bags["truncated-mcap"].glob("*.mcap")
+    f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
+
+    bags["corrupt-sqlite3"] = work / "corrupt-sqlite3"
+    shutil.copytree(sql, bags["corrupt-sqlite3"])
+    (f,) = bags["corrupt-sqlite3"].glob("*.db3")
+    data = f.read_bytes()
+    f.write_bytes(_garble(data, len(data) // 3, len(data) // 3))
+
+    bags["empty"] = _rewrite(good, work / "empty", lambda t, mt, m: [],
+                             extra={t: mt for t, (mt, _) in REQUIRED.items()})
+
+    string_type = "std_msgs/msg/String"
+    def with_chatter(topic, msgtype, msg):
+        out = [(topic, msgtype, msg)]
+        if topic == "/eha/position":   # an unrelated topic, and a contract-looking one of another type
+            out += [("/chatter", string_type, STORE.types[string_type](data="hello")),
+                    ("/eha/position_raw", "std_msgs/msg/Float64", STORE.types["std_msgs/msg/Float64"](data=1.0))]
+        return out
+    bags["extra-topics"] = _rewrite(good, work / "extra-topics", with_chatter)
+
+    bags["500hz"] = write_recording(work / "500hz", _signals(step=2), with_optional=False)
+    bags["2khz"] = write_recording(work / "2khz", _two_khz(sig), with_optional=False)
+
+    def implausible(topic, msgtype, msg):
+        if topic == "/eha/position" and (_stamp(msg) // 1_000_000) % IMPLAUSIBLE_EVERY == 0:
+            msg.position = np.array([5.0])
+        return [(topic, msgtype, msg)]
+    bags["implausible"] = _rewrite(good, work / "implausible", implausible)
+
+    def jump_back(topic, msgtype, msg):
+        ns = _stamp(msg)
+        return [(topic, msgtype, _with_stamp(msg, ns - 2_000_000_000) if ns >= JUMP_BACK_AT else msg)]
+    bags["stamp-jump-back"] = _rewrite(good, work / "stamp-jump-back", jump_back)
+
+    return {name: (path, _replay(path)) for name, path in bags.items()}
+
+
+def _replay(path: Path) -> subprocess.CompletedProcess:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(["replay", str(path), "--json"])
+    return subprocess.CompletedProcess(["eha-fdd", "replay", str(path), "--json"], code, out.getvalue(),
+                                       err.getvalue())
+
+
+@pytest.mark.parametrize("name, needle", [
+    ("missing-dir", "no such directory"),
+    ("no-metadata", "metadata.yaml"),
+    ("missing-topic", "'/eha/motor_speed' missing"),
+    ("wrong-type", "'/eha/torque_command' has type std_msgs/msg/Float64"),
+    ("truncated-mcap", "cannot be read"),
+    ("corrupt-sqlite3", "cannot be read"),
+    ("empty", "no complete input sample"),
+    ("500hz", "sampled at 500 Hz"),
+    ("2khz", "sampled at 2000 Hz"),
+])
+def test_bad_recording_is_a_one_line_error_naming_it(cases, name, needle):
+    path, proc = cases[name]
+    line = assert_one_line_error(proc, str(path), needle)
+    if name in ("500hz", "2khz"):
+        assert "/eha/position" in line and "1000 Hz" in line
+
+
+def test_reference_slice_is_free_and_complete(cases):
+    v = verdict(cases["good"][1])
+    assert v == {"jam": False, "jam_stamp": None, "samples": 3000, "dropped": 0, "duration_s": 3.0}
+
+
+def test_extra_unrelated_topics_are_ignored(cases):
+    assert verdict(cases["extra-topics"][1]) == verdict(cases["good"][1])
+
+
+def test_implausible_samples_are_dropped_and_counted(cases):
+    v = verdict(cases["implausible"][1])
+    n_bad = math.ceil((END_NS - START_NS) / 1_000_000 / IMPLAUSIBLE_EVERY)
+    assert v["dropped"] == n_bad and v["samples"] == 3000 - n_bad
+    assert v["jam"] is False
+
+
+def test_stamp_jump_back_restarts_instead_of_dropping_the_rest(cases):
+    """The stamps after the jump repeat 19.0-20.5 s: processed as a restart, not as 1500 late samples."""
+    v = verdict(cases["stamp-jump-back"][1])
+    assert v["samples"] == 3000 and v["dropped"] == 0 and v["jam"] is False
