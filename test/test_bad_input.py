@@ -17,11 +17,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from eha_fdd.cli import main
 from eha_fdd.recordings import REQUIRED, read_recording, write_recording
+from conftest import dds_domain
 from test_cli import REPO, assert_one_line_error, verdict
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
@@ -191,3 +193,112 @@ def test_stamp_jump_back_restarts_instead_of_dropping_the_rest(cases):
     """The stamps after the jump repeat 19.0-20.5 s: processed as a restart, not as 1500 late samples."""
     v = verdict(cases["stamp-jump-back"][1])
     assert v["samples"] == 3000 and v["dropped"] == 0 and v["jam"] is False
+
+
+# ----------------------------------------------------------------------------- parameters
+BAD_START_PARAMS = {  # id -> (ros__parameters body, what the one-line message must name)
+    "unknown-key": ({"service": {"stale_timeout": 0.5}}, "service.stale_timeout"),
+    "wrong-type": ({"detection": {"error_window": "200"}}, "detection.error_window"),
+    "zero-window": ({"detection": {"error_window": 0}}, "detection.error_window"),
+    "negative-window": ({"detection": {"flow_window": -1}}, "detection.flow_window"),
+    "zero-threshold": ({"detection": {"variance_threshold_n2_per_s2": 0.0}}, "detection.variance_threshold_n2_per_s2"),
+    "negative-threshold": ({"detection": {"error_threshold_m": -1e-4}}, "detection.error_threshold_m"),
+    "zero-plausibility": ({"plausibility": {"speed_limit_rad_per_s": 0.0}}, "plausibility.speed_limit_rad_per_s"),
+    "unstable-pole": ({"observer": {"augmented_poles_re": [20.0, -400.0, -400.0, -100.0, -60.0]}},
+                      "observer.augmented_poles_re"),
+    "repeated-poles": ({"observer": {"augmented_poles_re": [-100.0] * 5, "augmented_poles_im": [0.0] * 5}},
+                       "observer.augmented_poles_re"),
+    "model-off-bench": ({"eha": {"mass_kg": 1e-6}}, "observer.augmented_poles_re"),
+}
+
+
+@pytest.fixture(scope="module")
+def bad_params_files(tmp_path_factory):
+    work = tmp_path_factory.mktemp("bad-params")
+    files = {}
+    for name, (body, _) in BAD_START_PARAMS.items():
+        files[name] = work / f"{name}.yaml"
+        files[name].write_text(yaml.safe_dump({"/**": {"ros__parameters": body}}))
+    return files
+
+
+@pytest.mark.parametrize("name", list(BAD_START_PARAMS))
+def test_bad_parameter_file_is_refused_at_start_naming_the_parameter(cases, bad_params_files, name):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(["replay", str(cases["good"][0]), "--json", "--params-file", str(bad_params_files[name])])
+    assert_one_line_error(subprocess.CompletedProcess([], code, out.getvalue(), err.getvalue()),
+                          BAD_START_PARAMS[name][1])
+
+
+NODE_START = {"detector": ("unknown-key", "repeated-poles", "model-off-bench"), "evaluator": ("zero-window",)}
+
+
+def test_nodes_refuse_bad_parameters_at_start(bad_params_files, monkeypatch):
+    """A node given a bad parameter file exits 2 with the same one line (unknown keys included,
+    which rclpy itself would ignore)."""
+    pytest.importorskip("rclpy")
+    from eha_fdd.live import node_command
+
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(dds_domain(63)))
+    procs = {(node, name): subprocess.Popen(node_command(node, bad_params_files[name], {}), text=True,
+                                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+             for node, names in NODE_START.items() for name in names}
+    for (node, name), p in procs.items():
+        out, err = p.communicate(timeout=60)
+        assert_one_line_error(subprocess.CompletedProcess(p.args, p.returncode, out, err), BAD_START_PARAMS[name][1])
+
+
+@pytest.fixture
+def live_node(monkeypatch):
+    """Build a node in this process (no spinning: set_parameters runs the node's callback directly)."""
+    rclpy = pytest.importorskip("rclpy")
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(dds_domain(63)))
+    rclpy.init()
+    made = []
+
+    def make(cls):
+        made.append(cls())
+        return made[-1]
+    yield make
+    for node in made:
+        node.destroy_node()
+    rclpy.shutdown()
+
+
+def test_detector_keeps_its_observer_when_an_update_is_rejected(live_node):
+    from rclpy.parameter import Parameter
+
+    from eha_fdd.nodes.detector import DetectorNode
+
+    node = live_node(DetectorNode)
+    old = node.estimator
+    res = node.set_parameters_atomically([Parameter("observer.augmented_poles_re", value=[-100.0] * 5),
+                                          Parameter("observer.augmented_poles_im", value=[0.0] * 5)])
+    assert not res.successful and "observer.augmented_poles_re" in res.reason and "\n" not in res.reason
+    assert node.estimator is old
+    assert list(node.get_parameter("observer.augmented_poles_re").value) == [-30.0, -400.0, -400.0, -100.0, -60.0]
+    assert node.params.values["observer"].augmented_poles_im == [0.0, 1646.9, -1646.9, 0.0, 0.0]
+    res = node.set_parameters([Parameter("service.max_gap_s", value=1.0)])[0]   # not mutable at run time
+    assert not res.successful and "restart the node" in res.reason
+    assert node.get_parameter("service.max_gap_s").value == 0.05
+    res = node.set_parameters([Parameter("eha.mass_kg", value=10.0)])[0]        # a valid update is applied
+    assert res.successful and node.estimator is not old and node.params.values["eha"].mass_kg == 10.0
+
+
+def test_evaluator_keeps_its_windows_when_an_update_is_rejected(live_node):
+    from rclpy.parameter import Parameter
+
+    from eha_fdd.nodes.evaluator import EvaluatorNode
+
+    node = live_node(EvaluatorNode)
+    window = node.evaluator.variance
+    for name, bad, reason in (("detection.variance_window", 0, "detection.variance_window"),
+                              ("detection.variance_threshold_n2_per_s2", -1.0, "detection.variance_threshold_n2_per_s2"),
+                              ("detection.variance_window", 3.5, "expected 'Type.INTEGER'")):   # rclpy's own check
+        res = node.set_parameters([Parameter(name, value=bad)])[0]
+        assert not res.successful and reason in res.reason
+    assert node.evaluator.variance is window and node.params.values["detection"].variance_window == 200
+    assert node.evaluator.latch.detect_threshold == 5.6e8

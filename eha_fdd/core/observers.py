@@ -20,6 +20,7 @@ Euler is unstable at these pole magnitudes (|1 + lambda T| = 1.75 for -400+1647j
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import control
@@ -72,15 +73,21 @@ class ObserverDesign:
 
 def place_checked(A: np.ndarray, C: np.ndarray, poles: np.ndarray, what: str) -> np.ndarray:
     """Observer gain L with eig(A - L C) = poles, verified; ParameterError if not placeable."""
+    def listed(values) -> str:
+        return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
+
     try:
-        lt = control.place(A.T, C.T, poles)
+        with warnings.catch_warnings():   # non-convergence is caught by the check below, in one line
+            warnings.simplefilter("ignore")
+            lt = control.place(A.T, C.T, poles)
     except Exception as exc:  # python-control/scipy raise several types for unplaceable sets
-        raise ParameterError(f"parameter '{what}': poles {list(poles)} cannot be placed ({exc})") from None
+        raise ParameterError(f"parameter '{what}': poles {listed(poles)} cannot be placed ({exc})") from None
     L = np.asarray(lt).T
     got = np.sort_complex(np.linalg.eigvals(A - L @ C))
     want = np.sort_complex(np.asarray(poles, dtype=complex))
     if not np.allclose(got, want, rtol=1e-6, atol=1e-6 * max(1.0, np.abs(want).max())):
-        raise ParameterError(f"parameter '{what}': placement reached {got}, asked {want}")
+        raise ParameterError(f"parameter '{what}': with this model (eha.*) placement reached {listed(got)}, "
+                             f"asked {listed(want)}")
     return L
 
 

@@ -144,6 +144,17 @@ class StopFlag:
         return False
 
 
+def check_parameter_files(args: list[str]) -> None:
+    """Each ``--params-file`` after ``--ros-args`` read with the loader of the command line: rclpy
+    ignores keys no node declares, so a misspelt parameter would otherwise pass unnoticed."""
+    from ..config_file import load
+
+    ros = args[args.index("--ros-args") + 1:] if "--ros-args" in args else []
+    for flag, path in zip(ros, ros[1:]):
+        if flag == "--params-file":
+            load(path)
+
+
 def run_node(factory, args=None) -> int:
     """Entry point of a node: rclpy init, spin until SIGINT/SIGTERM (``StopFlag``), one-line
     errors, clean shutdown."""
@@ -151,9 +162,11 @@ def run_node(factory, args=None) -> int:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    args = list(args if args is not None else sys.argv)
     node = None
     try:
+        check_parameter_files(args)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         node = factory()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
