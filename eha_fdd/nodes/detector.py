@@ -50,7 +50,7 @@ class DetectorNode(Node):
         for topic, (index, field) in INPUTS.items():
             self.create_subscription(JointState, topic, self._callback(topic, index, field), SENSOR_QOS)
         self._last_input = dict.fromkeys(INPUTS)   # topic -> monotonic time of its last message
-        self._window = (time.monotonic(), 0, 0)
+        self._window = (time.monotonic(), 0, 0, 0)
         self._steps: list[int] = []   # stamp steps [ns] between released samples since the last status
         self._step_ns = int(round(self.params.values["detection"].sample_time_s * 1e9))  # not run-time mutable
         self.create_timer(self.params.values["service"].status_period_s, self._status)
@@ -87,10 +87,10 @@ class DetectorNode(Node):
 
     def _status(self) -> None:
         now = time.monotonic()
-        t0, done0, drop0 = self._window
-        done, drop = self.pairer.released, self.pairer.dropped
+        t0, done0, drop0, gaps0 = self._window
+        done, drop, gaps = self.pairer.released, self.pairer.dropped, self.gaps.gaps
         rate = (done - done0) / max(now - t0, 1e-9)
-        self._window = (now, done, drop)
+        self._window = (now, done, drop, gaps)
         step_ns = sorted(self._steps)[len(self._steps) // 2] if self._steps else self._step_ns  # median
         self._steps.clear()
         timeout = self.params.values["service"].stale_timeout_s
@@ -99,6 +99,8 @@ class DetectorNode(Node):
             level, message = DiagnosticStatus.STALE, f"no input on {', '.join(silent)}"
         elif drop > drop0:
             level, message = DiagnosticStatus.WARN, f"{drop - drop0} samples dropped"
+        elif gaps > gaps0:
+            level, message = DiagnosticStatus.WARN, "observer restarted after a stamp gap or jump"
         elif abs(step_ns - self._step_ns) > self._step_ns / 10:
             level, message = DiagnosticStatus.WARN, (f"input stamps every {step_ns / 1e6:.3g} ms, the observers "
                                                      f"are discretised for {self._step_ns / 1e6:g} ms")

@@ -5,7 +5,7 @@ Publishes   eha_fdd/jam          std_msgs/Bool, reliable + transient_local depth
                                  every service.status_period_s
             eha_fdd/indicators   geometry_msgs/Vector3Stamped x = variance of the disturbance rate
                                  [(N/s)^2], y = moving average of |e| [m], z = RMS flow mismatch [m/s]
-            /diagnostics         OK / WARN (one indicator over threshold, or samples missing) /
+            /diagnostics         OK / WARN (one indicator over threshold, samples missing, windows restarted) /
                                  ERROR (jam) / STALE (no residuals), indicator values as key/values
 Service     eha_fdd/reset        std_srvs/Trigger: clear the latch
 """
@@ -48,6 +48,7 @@ class EvaluatorNode(Node):
         self.last = None             # last Evaluation
         self._last_input = None
         self._missing_reported = 0
+        self._gaps_reported = 0
         self._publish_jam()
         self.create_timer(self.params.values["service"].status_period_s, self._status)
 
@@ -100,14 +101,17 @@ class EvaluatorNode(Node):
                                                             ("tracking error", ev.decision.confirm)) if on]
         new_missing = self.missing - self._missing_reported
         self._missing_reported = self.missing
+        new_gaps = self.gaps.gaps - self._gaps_reported
+        self._gaps_reported = self.gaps.gaps
         if self.evaluator.latch.jam:
             level, message = DiagnosticStatus.ERROR, "JAM"
         elif stale:
             level, message = DiagnosticStatus.STALE, "no residuals from the detector"
-        elif over or new_missing:
+        elif over or new_missing or new_gaps:
             level = DiagnosticStatus.WARN
             message = (f"jam suspected: {' and '.join(over)} over threshold" if over
-                       else f"{new_missing} samples missing")
+                       else f"{new_missing} samples missing" if new_missing
+                       else "windows restarted after a stamp gap or jump: no jam until they refill")
         else:
             level, message = DiagnosticStatus.OK, "no jam"
         values = [("jam", str(self.evaluator.latch.jam)),
