@@ -13,6 +13,7 @@ import io
 import math
 import shutil
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from eha_fdd.cli import main
+from eha_fdd.core.pairing import StampPairer
 from eha_fdd.recordings import REQUIRED, read_recording, write_recording
 from conftest import dds_domain
 from test_cli import REPO, assert_one_line_error, verdict
@@ -302,3 +304,85 @@ def test_evaluator_keeps_its_windows_when_an_update_is_rejected(live_node):
         assert not res.successful and reason in res.reason
     assert node.evaluator.variance is window and node.params.values["detection"].variance_window == 200
     assert node.evaluator.latch.detect_threshold == 5.6e8
+
+
+# ----------------------------------------------------------------------------- samples
+def test_detector_node_drops_bad_samples_and_counts_them(live_node):
+    """The live callbacks (called directly): NaN or inf in any field, an empty array, a value beyond
+    its plausibility bound, a duplicate and an out-of-order part are dropped and counted; the good
+    samples around them pass, and a stamp jump back restarts pairing instead of dropping the rest."""
+    from sensor_msgs.msg import JointState
+
+    from eha_fdd.nodes.common import set_stamp
+    from eha_fdd.nodes.detector import INPUTS, DetectorNode
+
+    node = live_node(DetectorNode)
+    callbacks = {s.topic_name.lstrip("/"): s.callback for s in node.subscriptions if s.topic_name.lstrip("/") in INPUTS}
+    good = {"eha/torque_command": 1.0, "eha/position": 0.1, "eha/motor_speed": 2.0, "eha/position_reference": 0.1}
+
+    def send(k, topic, value=None, empty=False):
+        msg = JointState(name=["eha"])
+        set_stamp(msg.header, 20 * 10**9 + k * 10**6)
+        if not empty:
+            setattr(msg, INPUTS[topic][1], [good[topic] if value is None else value])
+        callbacks[topic](msg)
+
+    bad = {3: ("eha/position", math.nan), 4: ("eha/motor_speed", math.inf), 5: ("eha/torque_command", -math.inf),
+           6: ("eha/position_reference", None), 7: ("eha/position", 0.5), 8: ("eha/motor_speed", -2000.0),
+           9: ("eha/torque_command", 150.0)}
+    for k in range(12):
+        for topic in INPUTS:
+            fault = bad.get(k)
+            if fault and fault[0] == topic:
+                send(k, topic, fault[1], empty=fault[1] is None)
+            else:
+                send(k, topic)
+    send(11, "eha/position")          # a duplicate of a released sample's part
+    send(10, "eha/motor_speed")       # out of order, 1 ms back: late
+    p = node.pairer
+    assert (p.released, p.dropped, p.implausible) == (12 - len(bad), len(bad) + 2, 3)
+    for topic in INPUTS:              # the rig restarts its clock 10 s earlier
+        send(-10_000, topic)
+    assert (p.released, p.restarts) == (12 - len(bad) + 1, 1)
+
+
+def test_pairer_tells_a_restart_from_a_late_part():
+    pairer = StampPairer(2, 5_000_000, 100, (1.0, 1.0), restart_ns=50_000_000)
+    for k in range(100):
+        pairer.add(k * 10**6, 0, 0.5)
+        pairer.add(k * 10**6, 1, 0.5)
+    assert pairer.add(60 * 10**6, 0, 0.5) == [] and pairer.dropped == 1     # 39 ms back: late
+    assert pairer.add(10 * 10**6, 0, 0.5) == [] and pairer.restarts == 1    # 89 ms back: a new time base
+    assert pairer.add(10 * 10**6, 1, 0.5) == [(10 * 10**6, [0.5, 0.5])]
+
+
+def test_detector_node_warns_on_input_at_another_rate(live_node):
+    """Live, a 500 Hz rig cannot be refused like a recording: /diagnostics says WARN with the step."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+
+    from eha_fdd.nodes.common import set_stamp
+    from eha_fdd.nodes.detector import INPUTS, DetectorNode
+
+    node = live_node(DetectorNode)
+    callbacks = {s.topic_name.lstrip("/"): s.callback for s in node.subscriptions if s.topic_name.lstrip("/") in INPUTS}
+    for k in range(200):
+        for topic, (_, field) in INPUTS.items():
+            msg = JointState(name=["eha"])
+            set_stamp(msg.header, 20 * 10**9 + k * 2 * 10**6)
+            setattr(msg, field, [0.1])
+            callbacks[topic](msg)
+    listener = rclpy.create_node("diagnostics_listener")
+    got = []
+    listener.create_subscription(DiagnosticArray, "/diagnostics", lambda m: got.extend(m.status), 10)
+    try:
+        deadline = time.monotonic() + 20.0
+        while node.pub_diag.get_subscription_count() == 0 and time.monotonic() < deadline:
+            rclpy.spin_once(listener, timeout_sec=0.05)
+        node._status()   # the status of the 200 samples above
+        while not got and time.monotonic() < deadline:
+            rclpy.spin_once(listener, timeout_sec=0.05)
+    finally:
+        listener.destroy_node()
+    assert got and got[0].message == "input stamps every 2 ms, the observers are discretised for 1 ms"
