@@ -307,25 +307,36 @@ def test_evaluator_keeps_its_windows_when_an_update_is_rejected(live_node):
 
 
 # ----------------------------------------------------------------------------- samples
+def _sender(node):
+    """send(stamp_ns, topic, value or None for an empty array) through the node's own callbacks."""
+    from sensor_msgs.msg import JointState
+
+    from eha_fdd.nodes.common import set_stamp
+    from eha_fdd.nodes.detector import INPUTS
+
+    callbacks = {s.topic_name.lstrip("/"): s.callback for s in node.subscriptions}
+
+    def send(stamp_ns: int, topic: str, value: float | None) -> None:
+        msg = JointState(name=["eha"])
+        set_stamp(msg.header, stamp_ns)
+        if value is not None:
+            setattr(msg, INPUTS[topic][1], [value])
+        callbacks[topic](msg)
+    return send
+
+
 def test_detector_node_drops_bad_samples_and_counts_them(live_node):
     """The live callbacks (called directly): NaN or inf in any field, an empty array, a value beyond
     its plausibility bound, a duplicate and an out-of-order part are dropped and counted; the good
     samples around them pass, and a stamp jump back restarts pairing instead of dropping the rest."""
-    from sensor_msgs.msg import JointState
-
-    from eha_fdd.nodes.common import set_stamp
     from eha_fdd.nodes.detector import INPUTS, DetectorNode
 
     node = live_node(DetectorNode)
-    callbacks = {s.topic_name.lstrip("/"): s.callback for s in node.subscriptions if s.topic_name.lstrip("/") in INPUTS}
     good = {"eha/torque_command": 1.0, "eha/position": 0.1, "eha/motor_speed": 2.0, "eha/position_reference": 0.1}
+    sender = _sender(node)
 
     def send(k, topic, value=None, empty=False):
-        msg = JointState(name=["eha"])
-        set_stamp(msg.header, 20 * 10**9 + k * 10**6)
-        if not empty:
-            setattr(msg, INPUTS[topic][1], [good[topic] if value is None else value])
-        callbacks[topic](msg)
+        sender(20 * 10**9 + k * 10**6, topic, None if empty else good[topic] if value is None else value)
 
     bad = {3: ("eha/position", math.nan), 4: ("eha/motor_speed", math.inf), 5: ("eha/torque_command", -math.inf),
            6: ("eha/position_reference", None), 7: ("eha/position", 0.5), 8: ("eha/motor_speed", -2000.0),
@@ -360,19 +371,14 @@ def test_detector_node_warns_on_input_at_another_rate(live_node):
     """Live, a 500 Hz rig cannot be refused like a recording: /diagnostics says WARN with the step."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
-    from sensor_msgs.msg import JointState
 
-    from eha_fdd.nodes.common import set_stamp
     from eha_fdd.nodes.detector import INPUTS, DetectorNode
 
     node = live_node(DetectorNode)
-    callbacks = {s.topic_name.lstrip("/"): s.callback for s in node.subscriptions if s.topic_name.lstrip("/") in INPUTS}
+    send = _sender(node)
     for k in range(200):
-        for topic, (_, field) in INPUTS.items():
-            msg = JointState(name=["eha"])
-            set_stamp(msg.header, 20 * 10**9 + k * 2 * 10**6)
-            setattr(msg, field, [0.1])
-            callbacks[topic](msg)
+        for topic in INPUTS:
+            send(20 * 10**9 + k * 2 * 10**6, topic, 0.1)
     listener = rclpy.create_node("diagnostics_listener")
     got = []
     listener.create_subscription(DiagnosticArray, "/diagnostics", lambda m: got.extend(m.status), 10)
