@@ -66,7 +66,10 @@ def test_runtime_threshold_change_reset_and_rejection(ros):
     jam = []
     node.create_subscription(Bool, "eha_fdd/jam", lambda m: jam.append(m.data), LATCHED_QOS)
     pub = node.create_publisher(Vector3Stamped, "eha_fdd/residuals", SENSOR_QOS)
-    assert _spin_until(node, lambda: pub.get_subscription_count() > 0 and jam, 20.0)
+    # the evaluator pairs each residual with the stall evidence of the same stamp
+    pub_stall = node.create_publisher(Vector3Stamped, "eha_fdd/stall", SENSOR_QOS)
+    assert _spin_until(node, lambda: pub.get_subscription_count() > 0 and pub_stall.get_subscription_count() > 0
+                       and jam, 20.0)
     stamp = [0]
 
     def feed(n, rate_amplitude, error_m):
@@ -77,6 +80,8 @@ def test_runtime_threshold_change_reset_and_rejection(ros):
             m.vector.x = rate_amplitude * (1 if k % 2 else -1)   # variance ~ amplitude^2
             m.vector.y = error_m
             pub.publish(m)
+            m.vector.x = m.vector.y = 0.0
+            pub_stall.publish(m)
             if k % 50 == 0:
                 rclpy.spin_once(node, timeout_sec=0.0)
 

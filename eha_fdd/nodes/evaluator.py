@@ -6,7 +6,7 @@ Publishes   eha_fdd/jam          std_msgs/Bool, reliable + transient_local depth
                                  every service.status_period_s
             eha_fdd/indicators   geometry_msgs/Vector3Stamped x = variance of the disturbance rate
                                  [(N/s)^2], y = moving average of |e| [m], z = RMS flow mismatch [m/s]
-            /diagnostics         OK / WARN (one indicator over threshold, or samples missing) /
+            /diagnostics         OK / WARN (one indicator over threshold, samples missing, windows restarted) /
                                  ERROR (jam) / STALE (no residuals), indicator values as key/values
 Service     eha_fdd/reset        std_srvs/Trigger: clear the latch
 """
@@ -44,7 +44,8 @@ class EvaluatorNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         svc = self.params.values["service"]
         # residual x, y, z and stall x, y of one input sample arrive on two topics: pair by stamp
-        self.pairer = StampPairer(5, int(round(svc.reorder_window_s * 1e9)), svc.pending_limit)
+        self.pairer = StampPairer(5, int(round(svc.reorder_window_s * 1e9)), svc.pending_limit,
+                                  restart_ns=self.gaps.max_gap_ns)
         self.create_subscription(Vector3Stamped, "eha_fdd/residuals", self._on_vectors(0, 3), SENSOR_QOS)
         self.create_subscription(Vector3Stamped, "eha_fdd/stall", self._on_vectors(3, 2), SENSOR_QOS)
         self.create_service(Trigger, "eha_fdd/reset", self._on_reset)
@@ -55,6 +56,7 @@ class EvaluatorNode(Node):
         self.last = None             # last Evaluation
         self._last_input = None
         self._missing_reported = 0
+        self._gaps_reported = 0
         self._publish_jam()
         self.create_timer(self.params.values["service"].status_period_s, self._status)
 
@@ -69,7 +71,9 @@ class EvaluatorNode(Node):
         return on_message
 
     def _on_sample(self, stamp: int, values: list) -> None:
-        if (self.last_stamp is not None and stamp <= self.last_stamp) or not finite(*values):
+        late = self.last_stamp is not None and stamp <= self.last_stamp
+        # a jump back beyond max_gap_s is a detector or rig restart: the gap watch restarts the windows
+        if (late and self.last_stamp - stamp <= self.gaps.max_gap_ns) or not finite(*values):
             self.dropped += 1
             return
         if self.last_stamp is not None:
@@ -113,14 +117,17 @@ class EvaluatorNode(Node):
                                                             (second, ev.decision.confirm)) if on]
         new_missing = self.missing - self._missing_reported
         self._missing_reported = self.missing
+        new_gaps = self.gaps.gaps - self._gaps_reported
+        self._gaps_reported = self.gaps.gaps
         if self.evaluator.latch.jam:
             level, message = DiagnosticStatus.ERROR, "JAM"
         elif stale:
             level, message = DiagnosticStatus.STALE, "no residuals from the detector"
-        elif over or new_missing:
+        elif over or new_missing or new_gaps:
             level = DiagnosticStatus.WARN
             message = (f"jam suspected: {' and '.join(over)} over threshold" if over
-                       else f"{new_missing} samples missing")
+                       else f"{new_missing} samples missing" if new_missing
+                       else "windows restarted after a stamp gap or jump: no jam until they refill")
         else:
             level, message = DiagnosticStatus.OK, "no jam"
         values = [("jam", str(self.evaluator.latch.jam)),
