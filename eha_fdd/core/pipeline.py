@@ -146,15 +146,20 @@ class Detector:
         est = self.estimator.step(torque_n_m, position_m, speed_rad_per_s, reference_m)
         return Output(est, self.evaluator.step(est.rate_n_per_s, est.abs_error_m, est.flow_mismatch_m_per_s))
 
-    def run(self, torque_n_m, position_m, speed_rad_per_s, reference_m, stamps_ns=None) -> dict[str, np.ndarray]:
+    def run(self, torque_n_m, position_m, speed_rad_per_s, reference_m, stamps_ns=None,
+            fast: bool = False) -> dict[str, np.ndarray]:
         """Batch form: arrays in, a dict of arrays (``BATCH_FIELDS``) out, continuing from the
         current state. ``jam_index`` is the first sample with the flag raised, or -1. With
         ``stamps_ns``, a gap longer than ``service.max_gap_s`` restarts observer and windows
-        (``pairing.GapWatch``), as the live nodes do."""
+        (``pairing.GapWatch``), as the live nodes do. ``fast``: the vectorised path
+        (``core.batch``, ~10x faster, equal to ``step()`` within ``batch.FAST_RTOL``, not bit for bit)."""
         cols = [np.asarray(a, dtype=float) for a in (torque_n_m, position_m, speed_rad_per_s, reference_m)]
         n = len(cols[0])
         if any(len(c) != n for c in cols):
             raise ValueError("run(): input arrays differ in length")
+        if fast:
+            from .batch import run_fast  # batch builds on this module's classes
+            return run_fast(self, cols, stamps_ns, BATCH_FIELDS)
         rows = [None] * n
         est_step, eval_step = self.estimator.step, self.evaluator.step
         stamps = None if stamps_ns is None else np.asarray(stamps_ns, dtype=np.int64).tolist()

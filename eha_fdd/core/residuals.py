@@ -105,6 +105,18 @@ class _RingWindow:
     def full(self) -> bool:
         return self._count >= self.n
 
+    def history(self) -> list[float]:
+        """The values in the window, oldest first (the batch path continues from them)."""
+        if self._count < self.n:
+            return self._buf[:self._count]
+        return self._buf[self._pos:] + self._buf[:self._pos]
+
+    def load(self, values) -> None:
+        """Restart holding the last ``n`` of ``values`` (oldest first), as if they had been stepped."""
+        self.reset()
+        for u in [float(v) for v in values[-self.n:]]:
+            self.step(u)
+
 
 class WindowedVariance(_RingWindow):
     """Sample variance (ddof = 1) of the last ``n`` values by Welford's recursion.

@@ -1,0 +1,209 @@
+"""Vectorised batch path of ``Detector``: the same recursions as ``step()``, solved array-wise.
+
+``Detector.run(..., fast=True)`` lands here. It is not bit-identical to ``step()``: the observer
+is run in its modal coordinates (one first-order ``lfilter`` per eigenvalue of the scaled
+discrete matrix), the low-passes by ``lfilter``, and the windows by cumulative sums; rounding
+differs. Tolerance (tested over the Table 5.1 cases, both structures and both methods): every
+output within ``FAST_RTOL`` of that output's peak magnitude over the run (inf/nan where
+``step()`` has them), and the same decisions, hence the same jam stamp.
+
+State lives in the streaming objects: each call starts from the detector's current state
+(observer, filters, window contents, warm-up count, latch, last stamp) and leaves it where
+``step()`` would have, so fast calls may follow each other chunk after chunk, and may be mixed
+with ``step()`` and the exact ``run()``.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+from scipy.signal import lfilter
+
+from .observers import _STATE_SCALE, ObserverDesign
+from .residuals import FlowMismatch, RateFilter
+
+FAST_RTOL = 1e-9
+# samples per internal block: bounds the temporaries (5 complex modes) at a few MB
+CHUNK = 1 << 16
+
+
+class _Modal:
+    """The observer z[k+1] = phi z[k] + gamma w[k] in the eigenbasis of the scaled phi, where it
+    is five independent first-order recursions. Scaling first keeps the eigenvector matrix
+    well conditioned (cond ~ 500 for the default designs), so the modal round trip costs
+    about 1e-13 relative. Of a complex-conjugate pair only one mode is run (the state is
+    real, so the other is its conjugate); real modes run in real arithmetic."""
+
+    def __init__(self, design: ObserverDesign):
+        s = _STATE_SCALE
+        lam, v = np.linalg.eig(design.phi / s[:, None] * s[None, :])
+        keep = lam.imag >= 0                          # one of each conjugate pair
+        self.real = lam.imag[keep] == 0
+        self.lam = lam[keep]
+        self.vinv = np.linalg.inv(v)[keep] / s[None, :]                         # unscaled state -> modal
+        self.v = v[:, keep] * s[:, None] * np.where(self.real, 1.0, 2.0)      # z = Re(v q)
+        b = self.vinv @ design.gamma                  # modal input matrix
+        self.b_re, self.b_im = np.ascontiguousarray(b.real), np.ascontiguousarray(b.imag)
+        # read-outs of disturbance (h . z), velocity z[1], load pressure z[2] from the real
+        # parts of real modes and the real and imaginary parts of complex ones
+        c = np.vstack([design.h, np.eye(5)[1], np.eye(5)[2]]) @ self.v
+        self.c = np.hstack([c.real, -c[:, ~self.real].imag])
+
+    def run(self, z0: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``w`` 3 x N inputs; returns the states before each sample's update, read out (3 x N),
+        and the state after the last."""
+        u_re, u_im = self.b_re @ w, self.b_im @ w
+        q0 = self.vinv @ z0
+        parts = np.empty((self.c.shape[1], w.shape[1]))
+        q_end = np.empty(len(self.lam), dtype=complex)
+        extra = len(self.lam)
+        for i, lam in enumerate(self.lam):
+            # b = [0, 1]: y_k = lam y_{k-1} + u_{k-1}, so y is the state before sample k's update
+            if self.real[i]:
+                parts[i], zf = lfilter([0.0, 1.0], [1.0, -lam.real], u_re[i], zi=[q0[i].real])
+            else:
+                q, zf = lfilter([0.0, 1.0], [1.0, -lam], u_re[i] + 1j * u_im[i], zi=[q0[i]])
+                parts[i], parts[extra] = q.real, q.imag
+                extra += 1
+            q_end[i] = zf[0]
+        return self.c @ parts, (self.v @ q_end).real
+
+
+def _low_pass(alpha: float, x: np.ndarray, previous: float) -> np.ndarray:
+    """y_k = alpha y_{k-1} + (1 - alpha) x_k from y_{-1} = previous."""
+    return lfilter([1.0 - alpha], [1.0, -alpha], x, zi=[alpha * previous])[0]
+
+
+def _rate(f: RateFilter, d: np.ndarray) -> np.ndarray:
+    """RateFilter.step over ``d``, leaving ``f`` in its final state."""
+    rate = np.empty_like(d)
+    start = 0
+    if f._y is None:                   # first sample: settled, rate 0
+        f._y, rate[0], start = float(d[0]), 0.0, 1
+    y = _low_pass(f.alpha, d[start:], f._y)
+    rate[start:] = np.diff(y, prepend=f._y) * f.inv_t
+    if len(y):
+        f._y = float(y[-1])
+    return rate
+
+
+def _flow(f: FlowMismatch, speed: np.ndarray, position: np.ndarray, pressure: np.ndarray) -> np.ndarray:
+    """FlowMismatch.step over the arrays, leaving ``f`` in its final state."""
+    area = np.where(pressure >= 0.0, f.area_a, f.area_b)
+    out = np.empty_like(speed)
+    start = 0
+    if f._y is None:                   # start assuming the pump just feeds leakage
+        f._y, f._p = float(position[0]), float(pressure[0])
+        f._u = f._slow = f.dp * float(speed[0]) / float(area[0])
+        out[0], start = 0.0, 1
+    p, y = pressure[start:], position[start:]
+    pump = f.dp * speed[start:] - f.c * np.diff(p, prepend=f._p) * f.inv_t
+    raw = pump / area[start:] - np.diff(y, prepend=f._y) * f.inv_t
+    u = _low_pass(f.alpha, raw, f._u)
+    slow = _low_pass(f.beta, u, f._slow)
+    out[start:] = u - slow
+    if len(u):
+        f._y, f._p, f._u, f._slow = float(y[-1]), float(p[-1]), float(u[-1]), float(slow[-1])
+    return out
+
+
+def window_stats(window, x: np.ndarray, squares: bool = True):
+    """Count, mean and (with ``squares``) sum of squared deviations of ``window``'s last ``n``
+    values after each value of ``x`` (the window's current contents come first); ``window``
+    then holds the end.
+
+    Blocks of n outputs share a reference (their own mean): sums of deviations from it are
+    accumulated over the block's 2n - 1 inputs, so a large offset cancels before squaring
+    (Welford's point) and rounding cannot build up over the run."""
+    n = window.n
+    hist = np.asarray(window.history()[-(n - 1):] if n > 1 else [], dtype=float)
+    full = np.concatenate([hist, x])
+    h, m = len(hist), len(full)
+    nb = -(-m // n)
+    padded = np.zeros((nb + 1) * n - 1)
+    padded[n - 1:n - 1 + m] = full
+    ref = padded[n - 1:n - 1 + nb * n].reshape(nb, n).sum(axis=1) / np.minimum(n, m - n * np.arange(nb))
+    dev = sliding_window_view(padded, 2 * n - 1)[::n] - ref[:, None]
+    # only block 0 reaches before the first value; what follows the last feeds no output kept
+    dev[0, :n - 1] = 0.0
+    c1 = np.zeros((nb, 2 * n))
+    np.cumsum(dev, axis=1, out=c1[:, 1:])
+    s1 = (c1[:, n:] - c1[:, :n]).ravel()[h:m]
+    count = np.minimum(np.arange(h + 1, m + 1), n).astype(float)
+    mean_dev = s1 / count
+    mean = np.repeat(ref, n)[h:m] + mean_dev
+    window.load(full[-n:])
+    if not squares:
+        return count, mean, None
+    np.square(dev, out=dev)
+    np.cumsum(dev, axis=1, out=c1[:, 1:])
+    s2 = (c1[:, n:] - c1[:, :n]).ravel()[h:m]
+    return count, mean, s2 - s1 * mean_dev
+
+
+def _evaluate(ev, rate: np.ndarray, abs_error: np.ndarray, flow: np.ndarray, out: dict, sl: slice) -> None:
+    count, _, m2 = window_stats(ev.variance, rate)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        var = np.where(count >= 2, np.maximum(m2, 0.0) / (count - 1), np.nan)
+    err_count, err, _ = window_stats(ev.error, abs_error, squares=False)
+    flow_count, flow_ms, _ = window_stats(ev.flow_sq, flow * flow, squares=False)
+    flow_rms = np.sqrt(np.maximum(flow_ms, 0.0))
+    seen = ev._seen + np.arange(1, len(rate) + 1)
+    ev._seen += len(rate)
+    first, first_count, first_n = ((flow_rms, flow_count, ev.flow_sq.n) if ev.flow_method
+                                   else (var, count, ev.variance.n))
+    armed = (seen > ev._warmup) & (first_count >= first_n) & (err_count >= ev.error.n)
+    latch = ev.latch
+    with np.errstate(invalid="ignore"):
+        detect = armed & (first >= latch.detect_threshold)
+    confirm = armed & (err >= latch.error_threshold)
+    jam = np.logical_or.accumulate(detect & confirm) | latch.jam
+    if len(jam):
+        latch.jam = bool(jam[-1])
+    for name, values in (("variance_n2_per_s2", var), ("error_mean_m", err), ("flow_rms_m_per_s", flow_rms),
+                         ("armed", armed), ("detect", detect), ("confirm", confirm), ("jam", jam)):
+        out[name][sl] = values
+
+
+def _block(det, cols: list[np.ndarray], out: dict, sl: slice) -> None:
+    """One stretch without gaps, continuing from the detector's state."""
+    est = det.estimator
+    torque, position, speed, reference = cols
+    w = np.vstack([torque, position, speed])
+    z0 = est._z if est._z is not None else est.design.initial_state(torque[0], position[0], speed[0])
+    read, z_end = _Modal(est.design).run(np.asarray(z0, dtype=float), w)
+    est._z = z_end.tolist()
+    d, velocity, pressure = read[0], read[1], read[2]
+    rate = _rate(est.rate, d)
+    abs_error = np.abs(reference - position, out=out["abs_error_m"][sl])
+    flow = _flow(est.flow, speed, position, pressure)
+    for name, values in (("disturbance_n", d), ("rate_n_per_s", rate),
+                         ("velocity_m_per_s", velocity), ("load_pressure_pa", pressure),
+                         ("flow_mismatch_m_per_s", flow)):
+        out[name][sl] = values
+    _evaluate(det.evaluator, rate, abs_error, flow, out, sl)
+
+
+def run_fast(det, cols: list[np.ndarray], stamps_ns, fields: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """``Detector.run`` vectorised; gaps in ``stamps_ns`` restart observer and windows as there."""
+    n = len(cols[0])
+    out = {name: np.empty(n, dtype=bool if name in ("armed", "detect", "confirm", "jam") else float)
+           for name in fields}
+    restart = np.zeros(n, dtype=bool)
+    if stamps_ns is not None and n:
+        stamps = np.asarray(stamps_ns, dtype=np.int64)
+        gaps = det.gaps
+        previous = np.concatenate([[stamps[0] if gaps.last is None else gaps.last], stamps[:-1]])
+        restart = stamps - previous > gaps.max_gap_ns
+        gaps.last = int(stamps[-1])
+        gaps.gaps += int(restart.sum())
+    starts = sorted({0, *np.flatnonzero(restart).tolist()}) if restart.any() else [0]
+    for a, b in zip(starts, starts[1:] + [n]):
+        if a < n and restart[a]:
+            det.estimator.reset()
+            det.evaluator.restart()
+        for lo in range(a, b, CHUNK):
+            sl = slice(lo, min(lo + CHUNK, b))
+            _block(det, [c[sl] for c in cols], out, sl)
+    first = int(np.argmax(out["jam"])) if n else 0
+    out["jam_index"] = first if n and out["jam"][first] else -1
+    return out
