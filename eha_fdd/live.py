@@ -41,17 +41,20 @@ def _last_stamp(result: dict) -> float:
 
 
 def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=sys.stdout,
-        until_stamp_s: float | None = None) -> dict:
+        until_stamp_s: float | None = None, node_overrides: dict | None = None, monitor=None) -> dict:
     """Start the three nodes, watch /eha_fdd/jam and /diagnostics for ``duration_s`` of wall time
     after the bench's first sample (its latched bench/locked message), stop them. With
     ``until_stamp_s``, run instead until the evaluator reports that stamp (``duration_s`` then
-    bounds the wait), so a slow machine still covers the whole scenario.
+    bounds the wait), so a slow machine still covers the whole scenario. ``node_overrides``
+    are parameters given to the detector and the evaluator; ``monitor`` (benchmarks) has
+    ``attach(node)``, called before the nodes start, and ``poll(procs)``, called as it spins.
 
     Returns {'jam': bool, 'jam_changes': [(s, value)], 'lock_changes': [(s, value)],
     'diagnostics': {name: (level, message, values)}}; times in s since the monitor started.
     """
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Bool
 
     from .nodes.common import LATCHED_QOS
@@ -84,21 +87,26 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
     node.create_subscription(Bool, "eha_fdd/jam", on_jam, LATCHED_QOS)
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
     node.create_subscription(Bool, "bench/locked", on_lock, LATCHED_QOS)
+    if monitor is not None:
+        monitor.attach(node)
+    # one executor for the whole run: rclpy.spin_once(node) adds and removes the node every call
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     try:
         # the receivers first, and the bench only once the graph is connected, so that its
         # first samples are not lost to discovery
         for name in ("evaluator", "detector"):
-            procs.append(subprocess.Popen(node_command(name, params_file, {}), env=env))
+            procs.append(subprocess.Popen(node_command(name, params_file, node_overrides or {}), env=env))
         while not (node.count_publishers("eha_fdd/residuals") and node.count_subscribers("eha_fdd/residuals")
                    and node.count_subscribers("eha/position")):
-            rclpy.spin_once(node, timeout_sec=0.05)
+            executor.spin_once(timeout_sec=0.05)
             _check_alive(procs)
             if time.monotonic() - t0 > STARTUP_TIMEOUT_S:
                 raise RuntimeError(f"detector and evaluator not up within {STARTUP_TIMEOUT_S:g} s")
         time.sleep(0.5)
         procs.append(subprocess.Popen(node_command("bench", params_file, bench_overrides), env=env))
         while True:
-            rclpy.spin_once(node, timeout_sec=0.05)
+            executor.spin_once(timeout_sec=0.05)
             now = time.monotonic() - t0
             started = result["lock_changes"][0][0] if result["lock_changes"] else None
             if started is None and now > STARTUP_TIMEOUT_S:
@@ -110,6 +118,8 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
             if until_stamp_s is not None and _last_stamp(result) >= until_stamp_s:
                 break
             _check_alive(procs)
+            if monitor is not None:
+                monitor.poll(procs)
     finally:
         for p in procs:
             if p.poll() is None:
@@ -119,6 +129,7 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
                 p.wait(timeout=5)
             except subprocess.TimeoutExpired:
                 p.kill()
+        executor.shutdown()
         node.destroy_node()
         rclpy.shutdown()
     return result

@@ -183,6 +183,14 @@ class ServiceParams:
     reorder_window_s: float = spec(0.05, "s", "chosen: 50 samples; topics are delivered independently",
                                    "an incomplete sample is dropped once a complete one this much newer exists",
                                    0.0, 10.0)
+    # --- how the node is spun (issue 6, benchmarks/live_pipeline.py compares them) ---
+    executor: str = spec("single", "-", "benchmarks/live_pipeline.py (RESULTS.md): least CPU, lowest p99",
+                         "rclpy executor of the node: single (SingleThreadedExecutor), multi "
+                         "(MultiThreadedExecutor), events (rclpy.experimental.EventsExecutor)",
+                         choices=("single", "multi", "events"))
+    qos_depth: int = spec(1000, "messages", "chosen: 1 s of 1 kHz input survives a busy CPU",
+                          "history depth of the 1 kHz signal topics the node subscribes and publishes",
+                          1, 100_000)
 
 
 @dataclass

@@ -13,8 +13,13 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from ..core.params import ParameterError, check_value, from_dict, iter_fields, unflatten
 
-# Input and signal topics: reliable, 1 s of history so a 1 kHz stream survives a busy CPU
-SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
+def sensor_qos(depth: int = 1000) -> QoSProfile:
+    """Input and signal topics: reliable; the default 1 s of history lets a 1 kHz stream survive a busy CPU."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+
+
+SENSOR_QOS = sensor_qos()
 # Interface contract: the jam decision is reliable, transient_local, depth 1 (late joiners see it).
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -144,18 +149,28 @@ class StopFlag:
         return False
 
 
+def make_executor(kind: str):
+    """The rclpy executor named by ``service.executor``."""
+    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    return MultiThreadedExecutor() if kind == "multi" else SingleThreadedExecutor()
+
+
 def run_node(factory, args=None) -> int:
     """Entry point of a node: rclpy init, spin until SIGINT/SIGTERM (``StopFlag``), one-line
     errors, clean shutdown."""
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
     rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         node = factory()
-        executor = SingleThreadedExecutor()
+        service = node.params.values.get("service")
+        executor = make_executor(service.executor if service else "single")
         executor.add_node(node)
         with StopFlag() as stop:
             while not stop:

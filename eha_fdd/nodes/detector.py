@@ -20,7 +20,7 @@ from ..core.observers import design_observer
 from ..core.pairing import GapWatch, StampPairer
 from ..core.params import DetectorParams
 from ..core.pipeline import Estimator
-from .common import SENSOR_QOS, ParameterBinding, publish_status, run_node, set_stamp, stamp_ns
+from .common import ParameterBinding, publish_status, run_node, sensor_qos, set_stamp, stamp_ns
 
 # topic -> (index in the sample, JointState field); order = Estimator.step's arguments
 INPUTS = {"eha/torque_command": (0, "effort"), "eha/position": (1, "position"),
@@ -39,13 +39,14 @@ class DetectorNode(Node):
             on_change=self._rebuild)
         self._rebuild(self.params.values)
         svc = self.params.values["service"]
+        qos = sensor_qos(svc.qos_depth)
         self.pairer = StampPairer(4, int(round(svc.reorder_window_s * 1e9)), svc.pending_limit)
         self.gaps = GapWatch(int(round(svc.max_gap_s * 1e9)))
-        self.pub_dist = self.create_publisher(WrenchStamped, "eha_fdd/disturbance", SENSOR_QOS)
-        self.pub_res = self.create_publisher(Vector3Stamped, "eha_fdd/residuals", SENSOR_QOS)
+        self.pub_dist = self.create_publisher(WrenchStamped, "eha_fdd/disturbance", qos)
+        self.pub_res = self.create_publisher(Vector3Stamped, "eha_fdd/residuals", qos)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         for topic, (index, field) in INPUTS.items():
-            self.create_subscription(JointState, topic, self._callback(index, field), SENSOR_QOS)
+            self.create_subscription(JointState, topic, self._callback(index, field), qos)
         self._last_input = None
         self._window = (time.monotonic(), 0, 0)
         self.create_timer(self.params.values["service"].status_period_s, self._status)

@@ -22,7 +22,7 @@ from std_srvs.srv import Trigger
 from ..core.params import DetectorParams
 from ..core.pairing import GapWatch
 from ..core.pipeline import Evaluator
-from .common import LATCHED_QOS, SENSOR_QOS, ParameterBinding, finite, publish_status, run_node, set_stamp, stamp_ns
+from .common import LATCHED_QOS, ParameterBinding, finite, publish_status, run_node, sensor_qos, set_stamp, stamp_ns
 
 
 class EvaluatorNode(Node):
@@ -37,10 +37,11 @@ class EvaluatorNode(Node):
         self.evaluator = Evaluator(self.params.values["detection"])
         self.gaps = GapWatch(int(round(self.params.values["service"].max_gap_s * 1e9)))
         self._step_ns = int(round(self.params.values["detection"].sample_time_s * 1e9))  # not run-time mutable
+        qos = sensor_qos(self.params.values["service"].qos_depth)
         self.pub_jam = self.create_publisher(Bool, "eha_fdd/jam", LATCHED_QOS)
-        self.pub_ind = self.create_publisher(Vector3Stamped, "eha_fdd/indicators", SENSOR_QOS)
+        self.pub_ind = self.create_publisher(Vector3Stamped, "eha_fdd/indicators", qos)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(Vector3Stamped, "eha_fdd/residuals", self._on_residual, SENSOR_QOS)
+        self.create_subscription(Vector3Stamped, "eha_fdd/residuals", self._on_residual, qos)
         self.create_service(Trigger, "eha_fdd/reset", self._on_reset)
         self.last_stamp: int | None = None
         self.jam_stamp: int | None = None

@@ -1,0 +1,204 @@
+"""Live pipeline at 1 kHz: bench -> detector -> evaluator as three processes (``eha-fdd run``).
+
+    python benchmarks/live_pipeline.py [--duration 60] [--compare-duration S] [--no-compare] [--no-record]
+
+Measures, over ``--duration`` s of bench time with the parameter-file defaults (the
+chosen executor and queue depth): dropped samples, latency from the bench publishing a
+sample's last input (eha/position_reference) to the evaluator publishing its decision for
+that stamp (eha_fdd/indicators, sent right after the latch step; the first true
+eha_fdd/jam for the jam flag), CPU % of a core and RSS over time per process. Latencies
+are the DDS source timestamps of the two publications (one machine, one clock), so the
+monitor's own scheduling does not enter them. Then the same for each other executor and
+queue depth, ``--compare-duration`` s each (default: the duration, at most 60 s), for the
+comparison. The bench scenario is the default free sine with a lock engaged half-way.
+Rows go to benchmarks/results.json / RESULTS.md unless --no-record.
+"""
+from __future__ import annotations
+
+import argparse
+import io
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from eha_fdd import live
+from eha_fdd.core.params import ServiceParams
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from results import record  # noqa: E402  (benchmarks/ is not a package)
+
+START_S = 17.0             # the bench's first stamp (scenario time)
+STEP_NS = 1_000_000
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+LATENCY_TARGET_MS = 1.0
+CPU_TARGET = 30.0
+RSS_GROWTH_LIMIT_MB = 2.0  # 'no growth': less than this between the end of the warm-up and the end
+
+
+def proc_sample(pid: int) -> tuple[float, float]:
+    """(CPU seconds used so far, RSS in MB) of a process, from /proc."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    cpu = (int(fields[11]) + int(fields[12])) / CLK_TCK        # utime + stime, all threads
+    rss_kb = next(int(line.split()[1]) for line in Path(f"/proc/{pid}/status").read_text().splitlines()
+                  if line.startswith("VmRSS:"))
+    return cpu, rss_kb / 1024.0
+
+
+class Monitor:
+    """Subscribes in ``eha-fdd run``'s monitor node; samples /proc of the three node processes."""
+
+    def __init__(self, duration_s: float):
+        n = int((duration_s + 120.0) * 1000)
+        self.input_src = np.zeros(n, dtype=np.int64)      # source timestamps [ns] by sample index
+        self.decision_src = np.zeros(n, dtype=np.int64)
+        self.jam_src: int | None = None
+        self.procs: dict[str, list[tuple[float, float, float]]] = {}   # name -> [(t, cpu_s, rss_mb)]
+        self._next_poll = 0.0
+
+    def _index(self, msg) -> int:
+        k = (int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+             - int(START_S * 1e9)) // STEP_NS
+        return k if 0 <= k < len(self.input_src) else -1
+
+    def attach(self, node) -> None:
+        from geometry_msgs.msg import Vector3Stamped
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Bool
+
+        from eha_fdd.nodes.common import LATCHED_QOS, SENSOR_QOS
+
+        def on_input(msg, info):
+            k = self._index(msg)
+            if k >= 0:
+                self.input_src[k] = info["source_timestamp"]
+
+        def on_decision(msg, info):
+            k = self._index(msg)
+            if k >= 0:
+                self.decision_src[k] = info["source_timestamp"]
+
+        def on_jam(msg, info):
+            if msg.data and self.jam_src is None:
+                self.jam_src = info["source_timestamp"]
+
+        node.create_subscription(JointState, "eha/position_reference", on_input, SENSOR_QOS)
+        node.create_subscription(Vector3Stamped, "eha_fdd/indicators", on_decision, SENSOR_QOS)
+        node.create_subscription(Bool, "eha_fdd/jam", on_jam, LATCHED_QOS)
+
+    def poll(self, procs) -> None:
+        now = time.monotonic()
+        if now < self._next_poll:
+            return
+        self._next_poll = now + 1.0
+        for p in procs:
+            try:
+                cpu, rss = proc_sample(p.pid)
+            except (OSError, StopIteration):
+                continue
+            self.procs.setdefault(p.args[2].rsplit(".", 1)[1], []).append((now, cpu, rss))
+
+
+def measure(duration_s: float, executor: str, depth: int) -> dict:
+    mon = Monitor(duration_s)
+    bench = {"scenario.jam_s": START_S + duration_s / 2}
+    load0 = os.getloadavg()[0]
+    result = live.run(None, duration_s, bench, out=io.StringIO(), monitor=mon,
+                      node_overrides={"service.executor": executor, "service.qos_depth": depth})
+    diag = {name.rsplit(": ", 1)[1] if ": " in name else name: values
+            for name, (_, _, values) in result["diagnostics"].items()}
+    warm = min(5.0, duration_s / 4)
+    stats = {}
+    for name, rows in mon.procs.items():
+        t, cpu, rss = (np.array(c) for c in zip(*rows))
+        keep = t >= t[0] + warm
+        if keep.sum() < 2:
+            keep = np.ones(len(t), dtype=bool)
+        t, cpu, rss = t[keep], cpu[keep], rss[keep]
+        span = max(t[-1] - t[0], 1e-9)
+        stats[name] = dict(cpu_pct=100.0 * (cpu[-1] - cpu[0]) / span, rss_start=float(rss[0]),
+                           rss_end=float(rss[-1]), rss_max=float(rss.max()), growth=float(rss[-1] - rss[0]))
+    both = (mon.input_src > 0) & (mon.decision_src > 0)
+    last = int(np.flatnonzero(mon.input_src)[-1]) if mon.input_src.any() else 0
+    # samples near the stop may still be in flight when the nodes are interrupted
+    settled = np.arange(len(both)) < last - 500
+    lost = int(((mon.input_src > 0) & (mon.decision_src == 0) & settled).sum())
+    lat = (mon.decision_src[both] - mon.input_src[both]) / 1e6
+    p50, p99, mx = (np.percentile(lat, [50, 99]).tolist() + [float(lat.max())]) if lat.size else (np.nan,) * 3
+    jam_stamp = diag.get("jam", {}).get("jam stamp [s]", "")
+    jam_latency = None
+    if jam_stamp and mon.jam_src is not None:
+        k = int(round((float(jam_stamp) - START_S) * 1000))
+        if 0 <= k < len(mon.input_src) and mon.input_src[k]:
+            jam_latency = (mon.jam_src - int(mon.input_src[k])) / 1e6
+    node_drops = sum(int(diag.get(task, {}).get(key, 0) or 0)
+                     for task, key in (("inputs", "dropped"), ("jam", "dropped"), ("jam", "missing")))
+    return dict(executor=executor, depth=depth, duration_s=duration_s, samples=int(both.sum()),
+                node_drops=node_drops, lost=lost, p50=p50, p99=p99, max=mx, jam_latency=jam_latency,
+                procs=stats, bench_timer_p99=diag.get("timer", {}).get("period p99 [ms]", "?"),
+                load=max(load0, os.getloadavg()[0]))
+
+
+def describe(r: dict) -> str:
+    cpu = ", ".join(f"{n} {s['cpu_pct']:.0f}%" for n, s in sorted(r["procs"].items()))
+    rss = ", ".join(f"{n} {s['rss_start']:.0f}->{s['rss_end']:.0f} MB" for n, s in sorted(r["procs"].items()))
+    jam = "no jam raised" if r["jam_latency"] is None else f"jam flag {r['jam_latency']:.2f} ms"
+    return (f"{r['executor']:6s} depth {r['depth']:4d}, {r['duration_s']:.0f} s: {r['samples']} decisions, "
+            f"dropped {r['node_drops']} (nodes) / {r['lost']} (no decision seen); latency p50 {r['p50']:.3f} ms, "
+            f"p99 {r['p99']:.3f} ms, max {r['max']:.1f} ms, {jam}; CPU of a core: {cpu}; RSS {rss}; "
+            f"bench timer p99 {r['bench_timer_p99']} ms; load avg {r['load']:.1f}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=60.0, help="seconds of the main run (default 60)")
+    ap.add_argument("--compare-duration", type=float, default=None,
+                    help="seconds of each comparison run (default: the duration, at most 60)")
+    ap.add_argument("--no-compare", action="store_true", help="only the main run")
+    ap.add_argument("--no-record", action="store_true", help="print only, leave results.json alone")
+    a = ap.parse_args()
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    chosen = ServiceParams()
+    main_run = measure(a.duration, chosen.executor, chosen.qos_depth)
+    print("main:   " + describe(main_run), flush=True)
+    others = []
+    if not a.no_compare:
+        d = a.compare_duration or min(a.duration, 60.0)
+        variants = [(e, chosen.qos_depth) for e in ("single", "multi", "events")] + \
+                   [(chosen.executor, q) for q in (10, 100, 1000)]
+        variants = sorted(set(variants) - {(chosen.executor, chosen.qos_depth)}, key=variants.index)
+        for executor, depth in variants:
+            others.append(measure(d, executor, depth))
+            print("variant " + describe(others[-1]), flush=True)
+    if a.no_record:
+        return
+    r = main_run
+    note = f"{r['samples']} samples in {r['duration_s']:.0f} s ({r['executor']}, depth {r['depth']}); load avg {r['load']:.1f}"
+    drops = r["node_drops"] + r["lost"]
+    record("live_pipeline", "dropped samples", drops, "samples", "0", "", note, drops == 0)
+    record("live_pipeline", "latency p50", r["p50"], "ms", "", "", note)
+    record("live_pipeline", "latency p99", r["p99"], "ms", f"< {LATENCY_TARGET_MS:g} ms", "",
+           f"{r['p99'] / LATENCY_TARGET_MS:.2f}x the target; {note}", bool(r["p99"] < LATENCY_TARGET_MS))
+    record("live_pipeline", "latency max", r["max"], "ms", "", "", note)
+    if r["jam_latency"] is not None:
+        record("live_pipeline", "jam flag latency", r["jam_latency"], "ms", "", "", note)
+    for name, s in sorted(r["procs"].items()):
+        service = name != "bench"     # the bench is the test rig, not part of the service
+        record("live_pipeline", f"CPU {name}", s["cpu_pct"], "% of a core",
+               f"< {CPU_TARGET:g} %" if service else "(rig simulator)", "", note,
+               bool(s["cpu_pct"] < CPU_TARGET) if service else None)
+        record("live_pipeline", f"RSS growth {name}", s["growth"], "MB",
+               f"< {RSS_GROWTH_LIMIT_MB:g} MB (no growth)", f"{s['rss_start']:.0f} MB after warm-up",
+               f"max {s['rss_max']:.0f} MB; {note}", bool(s["growth"] < RSS_GROWTH_LIMIT_MB))
+    for o in others:
+        cpu = ", ".join(f"{n} {s['cpu_pct']:.0f}%" for n, s in sorted(o["procs"].items()))
+        record("live_pipeline", f"variant {o['executor']}, depth {o['depth']}: latency p99", o["p99"], "ms",
+               "compare", f"chosen ({r['executor']}, depth {r['depth']}): {r['p99']:.3f} ms",
+               f"p50 {o['p50']:.3f} ms, drops {o['node_drops'] + o['lost']}, CPU {cpu}; "
+               f"{o['duration_s']:.0f} s, load avg {o['load']:.1f}")
+
+
+if __name__ == "__main__":
+    main()
