@@ -121,10 +121,9 @@ def measure(duration_s: float, executor: str, depth: int) -> dict:
         stats[name] = dict(cpu_pct=100.0 * (cpu[-1] - cpu[0]) / span, rss_start=float(rss[0]),
                            rss_end=float(rss[-1]), rss_max=float(rss.max()), growth=float(rss[-1] - rss[0]))
     both = (mon.input_src > 0) & (mon.decision_src > 0)
-    last = int(np.flatnonzero(mon.input_src)[-1]) if mon.input_src.any() else 0
-    # samples near the stop may still be in flight when the nodes are interrupted
-    settled = np.arange(len(both)) < last - 500
-    lost = int(((mon.input_src > 0) & (mon.decision_src == 0) & settled).sum())
+    # samples after the last decision seen may still have been in flight when the nodes stopped
+    last = int(np.flatnonzero(mon.decision_src)[-1]) if mon.decision_src.any() else 0
+    lost = int(((mon.input_src[:last] > 0) & (mon.decision_src[:last] == 0)).sum())
     lat = (mon.decision_src[both] - mon.input_src[both]) / 1e6
     p50, p99, mx = (np.percentile(lat, [50, 99]).tolist() + [float(lat.max())]) if lat.size else (np.nan,) * 3
     jam_stamp = diag.get("jam", {}).get("jam stamp [s]", "")

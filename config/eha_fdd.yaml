@@ -38,7 +38,7 @@
       pending_limit: 1000  # [samples] incomplete samples kept while waiting for their other topics; chosen: 1 s of 1 kHz input
       max_gap_s: 0.05  # [s] a longer gap between samples restarts the observer and the windows; chosen: 50 missing samples
       reorder_window_s: 0.05  # [s] an incomplete sample is dropped once a complete one this much newer exists; chosen: 50 samples; topics are delivered independently
-      executor: single  # [-] rclpy executor of the node: single (SingleThreadedExecutor), multi (MultiThreadedExecutor), events (rclpy.experimental.EventsExecutor); benchmarks/live_pipeline.py (RESULTS.md): least CPU, lowest p99
+      executor: events  # [-] rclpy executor of the node: single (SingleThreadedExecutor), multi (MultiThreadedExecutor), events (rclpy.experimental.EventsExecutor); benchmarks/live_pipeline.py (RESULTS.md): least CPU, lowest p99
       qos_depth: 1000  # [messages] history depth of the 1 kHz signal topics the node subscribes and publishes; chosen: 1 s of 1 kHz input survives a busy CPU
     bench:  # the simulated rig (bench node, simulate/table commands)
       plant:  # The true EHA of the bench: the model's parameters plus what the model leaves out.

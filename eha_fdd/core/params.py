@@ -184,7 +184,7 @@ class ServiceParams:
                                    "an incomplete sample is dropped once a complete one this much newer exists",
                                    0.0, 10.0)
     # --- how the node is spun (issue 6, benchmarks/live_pipeline.py compares them) ---
-    executor: str = spec("single", "-", "benchmarks/live_pipeline.py (RESULTS.md): least CPU, lowest p99",
+    executor: str = spec("events", "-", "benchmarks/live_pipeline.py (RESULTS.md): least CPU, lowest p99",
                          "rclpy executor of the node: single (SingleThreadedExecutor), multi "
                          "(MultiThreadedExecutor), events (rclpy.experimental.EventsExecutor)",
                          choices=("single", "multi", "events"))

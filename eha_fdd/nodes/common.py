@@ -166,7 +166,7 @@ def run_node(factory, args=None) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
+    node = executor = None
     try:
         node = factory()
         service = node.params.values.get("service")
@@ -180,6 +180,8 @@ def run_node(factory, args=None) -> int:
         print(f"eha_fdd: {exc}", file=sys.stderr)
         return 2
     finally:
+        if executor is not None:  # first: a multi-threaded executor's workers may still hold the node
+            executor.shutdown()
         if node is not None:
             node.destroy_node()
         if rclpy.ok():
