@@ -146,6 +146,16 @@ def test_window_stats_match_welford_on_signals_with_large_offset(offset, n):
     assert windowed.history() == welford.history()
 
 
+@pytest.mark.parametrize("n", [1, 3])
+def test_window_stats_moving_average_in_two_calls(n):
+    x = np.random.default_rng(n).normal(5.0, 1.0, 50)
+    stream, windowed = MovingAverage(n), MovingAverage(n)
+    expected = np.array([stream.step(float(v)) for v in x])
+    means = [window_stats(windowed, part, squares=False)[1] for part in (x[:7], x[7:])]
+    assert np.allclose(np.concatenate(means), expected, rtol=1e-14, atol=0.0)
+    assert windowed.history() == stream.history()
+
+
 def test_window_history_and_load_round_trip():
     ma = MovingAverage(5)
     for v in range(8):
