@@ -4,8 +4,10 @@
 is run in its modal coordinates (one first-order ``lfilter`` per eigenvalue of the scaled
 discrete matrix), the low-passes by ``lfilter``, and the windows by cumulative sums; rounding
 differs. Tolerance (tested over the Table 5.1 cases, both structures and both methods): every
-output within ``FAST_RTOL`` of that output's peak magnitude over the run (inf/nan where
-``step()`` has them), and the same decisions, hence the same jam stamp.
+output within ``FAST_RTOL`` of that output's peak magnitude over the run (nan where
+``step()`` has nan), and the same decisions sample by sample, hence the same jam stamp, on
+every tested run; only an indicator within that tolerance of its threshold could decide
+differently.
 
 State lives in the streaming objects: each call starts from the detector's current state
 (observer, filters, window contents, warm-up count, latch, last stamp) and leaves it where

@@ -152,7 +152,7 @@ class Detector:
         current state. ``jam_index`` is the first sample with the flag raised, or -1. With
         ``stamps_ns``, a gap longer than ``service.max_gap_s`` restarts observer and windows
         (``pairing.GapWatch``), as the live nodes do. ``fast``: the vectorised path
-        (``core.batch``, ~10x faster, equal to ``step()`` within ``batch.FAST_RTOL``, not bit for bit)."""
+        (``core.batch``, ~30x faster, equal to ``step()`` within ``batch.FAST_RTOL``, not bit for bit)."""
         cols = [np.asarray(a, dtype=float) for a in (torque_n_m, position_m, speed_rad_per_s, reference_m)]
         n = len(cols[0])
         if any(len(c) != n for c in cols):
