@@ -109,7 +109,7 @@ def measure(duration_s: float, executor: str, depth: int) -> dict:
                       node_overrides={"service.executor": executor, "service.qos_depth": depth})
     diag = {name.rsplit(": ", 1)[1] if ": " in name else name: values
             for name, (_, _, values) in result["diagnostics"].items()}
-    warm = min(5.0, duration_s / 4)
+    warm = min(duration_s / 4, max(5.0, duration_s / 10))   # start-up allocations settle first
     stats = {}
     for name, rows in mon.procs.items():
         t, cpu, rss = (np.array(c) for c in zip(*rows))
@@ -119,7 +119,8 @@ def measure(duration_s: float, executor: str, depth: int) -> dict:
         t, cpu, rss = t[keep], cpu[keep], rss[keep]
         span = max(t[-1] - t[0], 1e-9)
         stats[name] = dict(cpu_pct=100.0 * (cpu[-1] - cpu[0]) / span, rss_start=float(rss[0]),
-                           rss_end=float(rss[-1]), rss_max=float(rss.max()), growth=float(rss[-1] - rss[0]))
+                           rss_end=float(rss[-1]), rss_max=float(rss.max()), growth=float(rss[-1] - rss[0]),
+                           slope=float(np.polyfit(t - t[0], rss, 1)[0] * 60.0) if len(t) > 2 else 0.0)
     both = (mon.input_src > 0) & (mon.decision_src > 0)
     # decisions the monitor did not see although later ones came: dropped at the monitor (its
     # queue overflows when it is starved of CPU) or skipped by the nodes, which count theirs
@@ -146,8 +147,8 @@ def describe(r: dict) -> str:
     rss = ", ".join(f"{n} {s['rss_start']:.0f}->{s['rss_end']:.0f} MB" for n, s in sorted(r["procs"].items()))
     jam = "no jam raised" if r["jam_latency"] is None else f"jam flag {r['jam_latency']:.2f} ms"
     return (f"{r['executor']:6s} depth {r['depth']:4d}, {r['duration_s']:.0f} s: {r['samples']} decisions, "
-            f"dropped {r['node_drops']} (nodes), {r['unseen']} decisions unseen by the monitor; latency p50 {r['p50']:.3f} ms, "
-            f"p99 {r['p99']:.3f} ms, max {r['max']:.1f} ms, {jam}; CPU of a core: {cpu}; RSS {rss}; "
+            f"dropped {r['node_drops']} (nodes), {r['unseen']} decisions unseen by the monitor; "
+            f"latency p50 {r['p50']:.3f} ms, p99 {r['p99']:.3f} ms, max {r['max']:.1f} ms, {jam}; CPU of a core: {cpu}; RSS {rss}; "
             f"bench timer p99 {r['bench_timer_p99']} ms; load avg {r['load']:.1f}")
 
 
@@ -175,7 +176,8 @@ def main() -> None:
     if a.no_record:
         return
     r = main_run
-    note = f"{r['samples']} samples in {r['duration_s']:.0f} s ({r['executor']}, depth {r['depth']}); load avg {r['load']:.1f}"
+    note = (f"{r['samples']} samples in {r['duration_s']:.0f} s ({r['executor']}, depth {r['depth']}); "
+            f"load avg {r['load']:.1f}")
     record("live_pipeline", "dropped samples", r["node_drops"], "samples", "0", "",
            f"{r['unseen']} decisions unseen by the monitor; {note}", r["node_drops"] == 0)
     record("live_pipeline", "latency p50", r["p50"], "ms", "", "", note)
@@ -191,7 +193,8 @@ def main() -> None:
                bool(s["cpu_pct"] < CPU_TARGET) if service else None)
         record("live_pipeline", f"RSS growth {name}", s["growth"], "MB",
                f"< {RSS_GROWTH_LIMIT_MB:g} MB (no growth)", f"{s['rss_start']:.0f} MB after warm-up",
-               f"max {s['rss_max']:.0f} MB; {note}", bool(s["growth"] < RSS_GROWTH_LIMIT_MB))
+               f"max {s['rss_max']:.0f} MB, trend {s['slope']:+.2f} MB/min; {note}",
+               bool(s["growth"] < RSS_GROWTH_LIMIT_MB))
     for o in others:
         cpu = ", ".join(f"{n} {s['cpu_pct']:.0f}%" for n, s in sorted(o["procs"].items()))
         record("live_pipeline", f"variant {o['executor']}, depth {o['depth']}: latency p99", o["p99"], "ms",
