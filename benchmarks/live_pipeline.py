@@ -148,7 +148,8 @@ def describe(r: dict) -> str:
     jam = "no jam raised" if r["jam_latency"] is None else f"jam flag {r['jam_latency']:.2f} ms"
     return (f"{r['executor']:6s} depth {r['depth']:4d}, {r['duration_s']:.0f} s: {r['samples']} decisions, "
             f"dropped {r['node_drops']} (nodes), {r['unseen']} decisions unseen by the monitor; "
-            f"latency p50 {r['p50']:.3f} ms, p99 {r['p99']:.3f} ms, max {r['max']:.1f} ms, {jam}; CPU of a core: {cpu}; RSS {rss}; "
+            f"latency p50 {r['p50']:.3f} ms, p99 {r['p99']:.3f} ms, max {r['max']:.1f} ms, {jam}; "
+            f"CPU of a core: {cpu}; RSS {rss}; "
             f"bench timer p99 {r['bench_timer_p99']} ms; load avg {r['load']:.1f}")
 
 
