@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 
 class StampPairer:
     def __init__(self, n_parts: int, reorder_window_ns: int, limit: int):
@@ -40,6 +42,74 @@ class StampPairer:
         if None not in parts:
             self.complete.add(stamp)
         return self._release()
+
+    def add_many(self, stamps, indices, values) -> tuple[np.ndarray, np.ndarray]:
+        """``add`` for many parts in arrival order: the released samples as (stamps (k,), values (k, n)).
+
+        Where the batch is regular -- no part late or repeated, no sample given up (by the reorder
+        window or the pending limit) -- the result is simply the completed samples in stamp order,
+        computed on arrays; anything else goes part by part through ``add``. Both give the same samples, counts and state (tested)."""
+        stamps = np.asarray(stamps, dtype=np.int64)
+        indices = np.asarray(indices, dtype=np.int64)
+        values = np.asarray(values, dtype=float)
+        if not self.complete:
+            fast = self._add_regular(stamps, indices, values)
+            if fast is not None:
+                return fast
+        rows = [r for s, i, v in zip(stamps.tolist(), indices.tolist(), values.tolist()) for r in self.add(s, i, v)]
+        return (np.array([r[0] for r in rows], dtype=np.int64),
+                np.array([r[1] for r in rows], dtype=float).reshape(len(rows), self.n))
+
+    def _add_regular(self, stamps, indices, values):
+        """The batch on arrays, or None if it is not regular (see ``add_many``)."""
+        # the pending parts first: fed again to an empty pairer they rebuild the same pending state
+        held = [(s, i, v) for s, parts in self.pending.items() for i, v in enumerate(parts) if v is not None]
+        if held:
+            hs, hi, hv = (np.array(c) for c in zip(*held))
+            stamps = np.concatenate([hs.astype(np.int64), stamps])
+            indices = np.concatenate([hi.astype(np.int64), indices])
+            values = np.concatenate([hv.astype(float), values])
+        n_events = len(stamps)
+        if n_events == 0:
+            return np.zeros(0, dtype=np.int64), np.zeros((0, self.n))
+        if self.last is not None and stamps.min() <= self.last:
+            return None   # late parts
+        if self._rejected and np.isin(stamps, np.fromiter(self._rejected, dtype=np.int64)).any():
+            return None
+        uniq, first, inverse, counts = np.unique(stamps, return_index=True, return_inverse=True,
+                                                 return_counts=True)
+        keys = inverse * self.n + indices
+        if len(np.unique(keys)) != n_events:
+            return None   # a repeated part
+        last_part = n_events - 1 - np.unique(stamps[::-1], return_index=True)[1]
+        done = counts == self.n
+        if done.any() and not done[:np.flatnonzero(done)[-1]].all():
+            return None   # an incomplete sample older than a complete one: it waits, or is given up
+        finish = last_part[done]                       # event completing each complete sample
+        release = np.maximum.accumulate(finish)        # released once it and all older ones are complete
+        # no sample given up: none still incomplete while one more than the window newer is complete
+        older = np.searchsorted(uniq[done], uniq[done] - self.window, side="left")
+        if np.any((older > 0) & (release[np.maximum(older - 1, 0)] > finish)):
+            return None
+        # pending after each event (before its releases) within the limit
+        events = np.arange(n_events)
+        if (np.searchsorted(np.sort(first), events, side="right")
+                - np.searchsorted(release, events, side="left")).max() > self.limit:
+            return None
+        table = np.full((len(uniq), self.n), np.nan)
+        table[inverse, indices] = values
+        out_stamps, out_values = uniq[done], table[done]
+        finite = np.isfinite(out_values).all(axis=1)
+        for s in out_stamps[~finite].tolist():
+            self._drop(s)
+        if len(out_stamps):
+            self.last = int(out_stamps[-1])
+        self.released += int(finite.sum())
+        have = np.zeros((len(uniq), self.n), dtype=bool)
+        have[inverse, indices] = True
+        self.pending = {int(s): [float(v) if h else None for v, h in zip(row, mask)]
+                        for s, row, mask in zip(uniq[~done].tolist(), table[~done].tolist(), have[~done].tolist())}
+        return out_stamps[finite], out_values[finite]
 
     def _drop(self, stamp: int) -> None:
         """Count a dropped sample once, however many of its parts arrive (late or again)."""

@@ -1,0 +1,145 @@
+"""Bulk decoding of the contract's CDR messages: ``header.stamp`` and one float field of many at once.
+
+A recording holds millions of messages of a few fixed shapes (same ``frame_id``, same array
+lengths), so the messages of one shape are decoded as rows of one uint8 matrix, each field a
+strided column. The shape is worked out from the first row by the CDR rules (4-byte
+encapsulation header, alignment relative to the end of that header) and every other row is
+checked to have the same length fields; rows that differ, big-endian ones and anything the walk
+cannot follow are decoded one by one by ``rosbags`` (``deserialize_cdr``), which also raises for
+damaged bytes. Either way the values are those of ``rosbags``, bit for bit (tested).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+# message layouts as a list of field kinds, and the field holding the wanted value
+_HEADER, _STRINGS, _DOUBLES, _DOUBLE = "header", "strings", "doubles", "double"
+LAYOUTS = {
+    "sensor_msgs/msg/JointState": [_HEADER, _STRINGS, _DOUBLES, _DOUBLES, _DOUBLES],
+    "geometry_msgs/msg/WrenchStamped": [_HEADER] + [_DOUBLE] * 6,
+    "sensor_msgs/msg/FluidPressure": [_HEADER, _DOUBLE, _DOUBLE],
+}
+FIELDS = {  # (msgtype, field name) -> index in LAYOUTS; arrays give their first element, NaN if empty
+    ("sensor_msgs/msg/JointState", "position"): 2,
+    ("sensor_msgs/msg/JointState", "velocity"): 3,
+    ("sensor_msgs/msg/JointState", "effort"): 4,
+    ("geometry_msgs/msg/WrenchStamped", "force.x"): 1,
+    ("sensor_msgs/msg/FluidPressure", "fluid_pressure"): 1,
+}
+_LE = b"\x00\x01"   # CDR_LE encapsulation
+
+
+class _Shape:
+    """Where one message's fields are: offsets of its length fields (with their values), of its
+    string bytes (must be ASCII, or ``rosbags`` decides), of the stamp and of the wanted value."""
+
+    def __init__(self, row: bytes, msgtype: str, field: int):
+        self.lengths: list[tuple[int, int]] = []
+        self.text: list[int] = []
+        self.value: int | None = None
+        pos = 4
+
+        def align(p: int, n: int) -> int:
+            return 4 + (p - 4 + n - 1) // n * n
+
+        def u32(p: int) -> int:
+            if p + 4 > len(row):
+                raise _Irregular
+            n = int.from_bytes(row[p:p + 4], "little")
+            self.lengths.append((p, n))
+            return n
+
+        def string(p: int) -> int:
+            p = align(p, 4)
+            n = u32(p)
+            self.text += range(p + 4, p + 4 + max(n - 1, 0))
+            return p + 4 + n
+
+        for k, kind in enumerate(LAYOUTS[msgtype]):
+            if kind == _HEADER:
+                pos = align(pos, 4)
+                self.stamp = pos
+                pos = string(pos + 8)
+            elif kind == _STRINGS:
+                pos = align(pos, 4)
+                count = u32(pos)
+                pos += 4
+                for _ in range(count):
+                    pos = string(pos)
+            elif kind == _DOUBLES:
+                pos = align(pos, 4)
+                count = u32(pos)
+                pos = align(pos + 4, 8) if count else pos + 4
+                if k == field and count:
+                    self.value = pos
+                pos += 8 * count
+            else:
+                pos = align(pos, 8)
+                if k == field:
+                    self.value = pos
+                pos += 8
+        # rosbags accepts up to 3 bytes of padding after the last field, and no fewer bytes
+        if not len(row) - 3 <= pos <= len(row):
+            raise _Irregular
+
+
+class _Irregular(Exception):
+    """The first row of a group does not follow the layout: decode the group one by one."""
+
+
+def decode_rows(rows: np.ndarray, msgtype: str, field: str, store) -> tuple[np.ndarray, np.ndarray]:
+    """``header.stamp`` in ns (int64) and the value of ``field`` (float64, NaN for an empty array)
+    of each row of ``rows`` (n messages of one byte length, uint8, shape (n, length))."""
+    index = FIELDS[(msgtype, field)]
+    n = len(rows)
+    stamps, values = np.empty(n, dtype=np.int64), np.empty(n, dtype=float)
+    if n == 0:
+        return stamps, values
+    try:
+        shape = _Shape(rows[0].tobytes(), msgtype, index)
+    except _Irregular:
+        ok = np.zeros(n, dtype=bool)
+    else:
+        ok = (rows[:, 0] == _LE[0]) & (rows[:, 1] == _LE[1])
+        for offset, length in shape.lengths:
+            ok &= _column(rows, offset, "<u4") == length
+        if shape.text:
+            ok &= rows[:, shape.text].max(axis=1) < 0x80
+        good = rows[ok]
+        stamps[ok] = (_column(good, shape.stamp, "<i4").astype(np.int64) * 1_000_000_000
+                      + _column(good, shape.stamp + 4, "<u4"))
+        values[ok] = math.nan if shape.value is None else _column(good, shape.value, "<f8")
+    for k in np.flatnonzero(~ok):
+        stamps[k], values[k] = decode_one(rows[k].tobytes(), msgtype, field, store)
+    return stamps, values
+
+
+def decode_many(raws: list, msgtype: str, field: str, store) -> tuple[np.ndarray, np.ndarray]:
+    """As ``decode_rows`` for a list of messages (bytes) of any lengths, in their order."""
+    lengths = np.fromiter(map(len, raws), dtype=np.int64, count=len(raws))
+    stamps, values = np.empty(len(raws), dtype=np.int64), np.empty(len(raws), dtype=float)
+    for length in np.unique(lengths):
+        pick = np.flatnonzero(lengths == length)
+        rows = np.frombuffer(b"".join([raws[k] for k in pick]), dtype=np.uint8).reshape(len(pick), int(length))
+        stamps[pick], values[pick] = decode_rows(rows, msgtype, field, store)
+    return stamps, values
+
+
+def decode_one(raw: bytes, msgtype: str, field: str, store) -> tuple[int, float]:
+    """One message through ``rosbags`` (the reference the bulk path is tested against)."""
+    msg = store.deserialize_cdr(raw, msgtype)
+    stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+    if field == "force.x":
+        return stamp, float(msg.wrench.force.x)
+    values = getattr(msg, field)
+    if isinstance(values, float):
+        return stamp, values
+    return stamp, float(values[0]) if len(values) else math.nan
+
+
+def _column(rows: np.ndarray, offset: int, dtype: str) -> np.ndarray:
+    """One little-endian field of every row (rows are contiguous, so this is a cheap copy)."""
+    size = np.dtype(dtype).itemsize
+    return np.ascontiguousarray(rows[:, offset:offset + size]).view(dtype)[:, 0]

@@ -1,0 +1,160 @@
+"""The bulk paths equal the one-by-one reference: CDR decoding (``eha_fdd.cdr``) equals ``rosbags``
+``deserialize_cdr`` on every message, and ``StampPairer.add_many`` equals ``add`` part by part."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+
+from eha_fdd import cdr
+from eha_fdd.core.pairing import StampPairer
+from eha_fdd.recordings import LOAD_FORCE_TOPIC, REQUIRED
+
+STORE = get_typestore(Stores.ROS2_JAZZY)
+T = STORE.types
+BAGS = sorted(p for p in (Path(__file__).resolve().parent.parent / "bags").iterdir() if p.is_dir())
+
+
+def reference(raws, msgtype, field):
+    pairs = [cdr.decode_one(r, msgtype, field, STORE) for r in raws]
+    return np.array([p[0] for p in pairs], dtype=np.int64), np.array([p[1] for p in pairs])
+
+
+def assert_same(raws, msgtype, field):
+    stamps, values = cdr.decode_many(raws, msgtype, field, STORE)
+    ref_stamps, ref_values = reference(raws, msgtype, field)
+    np.testing.assert_array_equal(stamps, ref_stamps)
+    # bit for bit, NaN payloads included
+    np.testing.assert_array_equal(values.view(np.int64), ref_values.view(np.int64))
+
+
+@pytest.mark.parametrize("bag", BAGS, ids=[b.name for b in BAGS])
+def test_every_message_of_the_reference_bags(bag):
+    with Reader(bag) as reader:
+        for conn in reader.connections:
+            field = REQUIRED[conn.topic][1] if conn.topic in REQUIRED else "force.x"
+            assert conn.topic in REQUIRED or conn.topic == LOAD_FORCE_TOPIC
+            raws = [raw for _, _, raw in reader.messages(connections=[conn])]
+            assert len(raws) == conn.msgcount > 0
+            assert_same(raws, conn.msgtype, field)
+
+
+def header(ns, frame="eha"):
+    return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                                    frame_id=frame)
+
+
+def joint(ns, frame="eha", names=("eha",), **arrays):
+    full = {k: np.array(arrays.get(k, []), dtype=float) for k in ("position", "velocity", "effort")}
+    return bytes(STORE.serialize_cdr(T["sensor_msgs/msg/JointState"](header=header(ns, frame), name=list(names),
+                                                                     **full), "sensor_msgs/msg/JointState"))
+
+
+def test_odd_joint_states():
+    rng = np.random.default_rng(3)
+    raws = []
+    for k in range(400):
+        ns = 17 * 10**9 + k * 10**6 - (k % 7) * 3 * 10**9        # some stamps before 0 s: negative sec
+        frame = ["eha", "", "a", "ab", "abcd", "frame_with_a_long_name"][k % 6]
+        names = [(), ("eha",), ("a", "bc"), ("x" * (k % 5),)][k % 4]
+        n = [1, 1, 1, 0, 2, 3][k % 6]
+        arrays = {f: rng.normal(size=n) * 10.0 ** rng.integers(-8, 8) for f in ("position", "velocity", "effort")
+                  if rng.random() < 0.8}
+        if k % 11 == 0 and "position" in arrays and n:
+            arrays["position"][0] = [math.nan, math.inf, -math.inf, -0.0][k % 4]
+        raws.append(joint(ns, frame, names, **arrays))
+    raws.append(joint(5, "é", position=[1.5]))                   # non-ASCII frame: rosbags decides
+    raws.append(joint(6, position=[2.5])[:2] + b"\x00\x00" + joint(6, position=[2.5])[4:])  # options bytes
+    for field in ("position", "velocity", "effort"):
+        assert_same(raws, "sensor_msgs/msg/JointState", field)
+
+
+def test_big_endian_falls_back():
+    le = joint(17 * 10**9 + 5, position=[0.25])
+    msg = STORE.deserialize_cdr(le, "sensor_msgs/msg/JointState")
+    be = bytes(STORE.serialize_cdr(msg, "sensor_msgs/msg/JointState", little_endian=False))
+    assert be[:2] == b"\x00\x00"
+    assert_same([be, le, be], "sensor_msgs/msg/JointState", "position")
+
+
+def test_wrench_and_pressure():
+    wr, fp = "geometry_msgs/msg/WrenchStamped", "sensor_msgs/msg/FluidPressure"
+    V = T["geometry_msgs/msg/Vector3"]
+    wrenches = [STORE.serialize_cdr(T[wr](header=header(10**9 * k + k, "f" * (k % 4)), wrench=T["geometry_msgs/msg/Wrench"](
+        force=V(x=k * 0.5 - 3, y=1.0, z=2.0), torque=V(x=0.0, y=0.0, z=float("nan")))), wr) for k in range(50)]
+    assert_same(wrenches, wr, "force.x")
+    pressures = [STORE.serialize_cdr(T[fp](header=header(k, "p" * (k % 3)), fluid_pressure=1e5 + k, variance=0.0), fp)
+                 for k in range(50)]
+    assert_same(pressures, fp, "fluid_pressure")
+
+
+@pytest.mark.parametrize("damage", [lambda b: b[:-9], lambda b: b[:10], lambda b: b + b"\x00" * 8,
+                                    lambda b: b"\x00\x07" + b[2:]])
+def test_damaged_message_raises_as_rosbags_does(damage):
+    good = [joint(k, position=[1.0]) for k in range(5)]
+    bad = damage(good[0])
+    with pytest.raises(Exception) as ref:
+        STORE.deserialize_cdr(bad, "sensor_msgs/msg/JointState")
+    with pytest.raises(type(ref.value)):
+        cdr.decode_many(good + [bad] * 3, "sensor_msgs/msg/JointState", "position", STORE)
+
+
+# ----------------------------------------------------------------------------- pairing in bulk
+def parts_stream(rng, n=300, damage=0.01):
+    """Parts of n 1 kHz samples on 4 topics, some delayed up to 2 ms, with the damage a recording
+    may hold (at ``damage`` times the rates below)."""
+    parts = []
+    for k in range(n):
+        st = 5 * 10**9 + k * 10**6
+        for topic in range(4):
+            if rng.random() < damage:
+                continue                                   # missing part
+            v = float(rng.normal())
+            if rng.random() < damage / 2:
+                v = math.nan
+            log = st + int(rng.integers(0, 3)) * 10**6 * (rng.random() < 0.1)
+            parts.append((log, st, topic, v))
+            if rng.random() < damage / 3:
+                parts.append((log + 2 * 10**6, st, topic, 9.0))   # repeated part
+        if rng.random() < damage / 3:
+            parts.append((st + 80 * 10**6, st, 0, 1.0))            # very late part
+    parts.sort(key=lambda p: p[0])
+    return [p[1:] for p in parts]
+
+
+def run_both(parts, chunk, window_ns=50 * 10**6, limit=200):
+    one, bulk = StampPairer(4, window_ns, limit), StampPairer(4, window_ns, limit)
+    rows = [r for s, i, v in parts for r in one.add(s, i, v)] + one.finish()
+    got_s, got_v = [], []
+    for a in range(0, len(parts), chunk):
+        s, i, v = zip(*parts[a:a + chunk])
+        st, vals = bulk.add_many(s, i, v)
+        got_s.append(st)
+        got_v.append(vals)
+    tail = bulk.finish()
+    got_s = np.concatenate(got_s + [np.array([r[0] for r in tail], dtype=np.int64)])
+    got_v = np.concatenate(got_v + [np.array([r[1] for r in tail], dtype=float).reshape(-1, 4)])
+    np.testing.assert_array_equal(got_s, [r[0] for r in rows])
+    np.testing.assert_array_equal(got_v, np.array([r[1] for r in rows], dtype=float).reshape(-1, 4))
+    assert (bulk.dropped, bulk.released, bulk.last) == (one.dropped, one.released, one.last)
+
+
+@pytest.mark.parametrize("seed", range(12))
+@pytest.mark.parametrize("chunk", [1, 7, 64, 400, 5000])
+def test_add_many_equals_add(seed, chunk):
+    run_both(parts_stream(np.random.default_rng(seed), damage=0.01 if seed % 2 else 0.0005), chunk)
+
+
+@pytest.mark.parametrize("chunk", [3, 50, 1000])
+def test_add_many_regular_and_limits(chunk):
+    clean = [(5 * 10**9 + k * 10**6, t, float(k)) for k in range(500) for t in range(4)]
+    run_both(clean, chunk)
+    lagging = [(5 * 10**9 + k * 10**6, t, float(k)) for k in range(500) for t in (1, 2, 3)]
+    lagging += [(5 * 10**9 + k * 10**6, 0, float(k)) for k in range(500)]      # one topic a whole file late
+    run_both(lagging, chunk)
+    run_both(lagging, chunk, limit=30)
+    run_both(lagging, chunk, window_ns=5 * 10**6)
