@@ -102,18 +102,16 @@ def cmd_replay(args) -> int:
 
     from . import config_file
 
+    from .replay import replay_verdict
+
     det_params, _ = config_file.load(args.params_file)
-    s, out = _replay(args.bag, det_params)
-    k = out["jam_index"]
-    n = len(s.stamp_s)
-    verdict = {"jam": k >= 0, "jam_stamp": float(s.stamp_s[k]) if k >= 0 else None, "samples": n,
-               "dropped": s.dropped,
-               "duration_s": round(float(s.stamp_s[-1] - s.stamp_s[0]) + det_params.detection.sample_time_s, 6) if n else 0.0}
+    verdict = replay_verdict(args.bag, det_params)
     if args.json:
         print(json.dumps(verdict))
     else:
         when = f"at stamp {verdict['jam_stamp']:.3f} s" if verdict["jam"] else "never"
-        print(f"{args.bag}: jam {when}; {n} samples, {s.dropped} dropped, {verdict['duration_s']:.3f} s")
+        print(f"{args.bag}: jam {when}; {verdict['samples']} samples, {verdict['dropped']} dropped, "
+              f"{verdict['duration_s']:.3f} s")
     return 0
 
 

@@ -6,13 +6,16 @@ incomplete, non-finite, duplicated or late samples.
 """
 from __future__ import annotations
 
+import itertools
 import json
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from . import cdr
 from .core.pairing import StampPairer
 from .core.params import ServiceParams
 
@@ -65,8 +68,7 @@ class Samples:
     load_force_n: np.ndarray | None = None   # on the same stamps, NaN where absent
 
 
-def _stamp_ns(header) -> int:
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+BATCH_MESSAGES = 40_000   # messages decoded and paired at a time (about 10 s of the inputs): bounded memory
 
 
 def read_recording(path: str | Path, service: ServiceParams | None = None) -> Samples:
@@ -74,17 +76,44 @@ def read_recording(path: str | Path, service: ServiceParams | None = None) -> Sa
 
     Parts are fed in log-time order through the same ``StampPairer`` rule as the live
     detector (``service``: its reorder window and pending limit), so a recording gives
-    the samples the live node would have processed.
+    the samples the live node would have processed. The whole recording at once: the
+    batches of ``stream_recording`` joined, with the load cell on the same stamps.
     """
+    parts = list(_paired(path, service, with_force=True))
+    stamps = np.concatenate([p[0] for p in parts])
+    s = _samples(stamps, np.concatenate([p[1] for p in parts]), parts[-1][2])
+    fs, fv = np.concatenate([p[3] for p in parts]), np.concatenate([p[4] for p in parts])
+    if len(fs):
+        first_stamps, first = np.unique(fs, return_index=True)      # the first force of each stamp
+        k = np.minimum(np.searchsorted(first_stamps, stamps), len(first_stamps) - 1)
+        s.load_force_n = np.where(first_stamps[k] == stamps, fv[first[k]], math.nan)
+    return s
+
+
+def stream_recording(path: str | Path, service: ServiceParams | None = None) -> Iterator[Samples]:
+    """``read_recording`` in consecutive batches of samples (about ``BATCH_MESSAGES`` messages
+    each, so memory does not grow with the recording); ``dropped`` counts the drops so far, the
+    last batch (possibly empty) the total. No load cell. Errors as ``read_recording``'s, raised
+    when reached."""
+    for stamps, values, dropped, _, _ in _paired(path, service, with_force=False):
+        yield _samples(stamps, values, dropped)
+
+
+def _samples(stamps: np.ndarray, values: np.ndarray, dropped: int) -> Samples:
+    values = values.reshape(-1, len(REQUIRED))
+    return Samples(stamp_s=stamps / 1e9, stamp_ns=stamps, position_m=values[:, 0], speed_rad_per_s=values[:, 1],
+                   torque_n_m=values[:, 2], reference_m=values[:, 3], dropped=dropped)
+
+
+def _paired(path, service, with_force):
+    """(stamps, values (k, 4), dropped so far, load-force stamps, load forces) per batch of messages."""
     from rosbags.rosbag2 import Reader
 
     path = check_bag_dir(path)
     svc = service or ServiceParams()
     pairer = StampPairer(len(REQUIRED), int(round(svc.reorder_window_s * 1e9)), svc.pending_limit)
-    index = {topic: i for i, topic in enumerate(REQUIRED)}
     store = _typestore()
-    force: dict[int, float] = {}
-    rows: list = []
+    no_force = np.zeros(0, dtype=np.int64), np.zeros(0)
     try:
         with Reader(path) as reader:
             by_topic = {c.topic: c for c in reader.connections}
@@ -95,20 +124,27 @@ def read_recording(path: str | Path, service: ServiceParams | None = None) -> Sa
                 if conn.msgtype != msgtype:
                     raise RecordingError(f"recording '{path}': topic '{topic}' has type {conn.msgtype}, "
                                          f"expected {msgtype}")
-            wanted = [by_topic[t] for t in REQUIRED]
+            fields = {by_topic[t].id: (msgtype, field) for t, (msgtype, field) in REQUIRED.items()}
             fconn = by_topic.get(LOAD_FORCE_TOPIC)
-            if fconn is not None and fconn.msgtype == "geometry_msgs/msg/WrenchStamped":
-                wanted.append(fconn)
-            counts = {c.id: 0 for c in wanted}
-            for conn, _log_ns, raw in reader.messages(connections=wanted):
-                counts[conn.id] += 1
-                msg = store.deserialize_cdr(raw, conn.msgtype)
-                stamp = _stamp_ns(msg.header)
-                if conn.topic == LOAD_FORCE_TOPIC:
-                    force.setdefault(stamp, float(msg.wrench.force.x))
-                    continue
-                values = getattr(msg, REQUIRED[conn.topic][1])
-                rows += pairer.add(stamp, index[conn.topic], float(values[0]) if len(values) else math.nan)
+            if with_force and fconn is not None and fconn.msgtype == "geometry_msgs/msg/WrenchStamped":
+                fields[fconn.id] = (fconn.msgtype, "force.x")
+            wanted = [c for c in reader.connections if c.id in fields]
+            counts = dict.fromkeys(fields, 0)
+            part = np.full(max(fields) + 1, -1)        # connection id -> index of the input it carries
+            for i, t in enumerate(REQUIRED):
+                part[by_topic[t].id] = i
+            for cids, decoded in _decoded_batches(reader, wanted, fields, store):
+                n = len(cids)
+                stamps, values = np.empty(n, dtype=np.int64), np.empty(n)
+                for cid, (st, val) in decoded.items():
+                    at = cids == cid
+                    stamps[at], values[at] = st, val
+                    counts[cid] += len(st)
+                index = part[cids]
+                is_part = index >= 0
+                released = pairer.add_many(stamps[is_part], index[is_part], values[is_part])
+                force = (stamps[~is_part], values[~is_part]) if with_force else no_force
+                yield (*released, pairer.dropped, *force)
             for c in wanted:  # a damaged chunk can end the iteration early without an error
                 if counts[c.id] != c.msgcount:
                     raise RecordingError(f"recording '{path}': topic '{c.topic}' has {counts[c.id]} readable "
@@ -117,12 +153,112 @@ def read_recording(path: str | Path, service: ServiceParams | None = None) -> Sa
         raise
     except Exception as exc:  # rosbags raises many types for damaged storage files
         raise unreadable(path, exc) from None
-    rows += pairer.finish()
-    stamps = np.array([r[0] for r in rows], dtype=np.int64)
-    arr = np.array([r[1] for r in rows], dtype=float).reshape(-1, 4)
-    return Samples(stamp_s=stamps / 1e9, stamp_ns=stamps, position_m=arr[:, 0], speed_rad_per_s=arr[:, 1],
-                   torque_n_m=arr[:, 2], reference_m=arr[:, 3], dropped=pairer.dropped,
-                   load_force_n=np.array([force.get(int(s), math.nan) for s in stamps]) if force else None)
+    rows = pairer.finish()
+    yield (np.array([r[0] for r in rows], dtype=np.int64),
+           np.array([r[1] for r in rows], dtype=float).reshape(len(rows), len(REQUIRED)), pairer.dropped, *no_force)
+
+
+def _decoded_batches(reader, wanted, fields, store):
+    """(connection ids in log order, {id: (stamps, values) in that order}) per batch, in the
+    order ``reader.messages`` yields them. MCAP chunks are read straight from their message
+    indexes; any other storage, and any chunk whose index does not match its data, through
+    ``rosbags``."""
+    from rosbags.rosbag2.storage_mcap import McapReader
+
+    top = reader.storage
+    if top.metadata.compression_mode == "message" or not all(isinstance(s, McapReader) for s in top.storages):
+        yield from _list_batches(((c, raw) for c, _, raw in reader.messages(connections=wanted)), fields, store)
+        return
+    for storage in top.storages:
+        own = {x.id: c for x in storage.connections for c in wanted if (x.topic, x.msgtype) == (c.topic, c.msgtype)}
+        if own:
+            yield from _mcap_batches(storage, own, fields, store)
+
+
+def _list_batches(messages, fields, store):
+    """Batches of (connection, raw bytes) pairs, decoded per connection."""
+    while batch := list(itertools.islice(messages, BATCH_MESSAGES)):
+        cids = np.fromiter((c.id for c, _ in batch), dtype=np.int64, count=len(batch))
+        decoded = {}
+        for cid in np.unique(cids).tolist():
+            raws = [raw for c, raw in batch if c.id == cid]
+            decoded[cid] = cdr.decode_many(raws, *fields[cid], store)
+        yield cids, decoded
+
+
+def _mcap_batches(storage, own, fields, store):
+    """One batch per MCAP chunk, in rosbags' order: by log time, ties in file order."""
+    from rosbags.rosbag2.storage_mcap import decompress, msgsrc, read_exact
+
+    chunks = sorted((c for c in storage.chunks if any(c.channel_count.get(cid, 0) for cid in own)),
+                    key=lambda c: c.chunk_start_offset)
+    if any(a.message_end_time > b.message_start_time for a, b in zip(chunks, chunks[1:])):
+        # chunks overlap in time: rosbags merges them message by message
+        yield from _list_batches(((own[c.id], raw) for c, _, raw in storage.messages(
+            [x for x in storage.connections if x.id in own])), fields, store)
+        return
+    bio = storage.bio
+    for chunk in chunks:
+        index = {cid: _message_index(bio, chunk, cid) for cid in own if chunk.channel_count.get(cid, 0)}
+        bio.seek(chunk.chunk_start_offset + 9 + 24)
+        crc = int.from_bytes(read_exact(bio, 4), "little")
+        bio.seek(chunk.chunk_start_offset + 9 + 40 + len(chunk.compression))
+        data = decompress(read_exact(bio, chunk.compressed_size), chunk.compression, chunk.uncompressed_size, crc)
+        batch = _chunk_batch(np.frombuffer(data, dtype=np.uint8), chunk, index, own, fields, store)
+        if batch is None:   # index and data disagree: rosbags' own reading of the chunk
+            msgs = msgsrc(chunk, own, chunk.message_start_time, chunk.message_end_time + 1, bio)
+            yield from _list_batches(((m.connection, m.data) for m in msgs if m.connection), fields, store)
+        else:
+            yield batch
+
+
+def _message_index(bio, chunk, cid):
+    """(log times, offsets in the uncompressed chunk) of one channel's messages, or None if the
+    record is not the channel's message index."""
+    from rosbags.rosbag2.storage_mcap import read_exact
+
+    offset = chunk.message_index_offsets.get(cid)
+    if offset is None:
+        return None
+    bio.seek(offset)
+    head = read_exact(bio, 15)
+    if head[0] != 0x07 or int.from_bytes(head[9:11], "little") != cid:
+        return None
+    size = int.from_bytes(head[11:15], "little")
+    pairs = np.frombuffer(read_exact(bio, size), dtype="<u8").reshape(-1, 2)
+    return pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+
+
+def _chunk_batch(buf, chunk, index, own, fields, store):
+    """A chunk's messages of ``own`` channels decoded from their index, or None where the index
+    does not describe the data (then rosbags scans the chunk)."""
+    if any(v is None for v in index.values()):
+        return None
+    per = []
+    for cid, (times, offsets) in index.items():
+        if len(offsets) and (offsets.min() < 0 or offsets.max() + 31 > len(buf)):
+            return None
+        head = buf[offsets[:, None] + np.arange(31)]
+        length = np.ascontiguousarray(head[:, 1:9]).view("<u8")[:, 0].astype(np.int64)
+        if (np.any(head[:, 0] != 0x05) or np.any(length < 22) or np.any(offsets + 9 + length > len(buf))
+                or np.any(np.ascontiguousarray(head[:, 9:11]).view("<u2")[:, 0] != cid)
+                or np.any(np.ascontiguousarray(head[:, 15:23]).view("<u8")[:, 0].astype(np.int64) != times)
+                or np.any(times < chunk.message_start_time) or np.any(times > chunk.message_end_time)):
+            return None
+        order = np.lexsort((offsets, times))
+        per.append((cid, times[order], offsets[order], length[order] - 22))
+    times = np.concatenate([p[1] for p in per])
+    offsets = np.concatenate([p[2] for p in per])
+    cids = np.concatenate([np.full(len(p[1]), own[p[0]].id) for p in per])
+    decoded = {}
+    for cid, _, offs, sizes in per:
+        st, val = np.empty(len(offs), dtype=np.int64), np.empty(len(offs))
+        for size in np.unique(sizes).tolist():
+            at = sizes == size
+            rows = buf[(offs[at] + 31)[:, None] + np.arange(size)]
+            st[at], val[at] = cdr.decode_rows(rows, *fields[own[cid].id], store)
+        decoded[own[cid].id] = (st, val)
+    return cids[np.lexsort((offsets, times))], decoded
 
 
 def write_recording(path: str | Path, signals: dict[str, np.ndarray], storage: str = "mcap",
