@@ -104,21 +104,24 @@ def decode_rows(rows: np.ndarray, msgtype: str, field: str, store) -> tuple[np.n
     else:
         ok = (rows[:, 0] == _LE[0]) & (rows[:, 1] == _LE[1])
         for offset, length in shape.lengths:
-            ok &= _column(rows, offset, "<u4") == length
+            ok &= column(rows, offset, "<u4") == length
         if shape.text:
             ok &= rows[:, shape.text].max(axis=1) < 0x80
-        good = rows[ok]
-        stamps[ok] = (_column(good, shape.stamp, "<i4").astype(np.int64) * 1_000_000_000
-                      + _column(good, shape.stamp + 4, "<u4"))
-        values[ok] = math.nan if shape.value is None else _column(good, shape.value, "<f8")
+        good = rows if ok.all() else rows[ok]
+        stamps[ok] = (column(good, shape.stamp, "<i4").astype(np.int64) * 1_000_000_000
+                      + column(good, shape.stamp + 4, "<u4"))
+        values[ok] = math.nan if shape.value is None else column(good, shape.value, "<f8")
     for k in np.flatnonzero(~ok):
         stamps[k], values[k] = decode_one(rows[k].tobytes(), msgtype, field, store)
     return stamps, values
 
 
-def decode_many(raws: list, msgtype: str, field: str, store) -> tuple[np.ndarray, np.ndarray]:
+def decode_many(raws, msgtype: str, field: str, store) -> tuple[np.ndarray, np.ndarray]:
     """As ``decode_rows`` for a list of messages (bytes) of any lengths, in their order."""
     lengths = np.fromiter(map(len, raws), dtype=np.int64, count=len(raws))
+    if len(raws) and lengths.min() == lengths.max():    # the usual case: one shape throughout
+        rows = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(len(raws), int(lengths[0]))
+        return decode_rows(rows, msgtype, field, store)
     stamps, values = np.empty(len(raws), dtype=np.int64), np.empty(len(raws), dtype=float)
     for length in np.unique(lengths):
         pick = np.flatnonzero(lengths == length)
@@ -139,7 +142,7 @@ def decode_one(raw: bytes, msgtype: str, field: str, store) -> tuple[int, float]
     return stamp, float(values[0]) if len(values) else math.nan
 
 
-def _column(rows: np.ndarray, offset: int, dtype: str) -> np.ndarray:
-    """One little-endian field of every row (rows are contiguous, so this is a cheap copy)."""
-    size = np.dtype(dtype).itemsize
-    return np.ascontiguousarray(rows[:, offset:offset + size]).view(dtype)[:, 0]
+def column(rows: np.ndarray, offset: int, dtype: str) -> np.ndarray:
+    """One little-endian field of every row, as a copy (read through a strided, unaligned view:
+    rows need only have contiguous bytes)."""
+    return rows[:, offset:offset + np.dtype(dtype).itemsize].view(dtype)[:, 0].copy()

@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import operator
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -161,29 +162,56 @@ def _paired(path, service, with_force):
 def _decoded_batches(reader, wanted, fields, store):
     """(connection ids in log order, {id: (stamps, values) in that order}) per batch, in the
     order ``reader.messages`` yields them. MCAP chunks are read straight from their message
-    indexes; any other storage, and any chunk whose index does not match its data, through
-    ``rosbags``."""
+    indexes, SQLite3 rows by rosbags' own query; message-compressed bags, and any chunk whose
+    index does not match its data, through ``rosbags``."""
     from rosbags.rosbag2.storage_mcap import McapReader
+    from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
 
     top = reader.storage
-    if top.metadata.compression_mode == "message" or not all(isinstance(s, McapReader) for s in top.storages):
-        yield from _list_batches(((c, raw) for c, _, raw in reader.messages(connections=wanted)), fields, store)
+    if top.metadata.compression_mode == "message":
+        yield from _list_batches(((c.id, raw) for c, _, raw in reader.messages(connections=wanted)), fields, store)
         return
     for storage in top.storages:
         own = {x.id: c for x in storage.connections for c in wanted if (x.topic, x.msgtype) == (c.topic, c.msgtype)}
-        if own:
+        if not own:
+            continue
+        if isinstance(storage, McapReader):
             yield from _mcap_batches(storage, own, fields, store)
+        elif isinstance(storage, Sqlite3Reader):
+            yield from _sqlite_batches(storage, own, fields, store)
+        else:
+            raise RecordingError(f"storage '{storage.path}': not MCAP or SQLite3")
 
 
 def _list_batches(messages, fields, store):
-    """Batches of (connection, raw bytes) pairs, decoded per connection."""
+    """Batches of (connection id, raw bytes) pairs, decoded."""
     while batch := list(itertools.islice(messages, BATCH_MESSAGES)):
-        cids = np.fromiter((c.id for c, _ in batch), dtype=np.int64, count=len(batch))
-        decoded = {}
-        for cid in np.unique(cids).tolist():
-            raws = [raw for c, raw in batch if c.id == cid]
-            decoded[cid] = cdr.decode_many(raws, *fields[cid], store)
-        yield cids, decoded
+        cids, raws = zip(*batch)
+        yield _decode_batch(np.array(cids, dtype=np.int64), raws, fields, store)
+
+
+def _decode_batch(cids: np.ndarray, raws, fields, store):
+    """Messages (raw bytes, in log order) of the connections ``cids``, decoded per connection."""
+    decoded = {}
+    for cid in np.unique(cids).tolist():
+        at = np.flatnonzero(cids == cid)
+        mine = (raws[at[0]],) if len(at) == 1 else operator.itemgetter(*at)(raws)
+        decoded[cid] = cdr.decode_many(mine, *fields[cid], store)
+    return cids, decoded
+
+
+def _sqlite_batches(storage, own, fields, store):
+    """The rows of rosbags' ``Sqlite3Reader.messages`` query, same text and so the same order."""
+    ids = tuple(set(own))
+    query = ("SELECT topics.id,messages.timestamp,messages.data FROM messages JOIN topics ON "
+             f"messages.topic_id=topics.id WHERE topics.id IN ({','.join('?' for _ in ids)}) ORDER BY timestamp")
+    to_reader = np.zeros(max(own) + 1, dtype=np.int64)
+    for x, c in own.items():
+        to_reader[x] = c.id
+    rows = storage.dbconn.execute(query, ids)
+    while batch := list(itertools.islice(rows, BATCH_MESSAGES)):
+        cids, _, raws = zip(*batch)
+        yield _decode_batch(to_reader[np.array(cids, dtype=np.int64)], raws, fields, store)
 
 
 def _mcap_batches(storage, own, fields, store):
@@ -194,7 +222,7 @@ def _mcap_batches(storage, own, fields, store):
                     key=lambda c: c.chunk_start_offset)
     if any(a.message_end_time > b.message_start_time for a, b in zip(chunks, chunks[1:])):
         # chunks overlap in time: rosbags merges them message by message
-        yield from _list_batches(((own[c.id], raw) for c, _, raw in storage.messages(
+        yield from _list_batches(((own[c.id].id, raw) for c, _, raw in storage.messages(
             [x for x in storage.connections if x.id in own])), fields, store)
         return
     bio = storage.bio
@@ -207,7 +235,7 @@ def _mcap_batches(storage, own, fields, store):
         batch = _chunk_batch(np.frombuffer(data, dtype=np.uint8), chunk, index, own, fields, store)
         if batch is None:   # index and data disagree: rosbags' own reading of the chunk
             msgs = msgsrc(chunk, own, chunk.message_start_time, chunk.message_end_time + 1, bio)
-            yield from _list_batches(((m.connection, m.data) for m in msgs if m.connection), fields, store)
+            yield from _list_batches(((m.connection.id, m.data) for m in msgs if m.connection), fields, store)
         else:
             yield batch
 
@@ -236,29 +264,35 @@ def _chunk_batch(buf, chunk, index, own, fields, store):
         return None
     per = []
     for cid, (times, offsets) in index.items():
-        if len(offsets) and (offsets.min() < 0 or offsets.max() + 31 > len(buf)):
-            return None
-        head = buf[offsets[:, None] + np.arange(31)]
-        length = np.ascontiguousarray(head[:, 1:9]).view("<u8")[:, 0].astype(np.int64)
-        if (np.any(head[:, 0] != 0x05) or np.any(length < 22) or np.any(offsets + 9 + length > len(buf))
-                or np.any(np.ascontiguousarray(head[:, 9:11]).view("<u2")[:, 0] != cid)
-                or np.any(np.ascontiguousarray(head[:, 15:23]).view("<u8")[:, 0].astype(np.int64) != times)
-                or np.any(times < chunk.message_start_time) or np.any(times > chunk.message_end_time)):
-            return None
         order = np.lexsort((offsets, times))
-        per.append((cid, times[order], offsets[order], length[order] - 22))
-    times = np.concatenate([p[1] for p in per])
-    offsets = np.concatenate([p[2] for p in per])
-    cids = np.concatenate([np.full(len(p[1]), own[p[0]].id) for p in per])
-    decoded = {}
-    for cid, _, offs, sizes in per:
-        st, val = np.empty(len(offs), dtype=np.int64), np.empty(len(offs))
-        for size in np.unique(sizes).tolist():
-            at = sizes == size
-            rows = buf[(offs[at] + 31)[:, None] + np.arange(size)]
+        times, offsets = times[order], offsets[order]
+        if len(offsets) == 0 or offsets.min() < 0 or offsets.max() + 31 > len(buf):
+            return None
+        head = _records(buf, offsets, 0, 31)
+        length = cdr.column(head, 1, "<u8").astype(np.int64)
+        if (np.any(head[:, 0] != 0x05) or np.any(length < 22) or np.any(offsets + 9 + length > len(buf))
+                or np.any(cdr.column(head, 9, "<u2") != cid) or np.any(cdr.column(head, 15, "<u8").astype(np.int64) != times)
+                or times[0] < chunk.message_start_time or times[-1] > chunk.message_end_time):
+            return None
+        st, val = np.empty(len(offsets), dtype=np.int64), np.empty(len(offsets))
+        for size in np.unique(length).tolist():
+            at = slice(None) if size == length[0] == length[-1] and (length == size).all() else length == size
+            rows = _records(buf, offsets[at], 31, size - 22)
             st[at], val[at] = cdr.decode_rows(rows, *fields[own[cid].id], store)
-        decoded[own[cid].id] = (st, val)
-    return cids[np.lexsort((offsets, times))], decoded
+        per.append((times, offsets, np.full(len(times), own[cid].id), st, val))
+    times, offsets, cids = (np.concatenate([p[i] for p in per]) for i in range(3))
+    return cids[np.lexsort((offsets, times))], {p[2][0]: (p[3], p[4]) for p in per}
+
+
+def _records(buf, offsets, skip, size):
+    """Bytes [offset + skip, offset + skip + size) of each record, as rows: a strided view when
+    the records are evenly spaced (a recorder writing fixed-size messages in turn), else a copy."""
+    step = int(offsets[1] - offsets[0]) if len(offsets) > 1 else size
+    if step > 0 and np.all(np.diff(offsets) == step):
+        start = int(offsets[0]) + skip
+        return np.lib.stride_tricks.as_strided(buf[start:], shape=(len(offsets), size), strides=(step, 1),
+                                               writeable=False)
+    return buf[(offsets + skip)[:, None] + np.arange(size)]
 
 
 def write_recording(path: str | Path, signals: dict[str, np.ndarray], storage: str = "mcap",

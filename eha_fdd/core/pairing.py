@@ -76,12 +76,21 @@ class StampPairer:
             return None   # late parts
         if self._rejected and np.isin(stamps, np.fromiter(self._rejected, dtype=np.int64)).any():
             return None
-        uniq, first, inverse, counts = np.unique(stamps, return_index=True, return_inverse=True,
-                                                 return_counts=True)
-        keys = inverse * self.n + indices
-        if len(np.unique(keys)) != n_events:
+        # one sort by (stamp, part) gives the samples, repeated parts, and each sample's first and last event
+        order = np.lexsort((indices, stamps))
+        st, ix = stamps[order], indices[order]
+        new_stamp = np.empty(n_events, dtype=bool)
+        new_stamp[0] = True
+        np.not_equal(st[1:], st[:-1], out=new_stamp[1:])
+        if np.any(~new_stamp[1:] & (ix[1:] == ix[:-1])):
             return None   # a repeated part
-        last_part = n_events - 1 - np.unique(stamps[::-1], return_index=True)[1]
+        starts = np.flatnonzero(new_stamp)
+        uniq = st[starts]
+        inverse = np.empty(n_events, dtype=np.int64)
+        inverse[order] = np.cumsum(new_stamp) - 1
+        counts = np.diff(np.append(starts, n_events))
+        first = np.minimum.reduceat(order, starts)
+        last_part = np.maximum.reduceat(order, starts)
         done = counts == self.n
         if done.any() and not done[:np.flatnonzero(done)[-1]].all():
             return None   # an incomplete sample older than a complete one: it waits, or is given up
