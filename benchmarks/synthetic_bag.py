@@ -14,7 +14,7 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
 from eha_fdd.bench.scenarios import table_case, with_
 from eha_fdd.bench.simulate import simulate
-from eha_fdd.recordings import REQUIRED, write_recording
+from eha_fdd.recordings import REQUIRED, _typestore, write_recording
 
 ROOT = Path(tempfile.gettempdir()) / "eha_fdd_bench"
 TILE_S = 10
@@ -36,9 +36,7 @@ def contract_bag(minutes: float, storage: str) -> Path:
             msgs = [(c.topic, log, bytearray(raw)) for c, log, raw in reader.messages(connections=conns)]
     plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
     with Writer(path, version=9, storage_plugin=plugin) as writer:
-        from eha_fdd.recordings import _typestore
-        store = _typestore()
-        out = {t: writer.add_connection(t, mt, typestore=store) for t, (mt, _) in REQUIRED.items()}
+        out = {t: writer.add_connection(t, mt, typestore=_typestore()) for t, (mt, _) in REQUIRED.items()}
         stamp = struct.Struct("<iI")                     # header.stamp: the first field after the CDR header
         for k in range(int(round(minutes * 60 / TILE_S))):
             shift = k * TILE_S * 1_000_000_000
