@@ -56,9 +56,9 @@ def split_s(bag: Path) -> tuple[tuple[float, float], tuple[float, float], int]:
     n = 0
     t0 = clocks()
     for s in stream_recording(bag):
-        t1 = clocks()
+        reading, t1 = since(t0), clocks()
         detector.run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns)
-        for acc, d in ((read, since(t0)), (detect, since(t1))):
+        for acc, d in ((read, reading), (detect, since(t1))):
             acc[0] += d[0]
             acc[1] += d[1]
         n += len(s.stamp_ns)
