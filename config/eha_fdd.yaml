@@ -19,6 +19,10 @@
       disturbance_gain_per_s: 3000.0  # [1/s] auxiliary-variable disturbance-observer gain L_1 (thesis structure); chosen: Eq. 5.17-5.19 L_1, value not printed
       augmented_poles_re: [-30.0, -400.0, -400.0, -100.0, -60.0]  # [rad/s] real parts of the 5 augmented-observer poles; chosen: Eq. 5.13 hydraulic pair kept, slow poles moved (notes, observer structure)
       augmented_poles_im: [0.0, 1646.9, -1646.9, 0.0, 0.0]  # [rad/s] imaginary parts of the 5 augmented-observer poles; chosen, with Eq. 5.13's pair
+      pressure_feedback: 'off'  # [-] off: sensorless observer only; auto: use eha/pressure_a|b while they arrive, sensorless otherwise; on: as auto, and their absence is a WARN; Section 5.1.3 (with / without pressure feedback); default off: thresholds are calibrated on the sensorless estimate
+      pressure_poles_re: [-100.0, -150.0, -250.0]  # [rad/s] real parts of the 3 poles of the pressure-feedback observer; chosen on the validation run: 0.24 kN RMS error, rate noise 670 N/s in a hold (README, pressure feedback)
+      pressure_poles_im: [0.0, 0.0, 0.0]  # [rad/s] imaginary parts of the 3 poles of the pressure-feedback observer; chosen
+      pressure_timeout_s: 0.1  # [s] no pressure message for this long -> sensorless fallback (WARN); chosen: 100 missed samples
     detection:  # Residuals (Eq. 5.20-5.28) and the two-threshold decision with latch.
       sample_time_s: 0.001  # [s] fixed observer and evaluation step; Section 4.4 (1 ms fixed step)
       rate_cutoff_hz: 20.0  # [Hz] first-order low-pass cut-off applied to the disturbance before differencing; chosen: the thesis filters nothing and calls the rate 'quite noisy' (Fig. 5.25)
@@ -38,6 +42,23 @@
       pending_limit: 1000  # [samples] incomplete samples kept while waiting for their other topics; chosen: 1 s of 1 kHz input
       max_gap_s: 0.05  # [s] a longer gap between samples restarts the observer and the windows; chosen: 50 missing samples
       reorder_window_s: 0.05  # [s] an incomplete sample is dropped once a complete one this much newer exists; chosen: 50 samples; topics are delivered independently
+    load_sim:  # Valve-controlled load simulator of Eq. 3.45-3.55 at zero spool opening, in SI.
+      piston_area_m2: 0.0028274  # [m^2] piston-side area; Table 3.1 A_A (2827.4 mm^2)
+      rod_area_m2: 0.0021206  # [m^2] rod-side area; Table 3.1 A_B (2120.6 mm^2)
+      mass_kg: 3.0  # [kg] piston mass; Table 3.1 m_p
+      valve_flow_gain_m3_per_s_sqrt_pa: 2.2269999999999997e-08  # [m^3/(s*V*sqrt(Pa))] valve flow gain per unit command; Table 3.1 K_v (22270 mm^3/(s V sqrt(MPa)))
+      valve_time_constant_s: 0.002  # [s] valve spool time constant; Table 3.1 T_v
+      volume_a0_m3: 0.0003252  # [m^3] piston-side volume at mid stroke; Table 3.1 V_A0
+      volume_b0_m3: 0.0002439  # [m^3] rod-side volume at mid stroke; Table 3.1 V_B0
+      viscous_friction_n_s_per_m: 6500.0  # [N*s/m] viscous friction; Table 3.1 b_p (6.5 N*s/mm)
+      supply_pressure_pa: 12000000.0  # [Pa] supply pressure; Table 3.1 p_s
+      bulk_modulus_pa: 1300000000.0  # [Pa] oil bulk modulus; Table 3.1 beta
+    load_sim_observer:  # State + disturbance observer of the valve-controlled load simulator with pressure feedback
+      enabled: false  # [-] run it and publish load_sim/estimated_force; project: Section 5.1.1 observer as an option of the detector
+      state_poles_re: [-5.0, -30.0, -30.0, -500.0]  # [rad/s] real parts of the 4 state-observer poles; Eq. 5.6
+      state_poles_im: [0.0, 140.0, -140.0, 0.0]  # [rad/s] imaginary parts of the 4 state-observer poles; Eq. 5.6
+      disturbance_pole_rad_per_s: -100.0  # [rad/s] fifth pole, of the disturbance state; chosen: as the EHA's (README, pressure feedback)
+      valve_full_scale_v: 10.0  # [V] valve input at a normalised command of 1; bench choice (bench rig.valve_max_v); K_v of Table 3.1 is per V
     bench:  # the simulated rig (bench node, simulate/table commands)
       plant:  # The true EHA of the bench: the model's parameters plus what the model leaves out.
         mass_kg: 9.6  # [kg] piston and rod mass; Table 3.3 m_eha

@@ -47,7 +47,7 @@ def with_value(dotted: str, value) -> dict:
 # --- round trip and precedence -----------------------------------------------------
 def test_defaults_round_trip_through_a_ros2_parameter_file(tmp_path):
     body = defaults_body()
-    assert set(body) == {"eha", "observer", "detection", "service"}
+    assert set(body) == {"eha", "observer", "detection", "service", "load_sim", "load_sim_observer"}
     path = write(tmp_path, ros_file(body))
     text = path.read_text()
     assert text.startswith("/**:\n  ros__parameters:\n")
@@ -250,4 +250,4 @@ def test_every_default_passes_its_own_bounds():
 def test_dotted_names_are_the_ros_parameter_names():
     names = list(flat_dict(DetectorParams()))
     assert "eha.mass_kg" in names and "detection.variance_window" in names
-    assert all(re.fullmatch(r"(eha|observer|detection|service)\.[a-z0-9_]+", n) for n in names)
+    assert all(re.fullmatch(r"(eha|observer|detection|service|load_sim|load_sim_observer)\.[a-z0-9_]+", n) for n in names)

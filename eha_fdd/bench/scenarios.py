@@ -26,7 +26,7 @@ class Scenario:
     """One bench run. Times in s from the recording's clock; positions in m; forces in N."""
 
     name: str
-    reference: str = "hold"          # hold | sine | sawtooth | steps | random
+    reference: str = "hold"          # hold | sine | sawtooth | steps | random | move
     amplitude_m: float = 0.0
     frequency_hz: float = 0.0
     position_m: float = JAM_POSITION_M
@@ -36,6 +36,10 @@ class Scenario:
     load_ramp_s: float = LOAD_RAMP_S
     load_sine_n: float = 0.0
     load_sine_hz: float = 0.0
+    # (start s, offset N, sine amplitude N, sine Hz) pieces replacing load_n/load_sine_*: the offset
+    # moves from the previous piece's over load_ramp_s (raised cosine); a piece lasting whole
+    # sine periods ends where it began, so the load stays continuous
+    load_pieces: tuple[tuple[float, float, float, float], ...] = ()
     jam_s: float | None = None       # lock engagement time; None = free
     start_s: float = 17.0            # simulation starts at rest, 2 s before the load
     end_s: float = 30.0
@@ -59,6 +63,8 @@ class Scenario:
             wave = signal.sawtooth(phase + np.pi / 2, width=0.5)
         elif self.reference == "steps":    # smoothed steps: no step demand (Section 5.2)
             wave = np.tanh(5.0 * np.sin(phase)) / np.tanh(5.0)
+        elif self.reference == "move":     # one raised-cosine move by amplitude_m over 1 / frequency_hz
+            wave = 0.5 - 0.5 * np.cos(np.pi * np.minimum(tau * self.frequency_hz, 1.0))
         elif self.reference == "random":   # band-limited: 6 seeded sines up to frequency_hz
             rng = np.random.default_rng(self.seed + 7919)
             f = rng.uniform(0.1, 1.0, 6) * self.frequency_hz
@@ -70,11 +76,25 @@ class Scenario:
         return self.position_m + self.amplitude_m * np.where(moving, wave, 0.0)
 
     def load_reference_n(self, t: np.ndarray) -> np.ndarray:
+        if self.load_pieces:
+            return self._pieces_n(t)
         tau = np.maximum(t - self.load_start_s, 0.0)
         ramp = 0.5 - 0.5 * np.cos(np.pi * np.minimum(tau / self.load_ramp_s, 1.0)) if self.load_ramp_s > 0 \
             else (tau > 0).astype(float)
         sine = self.load_sine_n * np.sin(2 * np.pi * self.load_sine_hz * tau)
         return np.where(t >= self.load_start_s, ramp * (self.load_n + sine), 0.0)
+
+
+    def _pieces_n(self, t: np.ndarray) -> np.ndarray:
+        out = np.zeros_like(t)
+        previous = 0.0
+        for start, offset, sine_n, sine_hz in self.load_pieces:
+            tau = t - start
+            rise = 0.5 - 0.5 * np.cos(np.pi * np.clip(tau / self.load_ramp_s, 0.0, 1.0))
+            value = previous + (offset - previous) * rise + sine_n * np.sin(2 * np.pi * sine_hz * tau)
+            out = np.where(tau >= 0, value, out)
+            previous = offset
+        return out
 
 
 # Table 5.1: (reference, amplitude mm, frequency Hz) for case pairs (1,2), (3,4), ... (11,12)
@@ -144,3 +164,20 @@ def from_params(p) -> Scenario:
                     position_m=p.position_m, load_n=p.load_n, load_sine_n=p.load_sine_n,
                     load_sine_hz=p.load_sine_hz, jam_s=p.jam_s if p.jam_s >= 0 else None,
                     end_s=17.0 + p.duration_s if p.duration_s else float("inf"), seed=p.seed)
+
+
+# Section 5.1.3, Figs. 5.6-5.7: the EHA moves to 100 mm and holds there from t = 6 s while the load
+# simulator applies +14 and -14 kN offsets with 1-2 kN sines at 0.5-2 Hz. The exact profile is not
+# printed; chosen: pieces of whole sine periods, and zero-offset pieces (1 kN at 1 Hz, 2 kN at
+# 0.5 Hz) that cross the shuttle valve's partially open region (Section 5.1.3: wrong near 1 kN).
+VALIDATION_LOAD_PIECES = (
+    (8.0, 14e3, 0.0, 0.0), (12.0, 14e3, 1e3, 0.5), (16.0, 14e3, 2e3, 2.0),
+    (20.0, 0.0, 1e3, 1.0), (26.0, 0.0, 2e3, 0.5), (32.0, -14e3, 0.0, 0.0),
+    (36.0, -14e3, 2e3, 1.0), (40.0, -14e3, 1e3, 2.0), (44.0, 0.0, 0.0, 0.0))
+
+
+def observer_validation() -> Scenario:
+    """The observer validation run of Section 5.1.3 (Figs. 5.6-5.17), stamps 0-48 s."""
+    return Scenario(name="observer-validation", reference="move", amplitude_m=0.05, frequency_hz=0.25,
+                    position_m=0.05, motion_start_s=2.0, load_pieces=VALIDATION_LOAD_PIECES,
+                    start_s=0.0, end_s=48.0, seed=5)

@@ -118,3 +118,6 @@ THESIS_EQ_5_3_A = np.array([
     [0.0, -19.78, 0.0, 452.66],
     [0.0, 0.0, 0.0, -500.0],
 ])
+# Eq. 5.7 as printed: two columns for the single output of Eq. 5.2 (see observers.design_load_sim_observer)
+THESIS_EQ_5_7_L = np.array([[-0.0179, 1.4720e-5], [-0.0034, 2.5707e-6], [-0.0244, 5.9680e-7],
+                            [-0.0035, -1.0014e-6]])

@@ -26,8 +26,8 @@ import control
 import numpy as np
 from scipy.linalg import expm
 
-from .model import LinearModel, eha_model
-from .params import EhaParams, ObserverParams, ParameterError
+from .model import LinearModel, eha_model, load_sim_model
+from .params import EhaParams, LoadSimObserverParams, LoadSimParams, ObserverParams, ParameterError
 
 # Typical magnitudes of [position m, velocity m/s, pressure Pa, speed rad/s, force N]:
 # pole placement and expm run on states scaled by these, since the raw entries span 1e-3..1e10.
@@ -96,15 +96,17 @@ def _poles(re: list, im: list, n: int, name: str) -> np.ndarray:
     return poles
 
 
-def _discretise(F: np.ndarray, G: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
+def _discretise(F: np.ndarray, G: np.ndarray, T: float, state_scale: np.ndarray = _STATE_SCALE,
+                input_scale: np.ndarray = _INPUT_SCALE) -> tuple[np.ndarray, np.ndarray]:
     """Exact ZOH in scaled coordinates, then unscaled."""
-    s, si = np.diag(_STATE_SCALE), np.diag(1 / _STATE_SCALE)
-    fs, gs = si @ F @ s, si @ G @ np.diag(_INPUT_SCALE)
-    block = np.zeros((8, 8))
-    block[:5, :5], block[:5, 5:] = fs, gs
+    n, m = len(state_scale), len(input_scale)
+    s, si = np.diag(state_scale), np.diag(1 / state_scale)
+    fs, gs = si @ F @ s, si @ G @ np.diag(input_scale)
+    block = np.zeros((n + m, n + m))
+    block[:n, :n], block[:n, n:] = fs, gs
     e = expm(block * T)
-    phi = s @ e[:5, :5] @ si
-    gamma = s @ e[:5, 5:] @ np.diag(1 / _INPUT_SCALE)
+    phi = s @ e[:n, :n] @ si
+    gamma = s @ e[:n, n:] @ np.diag(1 / input_scale)
     return phi, gamma
 
 
@@ -139,3 +141,88 @@ def design_observer(eha: EhaParams, p: ObserverParams, sample_time_s: float) -> 
         raise ParameterError(f"parameter 'observer.structure' ({p.structure}): the joint discrete observer "
                              "is unstable with these poles/gains")
     return ObserverDesign(p.structure, F, G, h, phi, gamma, sample_time_s, L, model)
+
+
+@dataclass(frozen=True)
+class FeedbackDesign:
+    """A discrete observer z[k+1] = phi z[k] + gamma w[k] that takes a measured load pressure
+    among its inputs w (``inputs`` names them, ``states`` the entries of z); d_hat = h . z."""
+
+    name: str
+    F: np.ndarray
+    G: np.ndarray
+    h: np.ndarray
+    phi: np.ndarray
+    gamma: np.ndarray
+    sample_time_s: float
+    gain: np.ndarray
+    states: tuple[str, ...]
+    inputs: tuple[str, ...]
+
+    def continuous_poles(self) -> np.ndarray:
+        return np.sort_complex(np.linalg.eigvals(self.F))
+
+    def discrete_poles(self) -> np.ndarray:
+        return np.sort_complex(np.linalg.eigvals(self.phi))
+
+
+def _stable(phi: np.ndarray, what: str) -> None:
+    if np.max(np.abs(np.linalg.eigvals(phi))) >= 1.0:
+        raise ParameterError(f"parameter '{what}': the discrete observer is unstable with these poles/gains")
+
+
+def design_pressure_observer(eha: EhaParams, p: ObserverParams, sample_time_s: float) -> FeedbackDesign:
+    """EHA disturbance observer with pressure feedback: the force balance Eq. 3.57 alone, driven
+    by the measured load pressure p_L = p_a - a p_b (the model's A_p p_L is the piston force
+    A_p p_a - a A_p p_b), z = [position, velocity, disturbance as a random walk], measured
+    position as output, poles ``observer.pressure_poles_*`` placed with ``control.place``.
+
+    It needs neither the pump nor the motor model, so the single-chamber pressure dynamics
+    that the shuttle valve breaks at low load (Section 5.1.3) do not enter the estimate."""
+    poles = _poles(p.pressure_poles_re, p.pressure_poles_im, 3, "observer.pressure_poles")
+    m, b, ap = eha.mass_kg, eha.viscous_friction_n_s_per_m, eha.piston_area_m2
+    A = np.array([[0.0, 1.0, 0.0], [0.0, -b / m, -1.0 / m], [0.0, 0.0, 0.0]])
+    bp = np.array([[0.0], [ap / m], [0.0]])
+    C = np.array([[1.0, 0.0, 0.0]])
+    xs, us = np.array([1e-3, 1e-2, 1e4]), np.array([1e7, 1e-3])  # [m, m/s, N]; inputs [Pa, m]
+    s, si = np.diag(xs), np.diag(1 / xs)
+    L = s @ place_checked(si @ A @ s, C @ s / xs[0], poles, "observer.pressure_poles_re") / xs[0]
+    F, G = A - L @ C, np.hstack([bp, L])
+    phi, gamma = _discretise(F, G, sample_time_s, xs, us)
+    _stable(phi, "observer.pressure_poles_re")
+    return FeedbackDesign("eha-pressure", F, G, np.array([0.0, 0.0, 1.0]), phi, gamma, sample_time_s, L,
+                          ("position_m", "velocity_m_per_s", "disturbance_n"), ("load_pressure_pa", "position_m"))
+
+
+def design_load_sim_observer(ls: LoadSimParams, p: LoadSimObserverParams, sample_time_s: float) -> FeedbackDesign:
+    """Load-simulator state + disturbance observer with pressure feedback (Sections 5.1.1, 5.1.3).
+
+    The valve-controlled model of Eq. 5.1-5.2 (``model.load_sim_model``, SI; states extension,
+    velocity, p_L, spool) with the disturbance as a random-walk fifth state; outputs the
+    measured extension and the measured p_L = p_A - a p_B ("the available pressure feedbacks
+    are used", Section 5.1.2); poles Eq. 5.6 plus ``disturbance_pole_rad_per_s``, placed
+    together with ``control.place``. Why not the thesis's joint structure: the
+    auxiliary-variable observer of Eq. 5.18-5.19 fed back into an Eq. 5.6 state observer is
+    unstable on the SI model for every L_1 (+40 +- 175j at 1 1/s, +359 +- 674j at 100): with SI
+    friction (6.5 N*s/mm on 3 kg) Eq. 5.6's lightly damped pair needs a gain that undamps.
+    The printed gain of Eq. 5.7 has two columns for the single output of Eq. 5.2; with the
+    printed A (Eq. 5.3) and any two-state C it leaves the open-loop poles nearly where they are
+    (-500, +0.019, -1.08 +- 136.5j), so it is no design for Eq. 5.6 either.
+
+    z = [x_hat (4), d_hat], w = [valve command V, measured extension m, measured p_L Pa]."""
+    poles = _poles(p.state_poles_re + [p.disturbance_pole_rad_per_s], p.state_poles_im + [0.0], 5,
+                   "load_sim_observer.state_poles")
+    model = load_sim_model(ls)
+    A, B = model.A, model.B
+    Aa = np.block([[A, B[:, :1]], [np.zeros((1, 5))]])
+    Ca = np.array([[1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0, 0.0]])
+    xs, ys = np.array([1e-3, 1e-2, 1e7, 1.0, 1e4]), np.array([1e-3, 1e7])  # [m, m/s, Pa, V, N]
+    s, si, syi = np.diag(xs), np.diag(1 / xs), np.diag(1 / ys)
+    L = s @ place_checked(si @ Aa @ s, syi @ Ca @ s, poles, "load_sim_observer.state_poles_re") @ syi
+    F = Aa - L @ Ca
+    G = np.hstack([np.vstack([B[:, 1:], [[0.0]]]), L])
+    phi, gamma = _discretise(F, G, sample_time_s, xs, np.array([1.0, 1e-3, 1e7]))
+    _stable(phi, "load_sim_observer.state_poles_re")
+    return FeedbackDesign("load-sim", F, G, np.array([0.0, 0.0, 0.0, 0.0, 1.0]), phi, gamma, sample_time_s, L,
+                          ("extension_m", "velocity_m_per_s", "load_pressure_pa", "spool_v", "disturbance_n"),
+                          ("valve_v", "extension_m", "load_pressure_pa"))

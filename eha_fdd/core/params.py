@@ -128,6 +128,39 @@ class ObserverParams:
     augmented_poles_im: list = spec([0.0, 1646.9, -1646.9, 0.0, 0.0], "rad/s",
                                     "chosen, with Eq. 5.13's pair",
                                     "imaginary parts of the 5 augmented-observer poles")
+    # --- pressure feedback (Section 5.1.3, Figs. 5.12-5.17) ---
+    pressure_feedback: str = spec(
+        "off", "-", "Section 5.1.3 (with / without pressure feedback); default off: thresholds are "
+        "calibrated on the sensorless estimate",
+        "off: sensorless observer only; auto: use eha/pressure_a|b while they arrive, sensorless otherwise; "
+        "on: as auto, and their absence is a WARN", choices=("off", "auto", "on"))
+    pressure_poles_re: list = spec(
+        [-100.0, -150.0, -250.0], "rad/s", "chosen on the validation run: 0.24 kN RMS error, rate noise "
+        "670 N/s in a hold (README, pressure feedback)",
+        "real parts of the 3 poles of the pressure-feedback observer", high=0.0, high_open=True)
+    pressure_poles_im: list = spec([0.0, 0.0, 0.0], "rad/s", "chosen",
+                                   "imaginary parts of the 3 poles of the pressure-feedback observer")
+    pressure_timeout_s: float = spec(0.1, "s", "chosen: 100 missed samples",
+                                     "no pressure message for this long -> sensorless fallback (WARN)", 0.002, 60.0)
+
+
+# --- Section 5.1.1: the load simulator's observers ---------------------------------
+@dataclass
+class LoadSimObserverParams:
+    """State + disturbance observer of the valve-controlled load simulator with pressure feedback
+    (Sections 5.1.1, 5.1.3), from load_sim/position, valve_command and pressure_a|b."""
+
+    enabled: bool = spec(False, "-", "project: Section 5.1.1 observer as an option of the detector",
+                         "run it and publish load_sim/estimated_force")
+    state_poles_re: list = spec([-5.0, -30.0, -30.0, -500.0], "rad/s", "Eq. 5.6",
+                                "real parts of the 4 state-observer poles", high=0.0, high_open=True)
+    state_poles_im: list = spec([0.0, 140.0, -140.0, 0.0], "rad/s", "Eq. 5.6",
+                                "imaginary parts of the 4 state-observer poles")
+    disturbance_pole_rad_per_s: float = spec(
+        -100.0, "rad/s", "chosen: as the EHA's (README, pressure feedback)",
+        "fifth pole, of the disturbance state", high=0.0, high_open=True)
+    valve_full_scale_v: float = spec(10.0, "V", "bench choice (bench rig.valve_max_v); K_v of Table 3.1 is per V",
+                                     "valve input at a normalised command of 1", 0.0, low_open=True)
 
 
 # --- Section 5.1.4: residual evaluation and decision ------------------------------
@@ -193,6 +226,8 @@ class DetectorParams:
     observer: ObserverParams = field(default_factory=ObserverParams)
     detection: DetectionParams = field(default_factory=DetectionParams)
     service: ServiceParams = field(default_factory=ServiceParams)
+    load_sim: LoadSimParams = field(default_factory=LoadSimParams)
+    load_sim_observer: LoadSimObserverParams = field(default_factory=LoadSimObserverParams)
 
 
 # --- generic dataclass <-> parameter-file machinery ---------------------------------------

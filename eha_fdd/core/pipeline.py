@@ -14,9 +14,10 @@ from typing import NamedTuple
 import numpy as np
 
 from .decision import Decision, JamLatch
-from .observers import ObserverDesign, design_observer
+from .observers import (FeedbackDesign, ObserverDesign, design_load_sim_observer, design_observer,
+                        design_pressure_observer)
 from .pairing import GapWatch
-from .params import DetectionParams, DetectorParams, EhaParams
+from .params import DetectionParams, DetectorParams, EhaParams, LoadSimObserverParams, LoadSimParams, ObserverParams
 from .residuals import FlowMismatch, MovingAverage, RateFilter, WindowedVariance
 
 
@@ -29,31 +30,65 @@ class Estimate(NamedTuple):
     flow_mismatch_m_per_s: float
 
 
-class Estimator:
-    """Observer (Sec. 5.1.2-5.1.3), disturbance rate and |reference - position| (Eq. 5.24)."""
+def _matrix(a) -> tuple:
+    return tuple(tuple(float(v) for v in row) for row in a)
 
-    def __init__(self, design: ObserverDesign, detection: DetectionParams, eha: EhaParams):
+
+class Estimator:
+    """Observer (Sec. 5.1.2-5.1.3), disturbance rate and |reference - position| (Eq. 5.24).
+
+    With a ``pressure`` design (``observers.design_pressure_observer``) a sample that carries
+    both chamber pressures is estimated with pressure feedback, one without them (None or NaN)
+    with the sensorless ``design``. Only one observer runs at a time; the one taking over
+    starts from the other's estimate (position, velocity, disturbance, and the last measured
+    load pressure), so a switch moves the disturbance estimate by no step.
+    ``pressure_feedback`` tells which one made the last estimate; ``last_state`` is its state
+    at that sample (``design.model.states`` + disturbance variable, or ``pressure.states``).
+    """
+
+    def __init__(self, design: ObserverDesign, detection: DetectionParams, eha: EhaParams,
+                 pressure: FeedbackDesign | None = None):
         self.design = design
-        self._phi = tuple(tuple(float(v) for v in row) for row in design.phi)
-        self._gamma = tuple(tuple(float(v) for v in row) for row in design.gamma)
+        self.pressure = pressure
+        self._phi, self._gamma = _matrix(design.phi), _matrix(design.gamma)
         self._h = tuple(float(v) for v in design.h)
+        if pressure is not None:
+            self._pphi, self._pgamma = _matrix(pressure.phi), _matrix(pressure.gamma)
+        self._a = eha.area_ratio
         self.rate = RateFilter(detection.rate_cutoff_hz, detection.sample_time_s)
         self.flow = FlowMismatch(eha.pump_displacement_m3_per_rad, eha.piston_area_m2, eha.area_ratio,
                                  eha.capacitance_m3_per_pa, detection.flow_cutoff_hz, detection.flow_leak_time_constant_s,
                                  detection.sample_time_s)
+        self._area = eha.piston_area_m2
         self.reset()
 
     def reset(self) -> None:
         """Forget the observer state: the next sample re-initialises it at equilibrium."""
         self._z: list[float] | None = None
+        self._zp: list[float] | None = None
+        self._p_l = math.nan
+        self.pressure_feedback = False
+        self.last_state: list[float] | None = None
         self.rate.reset()
         self.flow.reset()
 
     def step(self, torque_n_m: float, position_m: float, speed_rad_per_s: float,
-             reference_m: float) -> Estimate:
+             reference_m: float, pressure_a_pa: float | None = None, pressure_b_pa: float | None = None) -> Estimate:
+        if (self.pressure is not None and pressure_a_pa is not None and pressure_b_pa is not None
+                and math.isfinite(pressure_a_pa) and math.isfinite(pressure_b_pa)):
+            return self._step_pressure(position_m, speed_rad_per_s, reference_m, pressure_a_pa, pressure_b_pa)
         z = self._z
         if z is None:
-            z = [float(v) for v in self.design.initial_state(torque_n_m, position_m, speed_rad_per_s)]
+            zp = self._zp
+            if zp is None or not math.isfinite(self._p_l):
+                z = [float(v) for v in self.design.initial_state(torque_n_m, position_m, speed_rad_per_s)]
+            else:   # take over from the pressure-feedback observer
+                z = [zp[0], zp[1], self._p_l, speed_rad_per_s, 0.0]
+                h = self._h
+                z[4] = (zp[2] - sum(hi * zi for hi, zi in zip(h[:4], z[:4]))) / h[4]
+            self._zp = None
+        self.pressure_feedback = False
+        self.last_state = z
         # estimate at this sample's instant (from data up to the previous one) ...
         d = sum(hi * zi for hi, zi in zip(self._h, z))
         # z[2] follows the pump's torque balance, i.e. p_a - p_b: its sign says which chamber is loaded
@@ -64,6 +99,68 @@ class Estimator:
                    + g0 * torque_n_m + g1 * position_m + g2 * speed_rad_per_s
                    for (p0, p1, p2, p3, p4), (g0, g1, g2) in zip(self._phi, self._gamma)]
         return out
+
+    def _step_pressure(self, position_m: float, speed_rad_per_s: float, reference_m: float,
+                       pressure_a_pa: float, pressure_b_pa: float) -> Estimate:
+        p_l = pressure_a_pa - self._a * pressure_b_pa    # the model's load pressure (piston force / A_p)
+        zp = self._zp
+        if zp is None:
+            z = self._z
+            zp = ([position_m, 0.0, self._area * p_l] if z is None
+                  else [z[0], z[1], sum(hi * zi for hi, zi in zip(self._h, z))])
+            self._z = None
+        self._p_l = p_l
+        self.pressure_feedback = True
+        self.last_state = zp
+        d = zp[2]
+        dp = pressure_a_pa - pressure_b_pa
+        out = Estimate(d, self.rate.step(d), abs(reference_m - position_m), zp[1], dp,
+                       self.flow.step(speed_rad_per_s, position_m, dp))
+        self._zp = [p0 * zp[0] + p1 * zp[1] + p2 * zp[2] + g0 * p_l + g1 * position_m
+                    for (p0, p1, p2), (g0, g1) in zip(self._pphi, self._pgamma)]
+        return out
+
+
+def make_estimator(eha: EhaParams, observer: ObserverParams, detection: DetectionParams) -> Estimator:
+    """The configured Estimator: with the pressure-feedback observer unless ``pressure_feedback: off``."""
+    t = detection.sample_time_s
+    pressure = None if observer.pressure_feedback == "off" else design_pressure_observer(eha, observer, t)
+    return Estimator(design_observer(eha, observer, t), detection, eha, pressure)
+
+
+class LoadSimEstimator:
+    """The load simulator's observer (``observers.design_load_sim_observer``) on its measured
+    signals: estimated force on its rod, positive opposing its extension -- on the bench the
+    spring force the load cell measures."""
+
+    def __init__(self, design: FeedbackDesign, load_sim: LoadSimParams, p: LoadSimObserverParams):
+        self.design = design
+        self._phi, self._gamma = _matrix(design.phi), _matrix(design.gamma)
+        self._ratio = load_sim.rod_area_m2 / load_sim.piston_area_m2
+        self._area = load_sim.piston_area_m2
+        self._volts = p.valve_full_scale_v
+        self.reset()
+
+    @classmethod
+    def from_params(cls, load_sim: LoadSimParams, p: LoadSimObserverParams, sample_time_s: float):
+        return cls(design_load_sim_observer(load_sim, p, sample_time_s), load_sim, p)
+
+    def reset(self) -> None:
+        self._z: list[float] | None = None
+        self.last_state: list[float] | None = None
+
+    def step(self, valve_command: float, position_m: float, pressure_a_pa: float, pressure_b_pa: float) -> float:
+        """``valve_command`` normalised -1..1, ``position_m`` along the EHA's axis (the contract's
+        load_sim/position; its extension is the opposite), chamber pressures in Pa; -> force [N]."""
+        u, ext = valve_command * self._volts, -position_m
+        p_l = pressure_a_pa - self._ratio * pressure_b_pa
+        z = self._z
+        if z is None:   # at rest: the force balance gives the disturbance
+            z = [ext, 0.0, p_l, u, self._area * p_l]
+        self.last_state = z
+        self._z = [sum(pi * zi for pi, zi in zip(row, z)) + g0 * u + g1 * ext + g2 * p_l
+                   for row, (g0, g1, g2) in zip(self._phi, self._gamma)]
+        return z[4]
 
 
 class Evaluation(NamedTuple):
@@ -130,8 +227,7 @@ class Detector:
 
     def __init__(self, params: DetectorParams):
         self.params = params
-        design = design_observer(params.eha, params.observer, params.detection.sample_time_s)
-        self.estimator = Estimator(design, params.detection, params.eha)
+        self.estimator = make_estimator(params.eha, params.observer, params.detection)
         self.evaluator = Evaluator(params.detection)
         self.gaps = GapWatch(int(round(params.service.max_gap_s * 1e9)))
 
@@ -142,33 +238,40 @@ class Detector:
         self.evaluator.latch.reset()
 
     def step(self, torque_n_m: float, position_m: float, speed_rad_per_s: float,
-             reference_m: float) -> Output:
-        est = self.estimator.step(torque_n_m, position_m, speed_rad_per_s, reference_m)
+             reference_m: float, pressure_a_pa: float | None = None, pressure_b_pa: float | None = None) -> Output:
+        est = self.estimator.step(torque_n_m, position_m, speed_rad_per_s, reference_m, pressure_a_pa, pressure_b_pa)
         return Output(est, self.evaluator.step(est.rate_n_per_s, est.abs_error_m, est.flow_mismatch_m_per_s))
 
-    def run(self, torque_n_m, position_m, speed_rad_per_s, reference_m, stamps_ns=None) -> dict[str, np.ndarray]:
+    def run(self, torque_n_m, position_m, speed_rad_per_s, reference_m, stamps_ns=None,
+            pressure_a_pa=None, pressure_b_pa=None) -> dict[str, np.ndarray]:
         """Batch form: arrays in, a dict of arrays (``BATCH_FIELDS``) out, continuing from the
         current state. ``jam_index`` is the first sample with the flag raised, or -1. With
         ``stamps_ns``, a gap longer than ``service.max_gap_s`` restarts observer and windows
-        (``pairing.GapWatch``), as the live nodes do."""
+        (``pairing.GapWatch``), as the live nodes do. Chamber pressures (NaN where absent) are
+        used as ``step`` uses them; ``pressure_feedback`` in the output marks those samples."""
         cols = [np.asarray(a, dtype=float) for a in (torque_n_m, position_m, speed_rad_per_s, reference_m)]
         n = len(cols[0])
-        if any(len(c) != n for c in cols):
+        pressures = [np.asarray(a, dtype=float).tolist() if a is not None else [None] * n
+                     for a in (pressure_a_pa, pressure_b_pa)]
+        if any(len(c) != n for c in cols + pressures):
             raise ValueError("run(): input arrays differ in length")
         rows = [None] * n
         est_step, eval_step = self.estimator.step, self.evaluator.step
         stamps = None if stamps_ns is None else np.asarray(stamps_ns, dtype=np.int64).tolist()
-        for k, (u, y, w, r) in enumerate(zip(*(c.tolist() for c in cols))):
+        fed = [False] * n
+        for k, (u, y, w, r, pa, pb) in enumerate(zip(*(c.tolist() for c in cols), *pressures)):
             if stamps is not None and self.gaps.check(stamps[k]):
                 self.estimator.reset()
                 self.evaluator.restart()
-            e = est_step(u, y, w, r)
+            e = est_step(u, y, w, r, pa, pb)
+            fed[k] = self.estimator.pressure_feedback
             v = eval_step(e.rate_n_per_s, e.abs_error_m, e.flow_mismatch_m_per_s)
             rows[k] = (*e, v.variance_n2_per_s2, v.error_mean_m, v.flow_rms_m_per_s, v.armed, *v.decision)
         table = np.array(rows, dtype=float).reshape(n, len(BATCH_FIELDS))
         out = {name: table[:, i] for i, name in enumerate(BATCH_FIELDS)}
         for name in ("armed", "detect", "confirm", "jam"):
             out[name] = out[name].astype(bool)
+        out["pressure_feedback"] = np.array(fed, dtype=bool)
         hits = np.flatnonzero(out["jam"])
         out["jam_index"] = int(hits[0]) if hits.size else -1
         return out
