@@ -20,8 +20,8 @@
       augmented_poles_re: [-30.0, -400.0, -400.0, -100.0, -60.0]  # [rad/s] real parts of the 5 augmented-observer poles; chosen: Eq. 5.13 hydraulic pair kept, slow poles moved (notes, observer structure)
       augmented_poles_im: [0.0, 1646.9, -1646.9, 0.0, 0.0]  # [rad/s] imaginary parts of the 5 augmented-observer poles; chosen, with Eq. 5.13's pair
       pressure_feedback: 'off'  # [-] off: sensorless observer only; auto: use eha/pressure_a|b while they arrive, sensorless otherwise; on: as auto, and their absence is a WARN; Section 5.1.3 (with / without pressure feedback); default off: thresholds are calibrated on the sensorless estimate
-      pressure_poles_re: [-100.0, -150.0, -250.0]  # [rad/s] real parts of the 3 poles of the pressure-feedback observer; chosen on the validation run: 0.24 kN RMS error, rate noise 670 N/s in a hold (README, pressure feedback)
-      pressure_poles_im: [0.0, 0.0, 0.0]  # [rad/s] imaginary parts of the 3 poles of the pressure-feedback observer; chosen
+      pressure_poles_re: [-100.0, -150.0, -200.0, -250.0]  # [rad/s] real parts of the 4 poles of the pressure-feedback observer; chosen on the validation run: 45 N RMS error, rate noise 1.9 kN/s std in a hold (README, pressure feedback)
+      pressure_poles_im: [0.0, 0.0, 0.0, 0.0]  # [rad/s] imaginary parts of the 4 poles of the pressure-feedback observer; chosen
       pressure_timeout_s: 0.1  # [s] no pressure message for this long -> sensorless fallback (WARN); chosen: 100 missed samples
     detection:  # Residuals (Eq. 5.20-5.28) and the two-threshold decision with latch.
       sample_time_s: 0.001  # [s] fixed observer and evaluation step; Section 4.4 (1 ms fixed step)

@@ -152,6 +152,19 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_validate_observers(args) -> int:
+    """Section 5.1.3's observer validation run: figures and the error table, both EHA modes."""
+    from . import config_file
+    from .bench.validation import validate
+
+    det_params, bench_params = config_file.load(args.params_file)
+    out = Path(args.out)
+    result = validate(det_params, bench_params, out)
+    print((out / "validation.md").read_text(), end="")
+    print(f"\nwrote validation.md, validation.json and {len(result['figures'])} figures in {out}", file=sys.stderr)
+    return 0
+
+
 def cmd_calibrate(args) -> int:
     """Choose both thresholds from nominal (unjammed) recordings only; write a parameter file."""
     from . import config_file
@@ -211,7 +224,10 @@ def cmd_evaluate(args) -> int:
 
     det_params, bench_params = config_file.load(args.params_file)
     names = args.method or [det_params.detection.method]
-    methods = {m: replace(det_params, detection=replace(det_params.detection, method=m)) for m in names}
+    feedback = args.pressure_feedback or [det_params.observer.pressure_feedback]
+    methods = {m if len(feedback) == 1 else f"{m}-pressure-{pf}": replace(
+        det_params, detection=replace(det_params.detection, method=m),
+        observer=replace(det_params.observer, pressure_feedback=pf)) for m in names for pf in feedback}
     results = evaluate(args.runs, args.seed, methods, bench_params, workers=args.workers,
                        progress=sys.stderr.isatty() and not args.json)
     out = Path(args.out)
@@ -291,6 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--counterpart", action="store_true", help="plot the counterpart pair instead")
     plot.add_argument("--out", default="out", metavar="DIR")
     plot.set_defaults(func=cmd_plot)
+    val = sub.add_parser("validate-observers", help="Section 5.1.3 observer validation: figures, error table")
+    val.add_argument("--out", default="out/validation", metavar="DIR")
+    val.set_defaults(func=cmd_validate_observers)
     cal = sub.add_parser("calibrate", help="choose both thresholds from nominal recordings")
     cal.add_argument("bags", nargs="+", metavar="NOMINAL_BAG")
     cal.add_argument("--out", required=True, metavar="FILE.yaml")
@@ -310,11 +329,13 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0, help="first seed (runs are reproducible from it)")
     ev.add_argument("--method", action="append", choices=("thesis", "flow"),
                     help="method(s) to compare on the same runs (default: the parameter file's)")
+    ev.add_argument("--pressure-feedback", action="append", choices=("off", "on"),
+                    help="observer.pressure_feedback; repeat to compare on the same runs (default: the file's)")
     ev.add_argument("--out", default="out/evaluation", metavar="DIR")
     ev.add_argument("--workers", type=int, default=2)
     ev.add_argument("--json", action="store_true", help="print the summaries as one JSON object")
     ev.set_defaults(func=cmd_evaluate)
-    for p in (demo, params, sim, replay, table, plot, cal, live, ev):
+    for p in (demo, params, sim, replay, table, plot, val, cal, live, ev):
         p.add_argument("--params-file", metavar="FILE.yaml", help="ROS 2 parameter file (node: ros__parameters:)")
     return parser
 

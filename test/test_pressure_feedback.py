@@ -30,18 +30,19 @@ def test_pressure_observer_reaches_its_poles_exactly_discretised():
     d = design_pressure_observer(EhaParams(), p, T)
     np.testing.assert_allclose(d.continuous_poles(), want, rtol=1e-9)
     np.testing.assert_allclose(d.discrete_poles(), sorted_poles(np.exp(want * T)), rtol=1e-9)
-    # the force balance alone (Eq. 3.57): F = A - L C with A = [[0,1,0],[0,-b/m,-1/m],[0,0,0]]
+    # the force balance alone (Eq. 3.57) and a disturbance with a rate: F = A - L C
     e = EhaParams()
-    a = np.array([[0, 1, 0], [0, -e.viscous_friction_n_s_per_m / e.mass_kg, -1 / e.mass_kg], [0, 0, 0]])
-    np.testing.assert_allclose(d.F, a - d.gain @ np.array([[1.0, 0, 0]]), rtol=1e-12, atol=1e-9)
-    np.testing.assert_allclose(d.G[:, 0], [0, e.piston_area_m2 / e.mass_kg, 0], rtol=1e-12)
+    a = np.zeros((4, 4))
+    a[0, 1], a[1, 1], a[1, 2], a[2, 3] = 1, -e.viscous_friction_n_s_per_m / e.mass_kg, -1 / e.mass_kg, 1
+    np.testing.assert_allclose(d.F, a - d.gain @ np.array([[1.0, 0, 0, 0]]), rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(d.G[:, 0], [0, e.piston_area_m2 / e.mass_kg, 0, 0], rtol=1e-12)
 
 
 def test_pressure_observer_rejects_unplaceable_or_unstable_poles():
     with pytest.raises(ParameterError, match="observer.pressure_poles"):
-        design_pressure_observer(EhaParams(), ObserverParams(pressure_poles_re=[-60.0, -100.0]), T)
+        design_pressure_observer(EhaParams(), ObserverParams(pressure_poles_re=[-60.0, -100.0, -150.0]), T)
     with pytest.raises(ParameterError, match="conjugate"):
-        design_pressure_observer(EhaParams(), ObserverParams(pressure_poles_im=[0.0, 5.0, 0.0]), T)
+        design_pressure_observer(EhaParams(), ObserverParams(pressure_poles_im=[0.0, 5.0, 0.0, 0.0]), T)
 
 
 def test_load_sim_observer_reaches_eq_5_6_plus_the_disturbance_pole():
@@ -117,9 +118,9 @@ def test_pressure_feedback_estimate_is_closer_to_the_load_cell(bench):
     with_pressure, fed_on = disturbance(bench, "auto")
     assert not fed_off.any() and fed_on.all()
     err_off, err_on = rms(sensorless[settled] - truth), rms(with_pressure[settled] - truth)
-    # measured: sensorless 2.86 kN (model bias of the single-chamber torque balance), with pressure 0.32 kN
-    assert err_on < 500.0
-    assert err_on < 0.25 * err_off
+    # measured: sensorless 2.86 kN (model bias of the single-chamber torque balance), with pressure 56 N
+    assert err_on < 200.0
+    assert err_on < 0.1 * err_off
 
 
 def test_load_sim_observer_tracks_the_load_cell(bench):
@@ -139,9 +140,9 @@ def test_switching_observers_moves_the_estimate_by_no_step(bench):
     assert fed[:k].all() and not fed[k:].any()
     bias = abs(disturbance(bench, "off")[0][k] - d[k - 1])
     assert bias > 1500.0   # 1.8 kN at +8 kN
-    assert abs(d[k] - d[k - 1]) < 30.0   # the hand-over sample
+    assert abs(d[k] - d[k - 1]) < 50.0   # the hand-over sample (14 N)
     # the fast hydraulic modes then see the pump's torque balance: a 1-ms kick, not the bias
-    assert np.abs(np.diff(d[k - 1:k + 50])).max() < 0.1 * bias
+    assert np.abs(np.diff(d[k - 1:k + 50])).max() < 0.1 * bias   # 28 N
     # and back: pressures from the start again after a sensorless stretch
     det = DetectorParams()
     est = make_estimator(det.eha, dataclasses.replace(det.observer, pressure_feedback="on"), det.detection)

@@ -60,7 +60,7 @@ class RigController:
 SIGNALS = ("t", "reference_m", "position_m", "speed_rad_per_s", "torque_n_m", "load_force_n",
            "true_position_m", "true_load_force_n", "pressure_a_pa", "pressure_b_pa",
            "load_sim_position_m", "valve_command", "load_sim_pressure_a_pa", "load_sim_pressure_b_pa",
-           "locked")
+           "locked", "true_velocity_m_per_s")
 
 
 _BLOCK = 1000  # samples of reference and noise computed at a time
@@ -128,7 +128,7 @@ class BenchRun:
         f_meas = f_true + n_f
         torque, valve = self.ctl.step(ref, y_meas, w_meas, fref, f_meas)
         row = (t, ref, y_meas, w_meas, torque, f_meas, x[0], f_true, x[2] + n_pa, x[3] + n_pb, x[5],
-               valve / p.rig.valve_max_v, x[7] + n_la, x[8] + n_lb, float(rig.locked))
+               valve / p.rig.valve_max_v, x[7] + n_la, x[8] + n_lb, float(rig.locked), x[1])
         self.x = rig.step(x, torque, valve)
         self.k = k + 1
         return row

@@ -174,24 +174,29 @@ def _stable(phi: np.ndarray, what: str) -> None:
 def design_pressure_observer(eha: EhaParams, p: ObserverParams, sample_time_s: float) -> FeedbackDesign:
     """EHA disturbance observer with pressure feedback: the force balance Eq. 3.57 alone, driven
     by the measured load pressure p_L = p_a - a p_b (the model's A_p p_L is the piston force
-    A_p p_a - a A_p p_b), z = [position, velocity, disturbance as a random walk], measured
-    position as output, poles ``observer.pressure_poles_*`` placed with ``control.place``.
+    A_p p_a - a A_p p_b), measured position as output, poles ``observer.pressure_poles_*``
+    placed with ``control.place``. z = [position, velocity, disturbance, disturbance rate]:
+    the disturbance as an integrated random walk, because on a 9.6 kg piston a random-walk
+    estimate's lag behind a 2 kN 2 Hz load (500 N) is 50 m/s^2 of velocity error (validation
+    run: velocity RMS error 48 mm/s with 3 states, 7 mm/s with 4).
 
-    It needs neither the pump nor the motor model, so the single-chamber pressure dynamics
-    that the shuttle valve breaks at low load (Section 5.1.3) do not enter the estimate."""
-    poles = _poles(p.pressure_poles_re, p.pressure_poles_im, 3, "observer.pressure_poles")
+    It needs neither the pump nor the motor model, so neither the single-chamber pressure
+    dynamics that the shuttle valve breaks at low load (Section 5.1.3) nor the torque-balance
+    bias (README, Known model bias) enter the estimate."""
+    poles = _poles(p.pressure_poles_re, p.pressure_poles_im, 4, "observer.pressure_poles")
     m, b, ap = eha.mass_kg, eha.viscous_friction_n_s_per_m, eha.piston_area_m2
-    A = np.array([[0.0, 1.0, 0.0], [0.0, -b / m, -1.0 / m], [0.0, 0.0, 0.0]])
-    bp = np.array([[0.0], [ap / m], [0.0]])
-    C = np.array([[1.0, 0.0, 0.0]])
-    xs, us = np.array([1e-3, 1e-2, 1e4]), np.array([1e7, 1e-3])  # [m, m/s, N]; inputs [Pa, m]
+    A = np.array([[0.0, 1.0, 0.0, 0.0], [0.0, -b / m, -1.0 / m, 0.0], [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
+    bp = np.array([[0.0], [ap / m], [0.0], [0.0]])
+    C = np.array([[1.0, 0.0, 0.0, 0.0]])
+    xs, us = np.array([1e-3, 1e-2, 1e4, 1e5]), np.array([1e7, 1e-3])  # [m, m/s, N, N/s]; inputs [Pa, m]
     s, si = np.diag(xs), np.diag(1 / xs)
     L = s @ place_checked(si @ A @ s, C @ s / xs[0], poles, "observer.pressure_poles_re") / xs[0]
     F, G = A - L @ C, np.hstack([bp, L])
     phi, gamma = _discretise(F, G, sample_time_s, xs, us)
     _stable(phi, "observer.pressure_poles_re")
-    return FeedbackDesign("eha-pressure", F, G, np.array([0.0, 0.0, 1.0]), phi, gamma, sample_time_s, L,
-                          ("position_m", "velocity_m_per_s", "disturbance_n"), ("load_pressure_pa", "position_m"))
+    return FeedbackDesign("eha-pressure", F, G, np.array([0.0, 0.0, 1.0, 0.0]), phi, gamma, sample_time_s, L,
+                          ("position_m", "velocity_m_per_s", "disturbance_n", "disturbance_rate_n_per_s"),
+                          ("load_pressure_pa", "position_m"))
 
 
 def design_load_sim_observer(ls: LoadSimParams, p: LoadSimObserverParams, sample_time_s: float) -> FeedbackDesign:

@@ -135,11 +135,11 @@ class ObserverParams:
         "off: sensorless observer only; auto: use eha/pressure_a|b while they arrive, sensorless otherwise; "
         "on: as auto, and their absence is a WARN", choices=("off", "auto", "on"))
     pressure_poles_re: list = spec(
-        [-100.0, -150.0, -250.0], "rad/s", "chosen on the validation run: 0.24 kN RMS error, rate noise "
-        "670 N/s in a hold (README, pressure feedback)",
-        "real parts of the 3 poles of the pressure-feedback observer", high=0.0, high_open=True)
-    pressure_poles_im: list = spec([0.0, 0.0, 0.0], "rad/s", "chosen",
-                                   "imaginary parts of the 3 poles of the pressure-feedback observer")
+        [-100.0, -150.0, -200.0, -250.0], "rad/s", "chosen on the validation run: 45 N RMS error, rate noise "
+        "1.9 kN/s std in a hold (README, pressure feedback)",
+        "real parts of the 4 poles of the pressure-feedback observer", high=0.0, high_open=True)
+    pressure_poles_im: list = spec([0.0, 0.0, 0.0, 0.0], "rad/s", "chosen",
+                                   "imaginary parts of the 4 poles of the pressure-feedback observer")
     pressure_timeout_s: float = spec(0.1, "s", "chosen: 100 missed samples",
                                      "no pressure message for this long -> sensorless fallback (WARN)", 0.002, 60.0)
 

@@ -106,8 +106,8 @@ class Estimator:
         zp = self._zp
         if zp is None:
             z = self._z
-            zp = ([position_m, 0.0, self._area * p_l] if z is None
-                  else [z[0], z[1], sum(hi * zi for hi, zi in zip(self._h, z))])
+            zp = ([position_m, 0.0, self._area * p_l, 0.0] if z is None
+                  else [z[0], z[1], sum(hi * zi for hi, zi in zip(self._h, z)), 0.0])
             self._z = None
         self._p_l = p_l
         self.pressure_feedback = True
@@ -116,8 +116,8 @@ class Estimator:
         dp = pressure_a_pa - pressure_b_pa
         out = Estimate(d, self.rate.step(d), abs(reference_m - position_m), zp[1], dp,
                        self.flow.step(speed_rad_per_s, position_m, dp))
-        self._zp = [p0 * zp[0] + p1 * zp[1] + p2 * zp[2] + g0 * p_l + g1 * position_m
-                    for (p0, p1, p2), (g0, g1) in zip(self._pphi, self._pgamma)]
+        self._zp = [p0 * zp[0] + p1 * zp[1] + p2 * zp[2] + p3 * zp[3] + g0 * p_l + g1 * position_m
+                    for (p0, p1, p2, p3), (g0, g1) in zip(self._pphi, self._pgamma)]
         return out
 
 
