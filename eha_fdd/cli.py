@@ -20,12 +20,16 @@ def _fail(message: str) -> int:
 
 
 def _replay(bag, det_params):
-    """A recording's samples and the detector's batch output over them (gaps from the stamps)."""
+    """A recording's samples and the detector's batch output over them (gaps from the stamps;
+    the chamber pressures where the recording has them and ``observer.pressure_feedback`` allows)."""
     from .core.pipeline import Detector
-    from .recordings import read_recording
+    from .recordings import read_pressures, read_recording
 
     s = read_recording(bag, det_params.service)
-    return s, Detector(det_params).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns)
+    pressures = None if det_params.observer.pressure_feedback == "off" else read_pressures(bag, s.stamp_ns)
+    pa, pb = pressures or (None, None)
+    return s, Detector(det_params).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns,
+                                       pressure_a_pa=pa, pressure_b_pa=pb)
 
 
 def cmd_demo(args) -> int:

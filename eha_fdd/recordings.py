@@ -196,3 +196,38 @@ def write_recording(path: str | Path, signals: dict[str, np.ndarray], storage: s
 def read_ground_truth(path: str | Path) -> dict | None:
     f = Path(path) / GROUND_TRUTH_FILE
     return json.loads(f.read_text()) if f.is_file() else None
+
+
+PRESSURE_TOPICS = ("/eha/pressure_a", "/eha/pressure_b")
+
+
+def read_pressures(path: str | Path, stamp_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The EHA chamber pressures of a recording on the samples' stamps ``stamp_ns`` (NaN where a
+    sample has none), or None when the recording holds neither pressure topic.
+
+    Joined by exact stamp: the live detector's ``pairing.OptionalJoin`` gives the same whenever
+    a pressure arrives within the reorder window of its sample, which a recording replays.
+    """
+    from rosbags.rosbag2 import Reader
+
+    path = check_bag_dir(path)
+    store = _typestore()
+    found: list[dict[int, float]] = [{}, {}]
+    try:
+        with Reader(path) as reader:
+            conns = [c for c in reader.connections if c.topic in PRESSURE_TOPICS]
+            if not conns:
+                return None
+            for c in conns:
+                if c.msgtype != "sensor_msgs/msg/FluidPressure":
+                    raise RecordingError(f"recording '{path}': topic '{c.topic}' has type {c.msgtype}, "
+                                         "expected sensor_msgs/msg/FluidPressure")
+            for conn, _log_ns, raw in reader.messages(connections=conns):
+                msg = store.deserialize_cdr(raw, conn.msgtype)
+                found[PRESSURE_TOPICS.index(conn.topic)].setdefault(_stamp_ns(msg.header), float(msg.fluid_pressure))
+    except RecordingError:
+        raise
+    except Exception as exc:  # rosbags raises many types for damaged storage files
+        raise unreadable(path, exc) from None
+    stamps = np.asarray(stamp_ns, dtype=np.int64).tolist()
+    return tuple(np.array([f.get(s, math.nan) for s in stamps]) for f in found)

@@ -169,3 +169,38 @@ def test_detector_batch_uses_pressures_where_present_and_off_ignores_them(bench)
     off = Detector(DetectorParams()).run(*args, pressure_a_pa=pa, pressure_b_pa=pb)
     assert not off["pressure_feedback"].any()
     np.testing.assert_array_equal(off["disturbance_n"], Detector(DetectorParams()).run(*args)["disturbance_n"])
+
+
+# --- replay of a recording with the pressure topics -----------------------------------------
+def test_replay_uses_recorded_pressures_when_allowed(bench, tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from eha_fdd.cli import _replay
+    from eha_fdd.recordings import read_pressures, write_recording
+
+    bag = write_recording(tmp_path / "with", bench)
+    auto = dataclasses.replace(DetectorParams(), observer=ObserverParams(pressure_feedback="auto"))
+    s, out = _replay(bag, auto)
+    assert out["pressure_feedback"].all()
+    settled = s.stamp_s >= 1.0
+    err = out["disturbance_n"][settled] - s.load_force_n[settled]
+    assert rms(err) < 200.0
+    _, off = _replay(bag, DetectorParams())
+    assert not off["pressure_feedback"].any()
+    bare = write_recording(tmp_path / "bare", bench, with_optional=False)
+    assert read_pressures(bare, s.stamp_ns) is None
+    assert not _replay(bare, auto)[1]["pressure_feedback"].any()
+    # the command line: same contract JSON, the parameter file switching the mode
+    params = tmp_path / "pf.yaml"
+    params.write_text("/**:\n  ros__parameters:\n    observer:\n      pressure_feedback: auto\n")
+    script = Path(sys.executable).parent / "eha-fdd"
+    cmd = [str(script)] if script.is_file() else [sys.executable, "-m", "eha_fdd.cli"]
+    proc = subprocess.run(cmd + ["replay", str(bag), "--json", "--params-file", str(params)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    verdict = json.loads(proc.stdout)
+    assert set(verdict) == {"jam", "jam_stamp", "samples", "dropped", "duration_s"}
+    assert verdict["samples"] == len(bench["t"]) and verdict["jam"] is False

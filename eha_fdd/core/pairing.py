@@ -11,6 +11,7 @@ many of its parts repeat); a complete sample with a non-finite value is dropped.
 from __future__ import annotations
 
 import math
+from collections import deque
 
 
 class StampPairer:
@@ -101,3 +102,58 @@ class GapWatch:
         self.last = stamp
         self.gaps += gap
         return gap
+
+
+class OptionalJoin:
+    """Joins optional parts (the chamber pressures) by stamp to samples the ``StampPairer`` has
+    released, without ever blocking them: a sample waits for its optional parts only while
+    those streams are live (a part arrived within ``timeout_ns`` of the caller's clock), and
+    at most until a sample ``window_ns`` newer has been released -- then it goes on without
+    them. Released in order as (stamp, values, optional values or None)."""
+
+    def __init__(self, n_parts: int, window_ns: int, timeout_ns: int):
+        self.parts: list[dict[int, float]] = [{} for _ in range(n_parts)]
+        self.window = window_ns
+        self.timeout = timeout_ns
+        self.waiting: deque[tuple[int, list]] = deque()
+        self.last_part_ns: int | None = None
+        self.joined = 0        # samples released with their optional parts
+        self.without = 0       # samples released without
+
+    def live(self, now_ns: int) -> bool:
+        return self.last_part_ns is not None and now_ns - self.last_part_ns <= self.timeout
+
+    def add_part(self, stamp: int, index: int, value: float, now_ns: int) -> list[tuple[int, list, list | None]]:
+        part = self.parts[index]
+        if len(part) > 10_000:   # stamps that never match a sample (another clock): do not grow
+            part.clear()
+        part.setdefault(stamp, value)
+        self.last_part_ns = now_ns
+        return self.flush(now_ns)
+
+    def add_sample(self, stamp: int, values: list, now_ns: int) -> list[tuple[int, list, list | None]]:
+        self.waiting.append((stamp, values))
+        return self.flush(now_ns)
+
+    def flush(self, now_ns: int) -> list[tuple[int, list, list | None]]:
+        """Release what may go now (also call it periodically: streams time out without a message)."""
+        out = []
+        live = self.live(now_ns)
+        while self.waiting:
+            stamp, values = self.waiting[0]
+            optional = [p.get(stamp) for p in self.parts]
+            complete = None not in optional
+            if not (complete or not live or self.waiting[-1][0] - stamp > self.window):
+                break
+            self.waiting.popleft()
+            if complete:
+                self.joined += 1
+            else:
+                self.without += 1
+            out.append((stamp, values, optional if complete else None))
+        if out:   # parts at or before the last released stamp can never join
+            last = out[-1][0]
+            for p in self.parts:
+                for s in [s for s in p if s <= last]:
+                    del p[s]
+        return out

@@ -2,10 +2,16 @@
 
 Subscribes  eha/position, eha/motor_speed, eha/torque_command, eha/position_reference
             (sensor_msgs/JointState; relative names, so a namespace moves them all)
+            eha/pressure_a, eha/pressure_b (sensor_msgs/FluidPressure, optional: pressure feedback)
+            with load_sim_observer.enabled: load_sim/position, load_sim/valve_command (JointState),
+            load_sim/pressure_a, load_sim/pressure_b (FluidPressure)
 Publishes   eha_fdd/disturbance  geometry_msgs/WrenchStamped  force.x = estimated disturbance [N]
             eha_fdd/residuals    geometry_msgs/Vector3Stamped x = disturbance rate [N/s],
                                  y = |reference - position| [m], z = pump/rod flow mismatch [m/s]
-            /diagnostics         input status: rate, completed and dropped samples, STALE
+            eha_fdd/load_sim_force geometry_msgs/WrenchStamped force.x = load simulator's estimated
+                                 force [N] (with load_sim_observer.enabled)
+            /diagnostics         input status: rate, completed and dropped samples, STALE, and
+                                 WARN while pressure feedback is configured but its topics are missing
 """
 from __future__ import annotations
 
@@ -14,17 +20,20 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import FluidPressure, JointState
 
-from ..core.observers import design_observer
-from ..core.pairing import GapWatch, StampPairer
+from ..core.pairing import GapWatch, OptionalJoin, StampPairer
 from ..core.params import DetectorParams
-from ..core.pipeline import Estimator
+from ..core.pipeline import LoadSimEstimator, make_estimator
 from .common import SENSOR_QOS, ParameterBinding, publish_status, run_node, set_stamp, stamp_ns
 
 # topic -> (index in the sample, JointState field); order = Estimator.step's arguments
 INPUTS = {"eha/torque_command": (0, "effort"), "eha/position": (1, "position"),
           "eha/motor_speed": (2, "velocity"), "eha/position_reference": (3, "position")}
+PRESSURES = ("eha/pressure_a", "eha/pressure_b")
+# topic -> (index, field or None for FluidPressure); order = LoadSimEstimator.step's arguments
+LOAD_SIM = {"load_sim/valve_command": (0, "effort"), "load_sim/position": (1, "position"),
+            "load_sim/pressure_a": (2, None), "load_sim/pressure_b": (3, None)}
 
 
 class DetectorNode(Node):
@@ -33,41 +42,80 @@ class DetectorNode(Node):
         defaults = DetectorParams()
         self.params = ParameterBinding(
             self, {"eha": defaults.eha, "observer": defaults.observer, "detection": defaults.detection,
-                   "service": defaults.service},
+                   "service": defaults.service, "load_sim": defaults.load_sim,
+                   "load_sim_observer": defaults.load_sim_observer},
             mutable=("eha.", "observer.", "detection.rate_cutoff_hz", "detection.flow_cutoff_hz",
-                     "detection.flow_leak_time_constant_s", "service.stale_timeout_s"),
+                     "detection.flow_leak_time_constant_s", "service.stale_timeout_s", "load_sim."),
             on_change=self._rebuild)
         self._rebuild(self.params.values)
         svc = self.params.values["service"]
-        self.pairer = StampPairer(4, int(round(svc.reorder_window_s * 1e9)), svc.pending_limit)
+        window = int(round(svc.reorder_window_s * 1e9))
+        self.pairer = StampPairer(4, window, svc.pending_limit)
+        self.pressures = OptionalJoin(2, window, int(round(self.params.values["observer"].pressure_timeout_s * 1e9)))
         self.gaps = GapWatch(int(round(svc.max_gap_s * 1e9)))
         self.pub_dist = self.create_publisher(WrenchStamped, "eha_fdd/disturbance", SENSOR_QOS)
         self.pub_res = self.create_publisher(Vector3Stamped, "eha_fdd/residuals", SENSOR_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         for topic, (index, field) in INPUTS.items():
             self.create_subscription(JointState, topic, self._callback(index, field), SENSOR_QOS)
+        for index, topic in enumerate(PRESSURES):
+            self.create_subscription(FluidPressure, topic, self._pressure_callback(index), SENSOR_QOS)
+        if self.params.values["load_sim_observer"].enabled:
+            self.load_sim_pairer = StampPairer(4, window, svc.pending_limit)
+            self.pub_load_sim = self.create_publisher(WrenchStamped, "eha_fdd/load_sim_force", SENSOR_QOS)
+            for topic, (index, field) in LOAD_SIM.items():
+                self.create_subscription(JointState if field else FluidPressure, topic,
+                                         self._load_sim_callback(index, field), SENSOR_QOS)
         self._last_input = None
+        self._feedback_level = DiagnosticStatus.OK
         self._window = (time.monotonic(), 0, 0)
         self.create_timer(self.params.values["service"].status_period_s, self._status)
 
     def _rebuild(self, values: dict) -> None:
-        """New model/observer parameters: design first (may reject), then restart the estimator."""
-        design = design_observer(values["eha"], values["observer"], values["detection"].sample_time_s)
-        self.estimator = Estimator(design, values["detection"], values["eha"])
+        """New model/observer parameters: design first (may reject), then restart the estimators."""
+        estimator = make_estimator(values["eha"], values["observer"], values["detection"])
+        load_sim = LoadSimEstimator.from_params(values["load_sim"], values["load_sim_observer"],
+                                                values["detection"].sample_time_s)
+        self.estimator, self.load_sim = estimator, load_sim
+        if hasattr(self, "pressures"):
+            self.pressures.timeout = int(round(values["observer"].pressure_timeout_s * 1e9))
 
     def _callback(self, index: int, field: str):
         def on_message(msg: JointState) -> None:
-            self._last_input = time.monotonic()
+            self._last_input = now = time.monotonic()
             values = getattr(msg, field)
             value = float(values[0]) if len(values) else float("nan")
-            for sample in self.pairer.add(stamp_ns(msg.header), index, value):
-                self._process(*sample)
+            for stamp, sample in self.pairer.add(stamp_ns(msg.header), index, value):
+                for ready in self.pressures.add_sample(stamp, sample, int(now * 1e9)):
+                    self._process(*ready)
         return on_message
 
-    def _process(self, stamp: int, values: list) -> None:
+    def _pressure_callback(self, index: int):
+        def on_message(msg: FluidPressure) -> None:
+            for ready in self.pressures.add_part(stamp_ns(msg.header), index, float(msg.fluid_pressure),
+                                                 int(time.monotonic() * 1e9)):
+                self._process(*ready)
+        return on_message
+
+    def _load_sim_callback(self, index: int, field: str | None):
+        def on_message(msg) -> None:
+            if field is None:
+                value = float(msg.fluid_pressure)
+            else:
+                values = getattr(msg, field)
+                value = float(values[0]) if len(values) else float("nan")
+            for stamp, sample in self.load_sim_pairer.add(stamp_ns(msg.header), index, value):
+                d = WrenchStamped()
+                set_stamp(d.header, stamp)
+                d.header.frame_id = "load_sim"
+                d.wrench.force.x = self.load_sim.step(*sample)
+                self.pub_load_sim.publish(d)
+        return on_message
+
+    def _process(self, stamp: int, values: list, pressures: list | None) -> None:
         if self.gaps.check(stamp):  # stale observer state: start again at equilibrium
             self.estimator.reset()
-        est = self.estimator.step(*values)
+        est = self.estimator.step(*values, *(pressures or (None, None)))
         d = WrenchStamped()
         set_stamp(d.header, stamp)
         d.header.frame_id = "eha"
@@ -78,22 +126,46 @@ class DetectorNode(Node):
         r.vector.x, r.vector.y, r.vector.z = est.rate_n_per_s, est.abs_error_m, est.flow_mismatch_m_per_s
         self.pub_res.publish(r)
 
+    def _feedback(self, now_ns: int) -> tuple[int, str]:
+        """Pressure-feedback state: (level, text). WARN when configured and its topics are missing:
+        with ``on`` always, with ``auto`` once they have been seen (they stopped)."""
+        mode = self.params.values["observer"].pressure_feedback
+        if mode == "off":
+            return DiagnosticStatus.OK, "off"
+        if self.pressures.live(now_ns):
+            return DiagnosticStatus.OK, "active"
+        if mode == "on" or self.pressures.last_part_ns is not None:
+            return DiagnosticStatus.WARN, "pressure topics missing: sensorless observer"
+        return DiagnosticStatus.OK, "no pressure topics (auto): sensorless observer"
+
     def _status(self) -> None:
         now = time.monotonic()
+        for ready in self.pressures.flush(int(now * 1e9)):   # pressure streams time out without a message
+            self._process(*ready)
         t0, done0, drop0 = self._window
         done, drop = self.pairer.released, self.pairer.dropped
         rate = (done - done0) / max(now - t0, 1e-9)
         self._window = (now, done, drop)
         stale = self._last_input is None or now - self._last_input > self.params.values["service"].stale_timeout_s
+        feedback_level, feedback = self._feedback(int(now * 1e9))
+        if feedback_level != self._feedback_level:
+            self._feedback_level = feedback_level
+            if feedback_level == DiagnosticStatus.WARN:
+                self.get_logger().warning(f"pressure feedback: {feedback}")
+            else:
+                self.get_logger().info(f"pressure feedback: {feedback}")
+        warnings = ([f"{drop - drop0} samples dropped"] if drop > drop0 else []) + (
+            [f"pressure feedback: {feedback}"] if feedback_level == DiagnosticStatus.WARN else [])
         if stale:
             level, message = DiagnosticStatus.STALE, "no input samples"
-        elif drop > drop0:
-            level, message = DiagnosticStatus.WARN, f"{drop - drop0} samples dropped"
+        elif warnings:
+            level, message = DiagnosticStatus.WARN, "; ".join(warnings)
         else:
             level, message = DiagnosticStatus.OK, "inputs complete"
         publish_status(self, self.pub_diag, "inputs", "eha", level, message, (
             ("sample rate [Hz]", f"{rate:.1f}"), ("samples", str(done)), ("dropped", str(drop)),
-            ("pending", str(len(self.pairer.pending))), ("restarts after gaps", str(self.gaps.gaps))))
+            ("pending", str(len(self.pairer.pending))), ("restarts after gaps", str(self.gaps.gaps)),
+            ("pressure feedback", feedback), ("samples with pressures", str(self.pressures.joined))))
 
 
 def main(args=None) -> int:
