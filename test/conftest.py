@@ -166,3 +166,43 @@ def dds_domain(n: int) -> int:
     """ROS_DOMAIN_ID ``n`` shifted by $EHA_FDD_TEST_DOMAIN_OFFSET, so that two checkouts can run
     their live tests at the same time on one machine without hearing each other."""
     return n + int(os.environ.get("EHA_FDD_TEST_DOMAIN_OFFSET", "0"))
+
+
+def ros_client(monkeypatch, domain: int, name: str = "test_client"):
+    """Generator behind the live-node fixtures: an rclpy client node on DDS domain ``domain``
+    (loopback only) and ``start(node, overrides, namespace)`` for node processes, all ended after."""
+    import subprocess
+
+    import rclpy
+
+    from eha_fdd.live import node_command
+
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    rclpy.init()
+    node = rclpy.create_node(name)
+    procs = []
+
+    def start(name, overrides=None, namespace=None):
+        procs.append(subprocess.Popen(node_command(name, None, overrides or {}, namespace), env=dict(os.environ)))
+
+    yield node, start
+    for p in procs:
+        p.terminate()
+        p.wait(timeout=10)
+    node.destroy_node()
+    rclpy.shutdown()
+
+
+def spin_until(node, predicate, timeout: float) -> bool:
+    """Spin ``node`` until ``predicate()`` holds (True) or ``timeout`` seconds pass (False)."""
+    import time
+
+    import rclpy
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.02)
+        if predicate():
+            return True
+    return False

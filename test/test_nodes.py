@@ -1,13 +1,9 @@
 """The nodes as a user drives them: run-time parameters, latch reset, namespaces."""
-import os
-import subprocess
-import time
-
 import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
-from conftest import dds_domain  # noqa: E402
+from conftest import dds_domain, ros_client, spin_until as _spin_until  # noqa: E402
 
 from geometry_msgs.msg import Vector3Stamped  # noqa: E402
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue  # noqa: E402
@@ -15,7 +11,6 @@ from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
 from std_msgs.msg import Bool  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from eha_fdd.live import node_command  # noqa: E402
 from eha_fdd.nodes.common import LATCHED_QOS, SENSOR_QOS  # noqa: E402
 
 DOMAIN = dds_domain(61)
@@ -23,30 +18,7 @@ DOMAIN = dds_domain(61)
 
 @pytest.fixture
 def ros(monkeypatch):
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(DOMAIN))
-    rclpy.init()
-    node = rclpy.create_node("test_client")
-    procs = []
-
-    def start(name, overrides=None, namespace=None):
-        procs.append(subprocess.Popen(node_command(name, None, overrides or {}, namespace), env=dict(os.environ)))
-
-    yield node, start
-    for p in procs:
-        p.terminate()
-        p.wait(timeout=10)
-    node.destroy_node()
-    rclpy.shutdown()
-
-
-def _spin_until(node, predicate, timeout):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        rclpy.spin_once(node, timeout_sec=0.02)
-        if predicate():
-            return True
-    return False
+    yield from ros_client(monkeypatch, DOMAIN)
 
 
 def _call(node, client, request, timeout=15.0):

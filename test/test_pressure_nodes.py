@@ -2,8 +2,6 @@
 the sensorless observer when they stop, detection going on; the load simulator's observer."""
 from __future__ import annotations
 
-import os
-import subprocess
 import time
 
 import numpy as np
@@ -39,7 +37,7 @@ def test_optional_join_waits_only_while_the_optional_streams_are_live():
 # --- the live node ------------------------------------------------------------------------------
 rclpy = pytest.importorskip("rclpy")
 
-from conftest import dds_domain  # noqa: E402
+from conftest import dds_domain, ros_client, spin_until as _spin_until  # noqa: E402
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
@@ -47,7 +45,6 @@ from sensor_msgs.msg import FluidPressure, JointState  # noqa: E402
 
 from eha_fdd.bench.scenarios import Scenario  # noqa: E402
 from eha_fdd.bench.simulate import simulate  # noqa: E402
-from eha_fdd.live import node_command  # noqa: E402
 from eha_fdd.nodes.common import SENSOR_QOS  # noqa: E402
 
 DOMAIN = dds_domain(65)
@@ -55,30 +52,7 @@ DOMAIN = dds_domain(65)
 
 @pytest.fixture
 def ros(monkeypatch):
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(DOMAIN))
-    rclpy.init()
-    node = rclpy.create_node("pressure_test_client")
-    procs = []
-
-    def start(name, overrides):
-        procs.append(subprocess.Popen(node_command(name, None, overrides), env=dict(os.environ)))
-
-    yield node, start
-    for p in procs:
-        p.terminate()
-        p.wait(timeout=10)
-    node.destroy_node()
-    rclpy.shutdown()
-
-
-def _spin_until(node, predicate, timeout):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        rclpy.spin_once(node, timeout_sec=0.02)
-        if predicate():
-            return True
-    return False
+    yield from ros_client(monkeypatch, DOMAIN, "pressure_test_client")
 
 
 def test_detector_uses_pressures_warns_when_they_stop_and_keeps_detecting(ros):
