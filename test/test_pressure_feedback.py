@@ -204,3 +204,22 @@ def test_replay_uses_recorded_pressures_when_allowed(bench, tmp_path):
     verdict = json.loads(proc.stdout)
     assert set(verdict) == {"jam", "jam_stamp", "samples", "dropped", "duration_s"}
     assert verdict["samples"] == len(bench["t"]) and verdict["jam"] is False
+
+
+def test_validation_tables_compare_the_observers(bench):
+    """The pieces of ``eha-fdd validate-observers`` (whose 48 s run is too long for the suite)."""
+    from eha_fdd.bench.validation import _markdown, error_table, run_observers, shuttle_table
+
+    est = run_observers(DetectorParams(), bench)
+    rows = {(r["signal"], r["mode"]): r for r in error_table(bench["t"], est, settled_s=1.0)}
+    assert set(rows) == {("position_m", "sensorless"), ("position_m", "pressure"), ("velocity_m_per_s", "sensorless"),
+                         ("velocity_m_per_s", "pressure"), ("load_pressure_pa", "sensorless"),
+                         ("motor_speed_rad_per_s", "sensorless"), ("disturbance_n", "sensorless"),
+                         ("disturbance_n", "pressure"), ("disturbance_n", "load_sim"), ("rate_n_per_s", "sensorless"),
+                         ("rate_n_per_s", "pressure"), ("rate_n_per_s", "load_sim")}
+    assert rows["disturbance_n", "pressure"]["rms"] < 0.1 * rows["disturbance_n", "sensorless"]["rms"]
+    assert rows["position_m", "sensorless"]["rms"] < 1e-4 and rows["velocity_m_per_s", "pressure"]["rms"] < 0.02
+    shuttle = shuttle_table(bench["t"], est, settled_s=1.0)
+    assert sum(r["samples"] for r in shuttle) == int(np.sum(bench["t"] >= 1.0))
+    text = _markdown(list(rows.values()), shuttle)
+    assert "| disturbance_n | pressure |" in text and "kN" in text

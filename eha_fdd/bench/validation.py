@@ -70,9 +70,9 @@ SIGNALS = (("position_m", "position [mm]", 1e3), ("velocity_m_per_s", "velocity 
 MODES = ("sensorless", "pressure", "load_sim")
 
 
-def error_table(t: np.ndarray, est: dict[str, np.ndarray]) -> list[dict]:
-    """RMS and max |estimate - measured| per signal and mode, from ``SETTLED_S`` on (SI)."""
-    settled = t >= SETTLED_S
+def error_table(t: np.ndarray, est: dict[str, np.ndarray], settled_s: float = SETTLED_S) -> list[dict]:
+    """RMS and max |estimate - measured| per signal and mode, from ``settled_s`` on (SI)."""
+    settled = t >= settled_s
     rows = []
     for name, _, _ in SIGNALS:
         for mode in MODES:
@@ -84,11 +84,11 @@ def error_table(t: np.ndarray, est: dict[str, np.ndarray]) -> list[dict]:
     return rows
 
 
-def shuttle_table(t: np.ndarray, est: dict[str, np.ndarray]) -> list[dict]:
+def shuttle_table(t: np.ndarray, est: dict[str, np.ndarray], settled_s: float = SETTLED_S) -> list[dict]:
     """Disturbance error by measured load: mean (offset) and standard deviation (what the rate
     sees) per bin, per EHA observer -- where the shuttle valve is partially open, the sensorless
     model's single loaded chamber is wrong."""
-    settled = t >= SETTLED_S
+    settled = t >= settled_s
     load = est["disturbance_n_measured"][settled]
     rows = []
     for lo, hi in zip(LOAD_BINS_N[:-1], LOAD_BINS_N[1:]):

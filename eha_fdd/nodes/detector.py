@@ -62,6 +62,7 @@ class DetectorNode(Node):
             self.create_subscription(FluidPressure, topic, self._pressure_callback(index), SENSOR_QOS)
         if self.params.values["load_sim_observer"].enabled:
             self.load_sim_pairer = StampPairer(4, window, svc.pending_limit)
+            self.load_sim_gaps = GapWatch(int(round(svc.max_gap_s * 1e9)))
             self.pub_load_sim = self.create_publisher(WrenchStamped, "eha_fdd/load_sim_force", SENSOR_QOS)
             for topic, (index, field) in LOAD_SIM.items():
                 self.create_subscription(JointState if field else FluidPressure, topic,
@@ -105,6 +106,8 @@ class DetectorNode(Node):
                 values = getattr(msg, field)
                 value = float(values[0]) if len(values) else float("nan")
             for stamp, sample in self.load_sim_pairer.add(stamp_ns(msg.header), index, value):
+                if self.load_sim_gaps.check(stamp):
+                    self.load_sim.reset()
                 d = WrenchStamped()
                 set_stamp(d.header, stamp)
                 d.header.frame_id = "load_sim"
