@@ -19,16 +19,6 @@ def _fail(message: str) -> int:
     return 2
 
 
-def _replay(bag, det_params):
-    """A recording's samples and the detector's batch output over them (gaps from the stamps)."""
-    from .core.pipeline import Detector
-    from .recordings import check_samples, read_recording
-
-    s = read_recording(bag, det_params.service, det_params.plausibility)
-    check_samples(bag, s, det_params.detection.sample_time_s)
-    return s, Detector(det_params).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns)
-
-
 def cmd_demo(args) -> int:
     """Table 5.1 case N jammed, and the same run free at the same load: live over ROS 2
     (bench, detector, evaluator processes) unless --offline; the offline verdict beside it."""
@@ -151,11 +141,25 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_validate_observers(args) -> int:
+    """Section 5.1.3's observer validation run: figures and the error table, both EHA modes."""
+    from . import config_file
+    from .bench.validation import validate
+
+    det_params, bench_params = config_file.load(args.params_file)
+    out = Path(args.out)
+    result = validate(det_params, bench_params, out)
+    print((out / "validation.md").read_text(), end="")
+    print(f"\nwrote validation.md, validation.json and {len(result['figures'])} figures in {out}", file=sys.stderr)
+    return 0
+
+
 def cmd_calibrate(args) -> int:
     """Choose both thresholds from nominal (unjammed) recordings only; write a parameter file."""
     from . import config_file
     from .bench.table import calibrate
     from .core.params import DetectionParams
+    from .replay import replay_whole
 
     det_params, bench_params = config_file.load(args.params_file)
     out = Path(args.out)
@@ -164,7 +168,7 @@ def cmd_calibrate(args) -> int:
     outputs = []
     d = det_params.detection
     for bag in args.bags:
-        _, o = _replay(bag, det_params)
+        _, o = replay_whole(bag, det_params)
         if not o["armed"].any():
             return _fail(f"recording '{bag}': shorter than the warm-up and windows, cannot calibrate")
         outputs.append(o)
@@ -210,7 +214,10 @@ def cmd_evaluate(args) -> int:
 
     det_params, bench_params = config_file.load(args.params_file)
     names = args.method or [det_params.detection.method]
-    methods = {m: replace(det_params, detection=replace(det_params.detection, method=m)) for m in names}
+    feedback = args.pressure_feedback or [det_params.observer.pressure_feedback]
+    methods = {m if len(feedback) == 1 else f"{m}-pressure-{pf}": replace(
+        det_params, detection=replace(det_params.detection, method=m),
+        observer=replace(det_params.observer, pressure_feedback=pf)) for m in names for pf in feedback}
     results = evaluate(args.runs, args.seed, methods, bench_params, workers=args.workers,
                        progress=sys.stderr.isatty() and not args.json)
     out = Path(args.out)
@@ -290,6 +297,9 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--counterpart", action="store_true", help="plot the counterpart pair instead")
     plot.add_argument("--out", default="out", metavar="DIR")
     plot.set_defaults(func=cmd_plot)
+    val = sub.add_parser("validate-observers", help="Section 5.1.3 observer validation: figures, error table")
+    val.add_argument("--out", default="out/validation", metavar="DIR")
+    val.set_defaults(func=cmd_validate_observers)
     cal = sub.add_parser("calibrate", help="choose both thresholds from nominal recordings")
     cal.add_argument("bags", nargs="+", metavar="NOMINAL_BAG")
     cal.add_argument("--out", required=True, metavar="FILE.yaml")
@@ -309,11 +319,13 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0, help="first seed (runs are reproducible from it)")
     ev.add_argument("--method", action="append", choices=("thesis", "flow"),
                     help="method(s) to compare on the same runs (default: the parameter file's)")
+    ev.add_argument("--pressure-feedback", action="append", choices=("off", "on"),
+                    help="observer.pressure_feedback; repeat to compare on the same runs (default: the file's)")
     ev.add_argument("--out", default="out/evaluation", metavar="DIR")
     ev.add_argument("--workers", type=int, default=2)
     ev.add_argument("--json", action="store_true", help="print the summaries as one JSON object")
     ev.set_defaults(func=cmd_evaluate)
-    for p in (demo, params, sim, replay, table, plot, cal, live, ev):
+    for p in (demo, params, sim, replay, table, plot, val, cal, live, ev):
         p.add_argument("--params-file", metavar="FILE.yaml", help="ROS 2 parameter file (node: ros__parameters:)")
     return parser
 

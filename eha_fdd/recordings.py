@@ -385,3 +385,51 @@ def check_samples(path: str | Path, samples: Samples, sample_time_s: float) -> N
                 f"recording '{path}': topic '{next(iter(REQUIRED))}' (and the other inputs) sampled at "
                 f"{1 / step_s:.4g} Hz, the observers run at {1 / sample_time_s:.4g} Hz "
                 f"(detection.sample_time_s {sample_time_s:g} s): resample the recording first")
+
+
+PRESSURE_TOPICS = ("/eha/pressure_a", "/eha/pressure_b")
+
+
+def has_pressures(path: str | Path) -> bool:
+    """Whether a recording lists an EHA chamber-pressure topic (from its metadata, cheap)."""
+    from rosbags.rosbag2 import Reader
+
+    path = check_bag_dir(path)
+    try:
+        with Reader(path) as reader:
+            return any(c.topic in PRESSURE_TOPICS for c in reader.connections)
+    except Exception as exc:  # rosbags raises many types for damaged storage files
+        raise unreadable(path, exc) from None
+
+
+def read_pressures(path: str | Path, stamp_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The EHA chamber pressures of a recording on the samples' stamps ``stamp_ns`` (NaN where a
+    sample has none), or None when the recording holds neither pressure topic.
+
+    Joined by exact stamp: the live detector's ``pairing.OptionalJoin`` gives the same whenever
+    a pressure arrives within the reorder window of its sample, which a recording replays.
+    """
+    from rosbags.rosbag2 import Reader
+
+    path = check_bag_dir(path)
+    store = _typestore()
+    found: list[dict[int, float]] = [{}, {}]   # memory grows with the recording: replay reads it whole
+    try:
+        with Reader(path) as reader:
+            conns = [c for c in reader.connections if c.topic in PRESSURE_TOPICS]
+            if not conns:
+                return None
+            for c in conns:
+                if c.msgtype != "sensor_msgs/msg/FluidPressure":
+                    raise RecordingError(f"recording '{path}': topic '{c.topic}' has type {c.msgtype}, "
+                                         "expected sensor_msgs/msg/FluidPressure")
+            for conn, _log_ns, raw in reader.messages(connections=conns):
+                msg = store.deserialize_cdr(raw, conn.msgtype)
+                stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+                found[PRESSURE_TOPICS.index(conn.topic)].setdefault(stamp, float(msg.fluid_pressure))
+    except RecordingError:
+        raise
+    except Exception as exc:  # rosbags raises many types for damaged storage files
+        raise unreadable(path, exc) from None
+    stamps = np.asarray(stamp_ns, dtype=np.int64).tolist()
+    return tuple(np.array([f.get(s, math.nan) for s in stamps]) for f in found)

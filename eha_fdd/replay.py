@@ -1,34 +1,59 @@
-"""Offline replay of a recording in batches, so that memory does not grow with its length."""
+"""Offline replay of a recording: streamed in batches, so that memory does not grow with its
+length -- except where chamber pressures are recorded and used (``observer.pressure_feedback``
+not ``off``): they are joined to the samples by stamp over the whole recording."""
 from __future__ import annotations
 
 from pathlib import Path
 
 from .core.params import DetectorParams
 from .core.pipeline import Detector
-from .recordings import check_samples, stream_recording
+from .recordings import Samples, check_samples, has_pressures, read_pressures, read_recording, stream_recording
+
+
+def uses_pressures(bag: str | Path, det_params: DetectorParams) -> bool:
+    return det_params.observer.pressure_feedback != "off" and has_pressures(bag)
+
+
+def replay_whole(bag: str | Path, det_params: DetectorParams) -> tuple[Samples, dict]:
+    """A recording's samples and the detector's batch output over them, all at once (gaps from
+    the stamps; the chamber pressures where the recording has them and the parameters allow)."""
+    s = read_recording(bag, det_params.service, det_params.plausibility)
+    check_samples(bag, s, det_params.detection.sample_time_s)
+    pa, pb = (read_pressures(bag, s.stamp_ns) if uses_pressures(bag, det_params) else None) or (None, None)
+    return s, Detector(det_params).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns,
+                                       pressure_a_pa=pa, pressure_b_pa=pb)
+
+
+def _batches(bag, det_params):
+    """(samples, detector output or None when empty) per batch: ``stream_recording``'s batches with
+    the detector's state carried across them (exactly the whole-recording output, tested); the
+    last batch's ``dropped`` is the total. One batch when pressures are used."""
+    if uses_pressures(bag, det_params):
+        yield replay_whole(bag, det_params)
+        return
+    detector, n, s = Detector(det_params), 0, None
+    for s in stream_recording(bag, det_params.service, det_params.plausibility):
+        if len(s.stamp_ns) and not n:  # the first samples tell the rate
+            check_samples(bag, s, det_params.detection.sample_time_s)
+        n += len(s.stamp_ns)
+        yield s, (detector.run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns)
+                  if len(s.stamp_ns) else None)
+    if not n:
+        check_samples(bag, s, det_params.detection.sample_time_s)   # refuses: no complete sample
 
 
 def replay_verdict(bag: str | Path, det_params: DetectorParams) -> dict:
-    """The interface contract's ``eha-fdd replay --json`` object for a recording: the detector
-    runs over ``stream_recording``'s batches one after another, its state carried across them,
-    exactly as over the whole recording at once (tested)."""
-    detector = Detector(det_params)
+    """The interface contract's ``eha-fdd replay --json`` object for a recording."""
     n, first_s, last_s, jam_stamp, dropped = 0, None, None, None, 0
-    s = None
-    for s in stream_recording(bag, det_params.service, det_params.plausibility):
+    for s, out in _batches(bag, det_params):
         dropped = s.dropped
-        if not len(s.stamp_ns):
+        if out is None:
             continue
-        if not n:  # the first samples tell the rate
-            check_samples(bag, s, det_params.detection.sample_time_s)
-        out = detector.run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns)
         if jam_stamp is None and out["jam_index"] >= 0:
             jam_stamp = float(s.stamp_s[out["jam_index"]])
         first_s = float(s.stamp_s[0]) if first_s is None else first_s
         last_s = float(s.stamp_s[-1])
         n += len(s.stamp_ns)
-    if not n:
-        check_samples(bag, s, det_params.detection.sample_time_s)   # refuses: no complete sample
     duration = round(last_s - first_s + det_params.detection.sample_time_s, 6) if n else 0.0
     return {"jam": jam_stamp is not None, "jam_stamp": jam_stamp, "samples": n, "dropped": dropped,
             "duration_s": duration}

@@ -119,7 +119,7 @@ class ScenarioParams:
     counterpart: bool = spec(False, "-", "Issue: the runs the thesis never made",
                              "with case: odd cases free at 14 kN, even jammed at 4 kN")
     reference: str = spec("sine", "-", "Table 5.1", "reference kind",
-                          choices=("hold", "sine", "sawtooth", "steps", "random", "move"))
+                          choices=("hold", "sine", "sawtooth", "steps", "random", "move", "transfer"))
     amplitude_m: float = spec(0.5e-3, "m", "Table 5.1 (0.25-1 mm)", "reference amplitude", 0.0, 0.05)
     frequency_hz: float = spec(1.0, "Hz", "Table 5.1 (0.5-2 Hz)", "reference frequency", 0.0, 50.0)
     position_m: float = spec(0.05, "m", "Table 5.1 (50 mm)", "reference centre and initial position", 0.0, 0.2)

@@ -255,6 +255,7 @@ def run_fast(det, cols: list[np.ndarray], stamps_ns, fields: tuple[str, ...]) ->
         for lo in range(a, b, CHUNK):
             sl = slice(lo, min(lo + CHUNK, b))
             _block(det, [c[sl] for c in cols], out, sl)
+    out["pressure_feedback"] = np.zeros(n, dtype=bool)   # the fast path is the sensorless observer
     first = int(np.argmax(out["jam"])) if n else 0
     out["jam_index"] = first if n and out["jam"][first] else -1
     return out
