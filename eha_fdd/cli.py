@@ -235,14 +235,16 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_params(args) -> int:
-    """Print (or write) the parameter file generated from the declarations."""
+    """Print (or write) the parameter file, and with --markdown the reference table, from the declarations."""
     from . import config_file
 
     det, bench = config_file.load(args.params_file)
     text = config_file.render(det, bench)
+    if args.markdown:
+        Path(args.markdown).write_text(config_file.render_markdown(det, bench))
     if args.write:
         Path(args.write).write_text(text)
-    else:
+    elif not args.markdown:
         sys.stdout.write(text)
     return 0
 
@@ -257,6 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=cmd_demo)
     params = sub.add_parser("params", help="print the parameter file with units and sources")
     params.add_argument("--write", metavar="FILE", help="write it to FILE instead")
+    params.add_argument("--markdown", metavar="FILE.md", help="write the parameter reference table (docs/parameters.md)")
     params.set_defaults(func=cmd_params)
     sim = sub.add_parser("simulate", help="simulate a Table 5.1 case into a rosbag2 recording")
     sim.add_argument("--case", type=int, required=True, choices=range(1, 13), metavar="N")
