@@ -109,6 +109,9 @@ def cmd_replay(args) -> int:
     verdict = {"jam": k >= 0, "jam_stamp": float(s.stamp_s[k]) if k >= 0 else None, "samples": n,
                "dropped": s.dropped,
                "duration_s": round(float(s.stamp_s[-1] - s.stamp_s[0]) + det_params.detection.sample_time_s, 6) if n else 0.0}
+    if args.report:
+        from .report import write_report
+        print(f"wrote {write_report(args.report, args.bag, s, out, verdict, det_params)}", file=sys.stderr)
     if args.json:
         print(json.dumps(verdict))
     else:
@@ -277,6 +280,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="publish the recording onto its topics instead (like ros2 bag play)")
     replay.add_argument("--rate", type=float, metavar="R",
                         help="with --publish: recorded pace x R (default 1; 0 = as fast as possible)")
+    replay.add_argument("--report", metavar="OUT_DIR",
+                        help="also write <bag>.png and a self-contained <bag>.html (verdict, parameters, inputs)")
     replay.set_defaults(func=cmd_replay)
     rec = sub.add_parser("record", help="live: record the contract topics into a rosbag2 recording")
     rec.add_argument("out_dir", metavar="OUT_DIR", help="new recording directory (never overwritten)")

@@ -1,60 +1,92 @@
-"""Thesis-style figures (Figs. 5.23-5.28): a jammed and a free run of one case pair, overlaid."""
+"""Detector figures: the thesis-style case pair (Figs. 5.23-5.28), and the panels it shares with
+the replay report (``eha_fdd.report``): one run's signals drawn onto named axes."""
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
 
-from ..core.params import DetectorParams
+from ..core.params import DetectionParams, DetectorParams
 from .params import BenchParams
 from .scenarios import table_case
 from .table import evaluate_case
+
+TITLES = {
+    "position": "EHA position [mm] (Figs. 5.23-5.24)",
+    "disturbance": "estimated disturbance [kN]",
+    "rate": "rate of the estimated disturbance [kN/s] (Fig. 5.25)",
+    "variance": "variance of the disturbance rate [(N/s)^2] (Fig. 5.26)",
+    "error": "moving average of |reference - position| [mm] (Fig. 5.27)",
+    "jam": "jam flag (Fig. 5.28)",
+}
+
+
+def panel_figure(names: tuple[str, ...], height_in: float):
+    """A figure with one shared-time panel per name (keys of TITLES); returns (fig, {name: axes})."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(len(names), 1, figsize=(10, height_in), sharex=True)
+    return fig, dict(zip(names, ax))
+
+
+def draw_run(axes: dict, t: np.ndarray, position_m: np.ndarray, out: dict, colour: str, label: str,
+             load_force_n: np.ndarray | None = None) -> None:
+    """One run's position and detector outputs (``Detector.run``) onto whichever panels exist."""
+    panels = {"position": (position_m * 1e3, "plot"), "disturbance": (out["disturbance_n"] / 1e3, "plot"),
+              "rate": (out["rate_n_per_s"] / 1e3, "plot"), "variance": (out["variance_n2_per_s2"], "semilogy"),
+              "error": (out["error_mean_m"] * 1e3, "plot")}
+    for name, (y, how) in panels.items():
+        if name in axes:
+            getattr(axes[name], how)(t, y, color=colour, lw=0.6 if name == "rate" else 1, label=label)
+    if "jam" in axes:
+        axes["jam"].step(t, out["jam"].astype(int), where="post", color=colour, lw=1.5, label=label)
+    if load_force_n is not None and "disturbance" in axes:
+        axes["disturbance"].plot(t, load_force_n / 1e3, color="k", lw=0.8, alpha=0.6, label="load cell")
+
+
+def finish_panels(axes: dict, detection: DetectionParams) -> None:
+    """Thresholds dotted, titles, grids, legends."""
+    if "variance" in axes:
+        axes["variance"].axhline(detection.variance_threshold_n2_per_s2, color="k", ls=":", label="threshold tau")
+    if "error" in axes:
+        axes["error"].axhline(detection.error_threshold_m * 1e3, color="k", ls=":", label="threshold tau_j")
+    if "jam" in axes:
+        axes["jam"].set_yticks([0, 1])
+    for name, a in axes.items():
+        a.set_title(TITLES[name], fontsize=10)
+        a.grid(True, alpha=0.3)
+        a.legend(fontsize=7, loc="upper left")
 
 
 def plot_case_pair(case: int, det_params: DetectorParams, bench_params: BenchParams, out_dir: Path,
                    counterpart: bool = False) -> Path:
     """Write ``case<N>.png``: reference/position, disturbance rate, its variance, moving
     average of |e| (thresholds dashed) and the jam flag, for the jammed and the free run."""
-    import matplotlib
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     odd = case if case % 2 else case - 1
     runs = [evaluate_case(table_case(n, counterpart), det_params, bench_params, keep_signals=True)
             for n in (odd, odd + 1)]
-    d = det_params.detection
-    fig, ax = plt.subplots(5, 1, figsize=(10, 12), sharex=True)
+    fig, ax = panel_figure(("position", "rate", "variance", "error", "jam"), 12)
     colours = {True: "tab:red", False: "tab:blue"}
     first = runs[0][1]
-    ax[0].plot(first["t"], first["reference_m"] * 1e3, "k--", lw=1, label="reference")
+    ax["position"].plot(first["t"], first["reference_m"] * 1e3, "k--", lw=1, label="reference")
     for res, sig, out in runs:
-        c, t = colours[res.jammed], sig["t"]
         label = f"{res.name}: {'jammed' if res.jammed else 'free'}, {res.load_n / 1e3:g} kN"
-        ax[0].plot(t, sig["position_m"] * 1e3, color=c, lw=1, label=label)
-        ax[1].plot(t, out["rate_n_per_s"] / 1e3, color=c, lw=0.6, label=label)
-        ax[2].semilogy(t, out["variance_n2_per_s2"], color=c, lw=1, label=label)
-        ax[3].plot(t, out["error_mean_m"] * 1e3, color=c, lw=1, label=label)
-        ax[4].step(t, out["jam"].astype(int), where="post", color=c, lw=1.5, label=label)
-    ax[2].axhline(d.variance_threshold_n2_per_s2, color="k", ls=":", label="threshold tau")
-    ax[3].axhline(d.error_threshold_m * 1e3, color="k", ls=":", label="threshold tau_j")
-    titles = ["EHA position [mm] (Figs. 5.23-5.24)", "rate of the estimated disturbance [kN/s] (Fig. 5.25)",
-              "variance of the disturbance rate [(N/s)^2] (Fig. 5.26)",
-              "moving average of |reference - position| [mm] (Fig. 5.27)", "jam flag (Fig. 5.28)"]
-    for a, title in zip(ax, titles):
-        a.set_title(title, fontsize=10)
-        a.grid(True, alpha=0.3)
-        a.legend(fontsize=7, loc="upper left")
+        draw_run(ax, sig["t"], sig["position_m"], out, colours[res.jammed], label)
+    finish_panels(ax, det_params.detection)
     sc = runs[0][0]
     motion = table_case(odd).motion_start_s
-    for a in ax:
+    for a in ax.values():
         a.axvline(motion, color="grey", lw=0.8)
-    ax[4].set_xlabel("time [s] (load from 19 s, lock at 19.7 s in the jammed run, motion from 20 s)")
-    ax[4].set_yticks([0, 1])
+    ax["jam"].set_xlabel("time [s] (load from 19 s, lock at 19.7 s in the jammed run, motion from 20 s)")
     lo = np.nanpercentile(runs[1][2]["rate_n_per_s"], 0.5) / 1e3
     hi = np.nanpercentile(runs[1][2]["rate_n_per_s"], 99.5) / 1e3
     span = max(abs(lo), abs(hi), 1.0) * 20
-    ax[1].set_ylim(-span, span)
-    ax[0].set_xlim(first["t"][0] + 1.5, first["t"][-1])
+    ax["rate"].set_ylim(-span, span)
+    ax["position"].set_xlim(first["t"][0] + 1.5, first["t"][-1])
     fig.suptitle(f"Table 5.1 cases {odd}-{odd + 1}{' (counterparts)' if counterpart else ''}: "
                  f"{sc.name} detection at {sc.detection_s if sc.detection_s is None else round(sc.detection_s, 3)} s "
                  "after motion start", fontsize=11)
