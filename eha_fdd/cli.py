@@ -103,6 +103,9 @@ def cmd_replay(args) -> int:
     from . import config_file
 
     det_params, _ = config_file.load(args.params_file)
+    if args.annotate:
+        from .annotate import check_target, write_annotated
+        check_target(args.annotate)  # before the work, not after
     s, out = _replay(args.bag, det_params)
     k = out["jam_index"]
     n = len(s.stamp_s)
@@ -112,6 +115,9 @@ def cmd_replay(args) -> int:
     if args.report:
         from .report import write_report
         print(f"wrote {write_report(args.report, args.bag, s, out, verdict, det_params)}", file=sys.stderr)
+    if args.annotate:
+        prefix = write_annotated(args.bag, args.annotate, s, out, det_params.service.status_period_s)
+        print(f"wrote {args.annotate} (outputs on {prefix}/eha_fdd/*)", file=sys.stderr)
     if args.json:
         print(json.dumps(verdict))
     else:
@@ -282,6 +288,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="with --publish: recorded pace x R (default 1; 0 = as fast as possible)")
     replay.add_argument("--report", metavar="OUT_DIR",
                         help="also write <bag>.png and a self-contained <bag>.html (verdict, parameters, inputs)")
+    replay.add_argument("--annotate", metavar="OUT_BAG",
+                        help="also write a copy of the recording with the detector's outputs as topics (MCAP)")
     replay.set_defaults(func=cmd_replay)
     rec = sub.add_parser("record", help="live: record the contract topics into a rosbag2 recording")
     rec.add_argument("out_dir", metavar="OUT_DIR", help="new recording directory (never overwritten)")
