@@ -3,7 +3,10 @@ Foxglove live view. The CLI is run as a user would (subprocess), on the referenc
 from __future__ import annotations
 
 import re
+import json
 from pathlib import Path
+
+import pytest
 
 from eha_fdd.bench.params import BenchParams, LiveBenchParams, ScenarioParams
 from eha_fdd.core.params import DetectorParams, iter_fields
@@ -33,3 +36,159 @@ def test_parameter_reference_has_one_row_per_declared_parameter():
         assert f.metadata["unit"] in rows[name] and f.metadata["source"].replace("|", "\\|") in rows[name]
     assert "| `detection.error_window` | integer | `200` | [1, 1e+06] | samples |" in rows["detection.error_window"]
     assert "(0, inf)" in rows["detection.variance_threshold_n2_per_s2"]
+
+
+# ------------------------------------------------------------------ replay --report / --annotate
+def _cropped(src: Path, dst: Path, start_s: float, end_s: float, holes=()) -> Path:
+    """A short contract recording cut from a reference one, with samples removed at ``holes``
+    (stamp ranges [a, b) in s), written by the project's own writer."""
+    import numpy as np
+
+    from eha_fdd.recordings import read_recording, write_recording
+
+    s = read_recording(src)
+    keep = (s.stamp_s >= start_s) & (s.stamp_s < end_s)
+    for a, b in holes:
+        keep &= ~((s.stamp_s >= a - 1e-9) & (s.stamp_s < b - 1e-9))
+    sig = dict(t=s.stamp_s[keep], position_m=s.position_m[keep], speed_rad_per_s=s.speed_rad_per_s[keep],
+               torque_n_m=s.torque_n_m[keep], reference_m=s.reference_m[keep], load_force_n=s.load_force_n[keep])
+    return write_recording(dst, {k: np.asarray(v) for k, v in sig.items()}, with_optional=False)
+
+
+HOLES = [(19.2, 19.3), (19.9, 19.901), (19.95, 19.952)]   # one observer restart, 3 missing samples
+
+
+@pytest.fixture(scope="module")
+def short_bags(tmp_path_factory):
+    work = tmp_path_factory.mktemp("view")
+    return {"jammed": _cropped(BAGS / "case9", work / "jammed", 18.5, 21.5, HOLES),
+            "free": _cropped(BAGS / "case9-counterpart", work / "free", 18.5, 21.5), "work": work}
+
+
+@pytest.fixture(scope="module")
+def replays(short_bags):
+    """replay --json of both short recordings with --report, and of the jammed one with --annotate."""
+    work = short_bags["work"]
+    from test_cli import run_parallel
+    return run_parallel({
+        "jammed": ("replay", short_bags["jammed"], "--json", "--report", work / "report",
+                   "--annotate", work / "annotated"),
+        "free": ("replay", short_bags["free"], "--json", "--report", work / "report"),
+        "plain": ("replay", short_bags["jammed"], "--json"),
+    })
+
+
+def test_report_and_annotate_keep_the_json_contract(replays):
+    jammed, plain = verdict(replays["jammed"]), verdict(replays["plain"])
+    assert jammed == plain and jammed["jam"] and abs(jammed["jam_stamp"] - 20.123) < 0.02
+    assert jammed["samples"] == 3000 - 100 - 3
+    assert verdict(replays["free"])["jam"] is False
+    assert replays["jammed"].stderr.count("\n") == 2 and "wrote" in replays["jammed"].stderr
+
+
+def _pixels(png: Path, rgb) -> int:
+    import numpy as np
+    from matplotlib.image import imread
+
+    img = (imread(png)[..., :3] * 255).round().astype(int)
+    return int(np.all(img == rgb, axis=-1).sum())
+
+
+TAB_RED, TAB_BLUE = (214, 39, 40), (31, 119, 180)
+
+
+def test_report_image_and_page(short_bags, replays):
+    import base64
+    import json
+
+    from matplotlib.image import imread
+
+    report = short_bags["work"] / "report"
+    for name, colour, other in (("jammed", TAB_RED, TAB_BLUE), ("free", TAB_BLUE, TAB_RED)):
+        png, page = report / f"{name}.png", (report / f"{name}.html").read_text()
+        assert imread(png).shape[:2] == (1120, 800)              # 10 x 14 in at 80 dpi
+        assert _pixels(png, colour) > 1000 and _pixels(png, other) < 50   # the run drawn in its verdict's colour
+        embedded = re.search(r'src="data:image/png;base64,([^"]+)"', page).group(1)
+        assert base64.b64decode(embedded) == png.read_bytes()    # self-contained
+        shown = json.loads(re.search(r'<pre id="verdict">(.*?)</pre>', page).group(1).replace("&quot;", '"'))
+        assert shown == json.loads(replays[name].stdout)
+        assert "<code>detection.variance_threshold_n2_per_s2</code>" in page and "/eha/load_force" in page
+    assert "JAM at stamp 20.1" in (report / "jammed.html").read_text()
+
+
+def test_report_statistics_find_the_holes(short_bags):
+    from eha_fdd.core.params import DetectorParams
+    from eha_fdd.recordings import read_recording
+    from eha_fdd.report import input_statistics
+
+    stats = input_statistics(short_bags["jammed"], read_recording(short_bags["jammed"]), DetectorParams())
+    assert (stats["holes"], stats["missing_samples"], stats["observer_restarts"]) == (3, 103, 1)
+    assert stats["topics"]["/eha/position"] == {"type": "sensor_msgs/msg/JointState", "messages": 2897}
+    assert stats["ranges"]["load_force_n"][1] > 13e3
+
+
+def test_annotated_bag_holds_the_recording_and_the_replay(short_bags, replays):
+    import numpy as np
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    from eha_fdd.core.pipeline import Detector
+    from eha_fdd.recordings import read_recording
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+
+    def messages(path):
+        by_topic = {}
+        with Reader(path) as reader:
+            types = {c.topic: c.msgtype for c in reader.connections}
+            for c, log_ns, raw in reader.messages():
+                by_topic.setdefault(c.topic, []).append((log_ns, bytes(raw)))
+        return types, by_topic
+
+    (orig_types, orig), (types, ann) = messages(short_bags["jammed"]), messages(short_bags["work"] / "annotated")
+    for topic, msgs in orig.items():                        # every original message, byte for byte
+        assert types[topic] == orig_types[topic] and ann[topic] == msgs
+    assert {t: types[t] for t in set(types) - set(orig_types)} == {
+        "/eha_fdd/disturbance": "geometry_msgs/msg/WrenchStamped", "/eha_fdd/residuals": "geometry_msgs/msg/Vector3Stamped",
+        "/eha_fdd/indicators": "geometry_msgs/msg/Vector3Stamped", "/eha_fdd/jam": "std_msgs/msg/Bool"}
+    s = read_recording(short_bags["jammed"])
+    out = Detector(DetectorParams()).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns)
+    dist = [store.deserialize_cdr(raw, "geometry_msgs/msg/WrenchStamped") for _, raw in ann["/eha_fdd/disturbance"]]
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in dist]
+    assert stamps == s.stamp_ns.tolist() == [t for t, _ in ann["/eha_fdd/disturbance"]]   # log time = stamp here
+    assert np.array_equal([m.wrench.force.x for m in dist], out["disturbance_n"])
+    ind = [store.deserialize_cdr(raw, "geometry_msgs/msg/Vector3Stamped").vector for _, raw in ann["/eha_fdd/indicators"]]
+    assert np.array_equal([v.x for v in ind], out["variance_n2_per_s2"], equal_nan=True)
+    jam = [(t, store.deserialize_cdr(raw, "std_msgs/msg/Bool").data) for t, raw in ann["/eha_fdd/jam"]]
+    first_true = next(t for t, v in jam if v)
+    assert first_true / 1e9 == json.loads(replays["jammed"].stdout)["jam_stamp"]
+    assert jam[0] == (s.stamp_ns[0], False) and all(v for t, v in jam if t >= first_true)
+    assert 3 <= len(jam) <= 5                                # first sample, change, then every second
+    assert (short_bags["work"] / "annotated" / "ground_truth.json").is_file() is False  # none in the source
+
+
+def test_annotate_never_overwrites(short_bags, replays):
+    from test_cli import assert_one_line_error
+    target = short_bags["work"] / "annotated"
+    before = sorted(p.stat().st_mtime_ns for p in target.iterdir())
+    assert_one_line_error(run("replay", short_bags["free"], "--annotate", target), str(target), "already exists")
+    assert sorted(p.stat().st_mtime_ns for p in target.iterdir()) == before
+
+
+def test_foxglove_layout_is_generated_and_plots_the_annotated_topics(short_bags, replays):
+    import json
+    from rosbags.rosbag2 import Reader
+
+    from eha_fdd.annotate import LAYOUT_FILE, layout_text
+
+    assert LAYOUT_FILE.read_text() == layout_text(), "run `python -m eha_fdd.annotate` to regenerate it"
+    layout = json.loads(LAYOUT_FILE.read_text())
+    with Reader(short_bags["work"] / "annotated") as reader:
+        topics = {c.topic for c in reader.connections}
+    paths = [p["value"] for panel in layout["configById"].values() for p in panel["paths"]]
+    assert {p.split(".")[0] for p in paths} <= topics and "/eha_fdd/jam.data" in paths
+    assert "/eha_fdd/disturbance.wrench.force.x" in paths
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+    assert sorted(leaves(layout["layout"])) == sorted(layout["configById"])
