@@ -13,6 +13,7 @@ import shutil
 from pathlib import Path
 
 from .core.params import DetectionParams
+from .progress import bar
 from .recordings import (GROUND_TRUTH_FILE, LOAD_FORCE_TOPIC, REQUIRED, RecordingError, Samples, _stamp_ns,
                          _typestore, check_bag_dir, unreadable)
 
@@ -81,7 +82,8 @@ def write_annotated(bag: str | Path, out_bag: str | Path, s: Samples, out: dict,
             prefix = REPLAY_PREFIX if any(c.topic in OUTPUTS for c in reader.connections) else ""
             added = {t.rsplit("/", 1)[1]: writer.add_connection(prefix + t, mt, typestore=store)
                      for t, mt in OUTPUTS.items()}
-            for c, log_ns, raw in reader.messages():
+            for c, log_ns, raw in bar(reader.messages(), total=reader.message_count, desc=f"annotate {dst.name}",
+                                      unit="msg"):
                 writer.write(conns[c.id], log_ns, raw)
                 if c.topic not in bit or c.msgtype != REQUIRED[c.topic][0]:
                     continue

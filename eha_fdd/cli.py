@@ -173,7 +173,9 @@ def cmd_calibrate(args) -> int:
         return _fail(f"parameter file '{out}': already exists, not overwritten")
     outputs = []
     d = det_params.detection
-    for bag in args.bags:
+    from .progress import bar
+
+    for bag in bar(args.bags, desc="calibrate", unit="bag"):
         _, o = _replay(bag, det_params)
         if not o["armed"].any():
             return _fail(f"recording '{bag}': shorter than the warm-up and windows, cannot calibrate")
@@ -221,8 +223,7 @@ def cmd_evaluate(args) -> int:
     det_params, bench_params = config_file.load(args.params_file)
     names = args.method or [det_params.detection.method]
     methods = {m: replace(det_params, detection=replace(det_params.detection, method=m)) for m in names}
-    results = evaluate(args.runs, args.seed, methods, bench_params, workers=args.workers,
-                       progress=sys.stderr.isatty() and not args.json)
+    results = evaluate(args.runs, args.seed, methods, bench_params, workers=args.workers)
     out = Path(args.out)
     summaries = {m: write_report(r, out / m, f"method {m}: {args.runs} jammed + {args.runs} free runs, "
                                  f"seeds {args.seed}-{args.seed + args.runs - 1}") for m, r in results.items()}
@@ -337,6 +338,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from . import progress
+
+    progress.enable(not getattr(args, "json", False))
     try:
         return args.func(args)
     except (ParameterError, RecordingError) as exc:

@@ -15,6 +15,7 @@ import numpy as np
 
 from .core.pairing import StampPairer
 from .core.params import ServiceParams
+from .progress import bar
 
 REQUIRED = {
     "/eha/position": ("sensor_msgs/msg/JointState", "position"),
@@ -100,7 +101,8 @@ def read_recording(path: str | Path, service: ServiceParams | None = None) -> Sa
             if fconn is not None and fconn.msgtype == "geometry_msgs/msg/WrenchStamped":
                 wanted.append(fconn)
             counts = {c.id: 0 for c in wanted}
-            for conn, _log_ns, raw in reader.messages(connections=wanted):
+            for conn, _log_ns, raw in bar(reader.messages(connections=wanted), total=sum(c.msgcount for c in wanted),
+                                          desc=f"read {path.name}", unit="msg"):
                 counts[conn.id] += 1
                 msg = store.deserialize_cdr(raw, conn.msgtype)
                 stamp = _stamp_ns(msg.header)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 import json
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -11,7 +12,7 @@ import pytest
 from eha_fdd.bench.params import BenchParams, LiveBenchParams, ScenarioParams
 from eha_fdd.core.params import DetectorParams, iter_fields
 
-from test_cli import EHA_FDD, REPO, _env, run, verdict
+from test_cli import REPO, run, verdict
 
 BAGS = REPO / "bags"
 PARAMETERS_MD = REPO / "docs" / "parameters.md"
@@ -192,3 +193,43 @@ def test_foxglove_layout_is_generated_and_plots_the_annotated_topics(short_bags,
     def leaves(node):
         return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
     assert sorted(leaves(layout["layout"])) == sorted(layout["configById"])
+
+
+# ------------------------------------------------------------------ progress bars
+def _on_a_terminal(*args) -> tuple[str, str]:
+    """Run eha-fdd with stderr on a pseudo-terminal (as in an interactive shell); (stdout, terminal text)."""
+    import fcntl
+    import os
+    import pty
+    import struct
+    import termios
+
+    from test_cli import EHA_FDD, _env
+
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))   # 100 columns
+    proc = subprocess.Popen([*EHA_FDD, *map(str, args)], stdout=subprocess.PIPE, stderr=slave, env=_env(), text=True)
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 4096)
+        except OSError:          # EIO: the child closed the terminal
+            break
+        if not data:
+            break
+        chunks.append(data)
+    out, _ = proc.communicate(timeout=120)
+    os.close(master)
+    assert proc.returncode == 0
+    return out, b"".join(chunks).decode(errors="replace")
+
+
+def test_progress_bar_on_a_terminal_only_and_never_with_json(short_bags, replays):
+    out, terminal = _on_a_terminal("replay", short_bags["free"])
+    assert "read free" in terminal and "msg" in terminal and "%|" in terminal    # tqdm's bar
+    assert "%|" not in out
+    out, terminal = _on_a_terminal("replay", short_bags["free"], "--json")
+    assert "%|" not in terminal and json.loads(out)["jam"] is False
+    for proc in replays.values():     # stderr a pipe: no bar, no carriage returns
+        assert "%|" not in proc.stderr and "\r" not in proc.stderr

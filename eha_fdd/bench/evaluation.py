@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -18,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.params import DetectorParams
+from ..progress import bar
 from .params import BenchParams
 from .scenarios import random_scenario
 from .simulate import simulate
@@ -82,22 +82,16 @@ def run_one(job) -> dict[str, RunResult]:
 
 
 def evaluate(runs: int, seed: int, methods: dict[str, DetectorParams], bench_params: BenchParams | None = None,
-             workers: int = 2, progress: bool = False) -> dict[str, list[RunResult]]:
+             workers: int = 2) -> dict[str, list[RunResult]]:
     """``runs`` jammed and ``runs`` free scenarios from seeds ``seed .. seed + runs - 1``, each
     simulated once and evaluated with every method of ``methods`` (name -> parameters)."""
     bench_params = bench_params or BenchParams()
     jobs = [(seed + i, jammed, methods, bench_params) for i in range(runs) for jammed in (False, True)]
     results: dict[str, list[RunResult]] = {name: [] for name in methods}
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        for i, per_method in enumerate(pool.map(run_one, jobs, chunksize=2)):
+        for per_method in bar(pool.map(run_one, jobs, chunksize=2), total=len(jobs), desc="evaluate", unit="run"):
             for name, r in per_method.items():
                 results[name].append(r)
-            if progress:
-                done = (i + 1) / len(jobs)
-                print(f"\r  [{'#' * int(30 * done):<30}] {i + 1}/{len(jobs)} runs", end="", file=sys.stderr,
-                      flush=True)
-    if progress:
-        print(file=sys.stderr)
     return results
 
 

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..core.params import DetectorParams
 from ..core.pipeline import Detector
+from ..progress import bar
 from .params import BenchParams
 from .scenarios import Scenario, table_case
 from .simulate import simulate
@@ -73,9 +74,9 @@ def run_table(det_params: DetectorParams, bench_params: BenchParams, counterpart
         scenarios += [table_case(n, counterpart=True) for n in range(1, 13)]
     jobs = [(s, det_params, bench_params) for s in scenarios]
     if workers <= 1:
-        return [_evaluate(j) for j in jobs]
+        return [_evaluate(j) for j in bar(jobs, desc="table", unit="case")]
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(_evaluate, jobs))
+        return list(bar(pool.map(_evaluate, jobs), total=len(jobs), desc="table", unit="case"))
 
 
 def _fmt_time(r: CaseResult) -> str:
