@@ -204,7 +204,7 @@ def cmd_run(args) -> int:
         overrides["scenario.load_n"] = args.load
     print(f"eha-fdd run: bench (Table 5.1 case {args.case}{' counterpart' if args.counterpart else ''}), "
           f"detector, evaluator for {args.duration:g} s; stamps start at 17 s, motion at 20 s")
-    result = run(args.params_file, args.duration, overrides)
+    result = run(args.params_file, args.duration, overrides, foxglove_port=args.foxglove)
     for name, (level, message, values) in sorted(result["diagnostics"].items()):
         keys = ", ".join(f"{k}={v}" for k, v in values.items() if v != "")
         print(f"  {name}: {level} {message} ({keys})")
@@ -321,6 +321,8 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_argument("--jam-at", type=float, metavar="STAMP_S", help="engage the lock at this stamp")
     live.add_argument("--load", type=float, metavar="N", help="counter load [N] (free cases)")
     live.add_argument("--duration", type=float, default=8.0, metavar="S", help="wall time to run (default 8)")
+    live.add_argument("--foxglove", type=int, nargs="?", const=8765, metavar="PORT",
+                      help="also serve the signals to Foxglove on ws://127.0.0.1:PORT (default 8765)")
     live.set_defaults(func=cmd_run)
     ev = sub.add_parser("evaluate", help="Monte-Carlo verification on randomized bench runs")
     ev.add_argument("--runs", type=int, default=200, help="jammed and as many free runs (default 200)")

@@ -41,11 +41,12 @@ def _last_stamp(result: dict) -> float:
 
 
 def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=sys.stdout,
-        until_stamp_s: float | None = None) -> dict:
+        until_stamp_s: float | None = None, foxglove_port: int | None = None) -> dict:
     """Start the three nodes, watch /eha_fdd/jam and /diagnostics for ``duration_s`` of wall time
     after the bench's first sample (its latched bench/locked message), stop them. With
     ``until_stamp_s``, run instead until the evaluator reports that stamp (``duration_s`` then
-    bounds the wait), so a slow machine still covers the whole scenario.
+    bounds the wait), so a slow machine still covers the whole scenario. With ``foxglove_port``,
+    a fourth process serves the signals to Foxglove (``foxglove_live``).
 
     Returns {'jam': bool, 'jam_changes': [(s, value)], 'lock_changes': [(s, value)],
     'diagnostics': {name: (level, message, values)}}; times in s since the monitor started.
@@ -89,6 +90,11 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
         # first samples are not lost to discovery
         for name in ("evaluator", "detector"):
             procs.append(subprocess.Popen(node_command(name, params_file, {}), env=env))
+        if foxglove_port is not None:
+            procs.append(subprocess.Popen([sys.executable, "-m", "eha_fdd.foxglove_live", "--port",
+                                           str(foxglove_port)], env=env))
+            print(f"Foxglove live view: ws://127.0.0.1:{foxglove_port} (layout: config/foxglove_layout.json)",
+                  file=out, flush=True)
         while not (node.count_publishers("eha_fdd/residuals") and node.count_subscribers("eha_fdd/residuals")
                    and node.count_subscribers("eha/position")):
             rclpy.spin_once(node, timeout_sec=0.05)

@@ -233,3 +233,65 @@ def test_progress_bar_on_a_terminal_only_and_never_with_json(short_bags, replays
     assert "%|" not in terminal and json.loads(out)["jam"] is False
     for proc in replays.values():     # stderr a pipe: no bar, no carriage returns
         assert "%|" not in proc.stderr and "\r" not in proc.stderr
+
+
+# ------------------------------------------------------------------ Foxglove live view
+def test_run_foxglove_serves_the_signals_over_websocket():
+    import asyncio
+    import os
+    import socket
+    import struct
+    import time
+
+    import websockets
+    from rosbags.typesys import Stores, get_typestore
+
+    from conftest import dds_domain
+    from test_cli import EHA_FDD, _env
+
+    with socket.socket() as s:   # a free port on loopback
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {**_env(), "ROS_DOMAIN_ID": str(dds_domain(66))}
+    proc = subprocess.Popen([*EHA_FDD, "run", "--foxglove", str(port), "--duration", "2"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    expected = {"/eha/position", "/eha/motor_speed", "/eha/torque_command", "/eha/position_reference",
+                "/eha/load_force", "/eha_fdd/disturbance", "/eha_fdd/residuals", "/eha_fdd/indicators",
+                "/eha_fdd/jam", "/bench/locked", "/diagnostics"}
+    store = get_typestore(Stores.ROS2_JAZZY)
+
+    async def client():
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"])
+                break
+            except OSError:
+                assert proc.poll() is None and time.monotonic() < deadline, "no Foxglove server came up"
+                await asyncio.sleep(0.2)
+        channels, got = {}, {}
+        async with ws:
+            assert ws.subprotocol == "foxglove.sdk.v1"
+            while set(channels.values()) != expected:
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
+                if msg["op"] == "advertise":
+                    channels.update({c["id"]: c["topic"] for c in msg["channels"]})
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                {"id": cid, "channelId": cid} for cid in channels]}))
+            while not {"/eha/position", "/eha_fdd/indicators", "/eha_fdd/jam"} <= set(got):
+                data = await asyncio.wait_for(ws.recv(), 45)
+                if isinstance(data, bytes) and data[0] == 1:   # message data: op, subscription, log time, payload
+                    got.setdefault(channels[struct.unpack_from("<I", data, 1)[0]], data[13:])
+        return channels, got
+
+    try:
+        channels, got = asyncio.run(client())
+    finally:
+        out, err = proc.communicate(timeout=90)
+    assert proc.returncode == 0, err
+    assert f"ws://127.0.0.1:{port}" in out
+    position = store.deserialize_cdr(got["/eha/position"], "sensor_msgs/msg/JointState")
+    assert position.header.stamp.sec >= 17 and 0.0 < position.position[0] < 0.2   # the bench's stamps, in m
+    indicators = store.deserialize_cdr(got["/eha_fdd/indicators"], "geometry_msgs/msg/Vector3Stamped")
+    assert indicators.header.stamp.sec >= 17
+    assert isinstance(store.deserialize_cdr(got["/eha_fdd/jam"], "std_msgs/msg/Bool").data, bool)
