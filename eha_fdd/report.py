@@ -50,7 +50,7 @@ def input_statistics(bag: str | Path, s: Samples, det_params: DetectorParams) ->
     return {
         "samples": n, "dropped": s.dropped,
         "first_stamp_s": float(s.stamp_s[0]) if n else None, "last_stamp_s": float(s.stamp_s[-1]) if n else None,
-        "sample_rate_hz": (n - 1) / span if span > 0 else None,
+        "sample_rate_hz": round((n - 1) / span, 3) if span > 0 else None,
         "holes": len(holes), "missing_samples": sum(h[2] for h in holes),
         "longest_hole_s": max((b - a for a, b, _ in holes), default=0.0),
         "observer_restarts": sum(1 for a, b, _ in holes if b - a > det_params.service.max_gap_s),

@@ -176,6 +176,17 @@ def test_annotate_never_overwrites(short_bags, replays):
     assert sorted(p.stat().st_mtime_ns for p in target.iterdir()) == before
 
 
+def test_annotating_a_recording_with_live_outputs_puts_the_replay_beside_them(short_bags, replays):
+    from rosbags.rosbag2 import Reader
+
+    source, target = short_bags["work"] / "annotated", short_bags["work"] / "annotated-twice"
+    proc = run("replay", source, "--annotate", target, "--json")
+    assert verdict(proc) == json.loads(replays["jammed"].stdout) and "/replay/eha_fdd/*" in proc.stderr
+    with Reader(target) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts["/replay/eha_fdd/disturbance"] == counts["/eha_fdd/disturbance"] == 2897
+    assert counts["/replay/eha_fdd/jam"] == counts["/eha_fdd/jam"]
+
 def test_foxglove_layout_is_generated_and_plots_the_annotated_topics(short_bags, replays):
     import json
     from rosbags.rosbag2 import Reader
