@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from .core.params import DetectorParams, iter_fields
-from .recordings import Samples, check_bag_dir, unreadable
+from .recordings import RecordingError, Samples, check_bag_dir, unreadable
 
 PANELS = ("position", "error", "disturbance", "rate", "variance", "jam")
 
@@ -105,7 +105,6 @@ def write_report(out_dir: str | Path, bag: str | Path, s: Samples, out: dict, ve
     """Write ``<bag name>.png`` and ``<bag name>.html`` into ``out_dir``; return the HTML path."""
     bag, out_dir = Path(bag), Path(out_dir)
     if not len(s.stamp_s):
-        from .recordings import RecordingError
         raise RecordingError(f"recording '{bag}': no complete sample, nothing to report")
     out_dir.mkdir(parents=True, exist_ok=True)
     stats = input_statistics(bag, s, det_params)
