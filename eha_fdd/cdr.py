@@ -130,10 +130,15 @@ def decode_many(raws, msgtype: str, field: str, store) -> tuple[np.ndarray, np.n
     return stamps, values
 
 
+def header_stamp_ns(header) -> int:
+    """A message header's stamp in integer nanoseconds."""
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
 def decode_one(raw: bytes, msgtype: str, field: str, store) -> tuple[int, float]:
     """One message through ``rosbags`` (the reference the bulk path is tested against)."""
     msg = store.deserialize_cdr(raw, msgtype)
-    stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+    stamp = header_stamp_ns(msg.header)
     if field == "force.x":
         return stamp, float(msg.wrench.force.x)
     values = getattr(msg, field)

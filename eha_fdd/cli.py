@@ -96,7 +96,21 @@ def cmd_replay(args) -> int:
     from .replay import replay_verdict
 
     det_params, _ = config_file.load(args.params_file)
-    verdict = replay_verdict(args.bag, det_params)
+    if args.report or args.annotate:   # both need the whole output
+        from .replay import replay_whole, verdict_of
+        if args.annotate:
+            from .annotate import check_target, write_annotated
+            check_target(args.annotate)  # before the work, not after
+        s, out = replay_whole(args.bag, det_params)
+        verdict = verdict_of([(s, out)], det_params.detection.sample_time_s)
+        if args.report:
+            from .report import write_report
+            print(f"wrote {write_report(args.report, args.bag, s, out, verdict, det_params)}", file=sys.stderr)
+        if args.annotate:
+            prefix = write_annotated(args.bag, args.annotate, s, out, det_params.service.status_period_s)
+            print(f"wrote {args.annotate} (outputs on {prefix}/eha_fdd/*)", file=sys.stderr)
+    else:
+        verdict = replay_verdict(args.bag, det_params)
     if args.json:
         print(json.dumps(verdict))
     else:
@@ -167,7 +181,9 @@ def cmd_calibrate(args) -> int:
         return _fail(f"parameter file '{out}': already exists, not overwritten")
     outputs = []
     d = det_params.detection
-    for bag in args.bags:
+    from .progress import bar
+
+    for bag in bar(args.bags, desc="calibrate", unit="bag"):
         _, o = replay_whole(bag, det_params)
         if not o["armed"].any():
             return _fail(f"recording '{bag}': shorter than the warm-up and windows, cannot calibrate")
@@ -196,7 +212,7 @@ def cmd_run(args) -> int:
         overrides["scenario.load_n"] = args.load
     print(f"eha-fdd run: bench (Table 5.1 case {args.case}{' counterpart' if args.counterpart else ''}), "
           f"detector, evaluator for {args.duration:g} s; stamps start at 17 s, motion at 20 s")
-    result = run(args.params_file, args.duration, overrides)
+    result = run(args.params_file, args.duration, overrides, foxglove_port=args.foxglove)
     for name, (level, message, values) in sorted(result["diagnostics"].items()):
         keys = ", ".join(f"{k}={v}" for k, v in values.items() if v != "")
         print(f"  {name}: {level} {message} ({keys})")
@@ -218,8 +234,7 @@ def cmd_evaluate(args) -> int:
     methods = {m if len(feedback) == 1 else f"{m}-pressure-{pf}": replace(
         det_params, detection=replace(det_params.detection, method=m),
         observer=replace(det_params.observer, pressure_feedback=pf)) for m in names for pf in feedback}
-    results = evaluate(args.runs, args.seed, methods, bench_params, workers=args.workers,
-                       progress=sys.stderr.isatty() and not args.json)
+    results = evaluate(args.runs, args.seed, methods, bench_params, workers=args.workers)
     out = Path(args.out)
     summaries = {m: write_report(r, out / m, f"method {m}: {args.runs} jammed + {args.runs} free runs, "
                                  f"seeds {args.seed}-{args.seed + args.runs - 1}") for m, r in results.items()}
@@ -241,14 +256,16 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_params(args) -> int:
-    """Print (or write) the parameter file generated from the declarations."""
+    """Print (or write) the parameter file, and with --markdown the reference table, from the declarations."""
     from . import config_file
 
     det, bench = config_file.load(args.params_file)
     text = config_file.render(det, bench)
+    if args.markdown:
+        Path(args.markdown).write_text(config_file.render_markdown(det, bench))
     if args.write:
         Path(args.write).write_text(text)
-    else:
+    elif not args.markdown:
         sys.stdout.write(text)
     return 0
 
@@ -263,6 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=cmd_demo)
     params = sub.add_parser("params", help="print the parameter file with units and sources")
     params.add_argument("--write", metavar="FILE", help="write it to FILE instead")
+    params.add_argument("--markdown", metavar="FILE.md", help="write the parameter reference table (docs/parameters.md)")
     params.set_defaults(func=cmd_params)
     sim = sub.add_parser("simulate", help="simulate a Table 5.1 case into a rosbag2 recording")
     sim.add_argument("--case", type=int, required=True, choices=range(1, 13), metavar="N")
@@ -280,6 +298,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="publish the recording onto its topics instead (like ros2 bag play)")
     replay.add_argument("--rate", type=float, metavar="R",
                         help="with --publish: recorded pace x R (default 1; 0 = as fast as possible)")
+    replay.add_argument("--report", metavar="OUT_DIR",
+                        help="also write <bag>.png and a self-contained <bag>.html (verdict, parameters, inputs)")
+    replay.add_argument("--annotate", metavar="OUT_BAG",
+                        help="also write a copy of the recording with the detector's outputs as topics (MCAP)")
     replay.set_defaults(func=cmd_replay)
     rec = sub.add_parser("record", help="live: record the contract topics into a rosbag2 recording")
     rec.add_argument("out_dir", metavar="OUT_DIR", help="new recording directory (never overwritten)")
@@ -313,6 +335,8 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_argument("--jam-at", type=float, metavar="STAMP_S", help="engage the lock at this stamp")
     live.add_argument("--load", type=float, metavar="N", help="counter load [N] (free cases)")
     live.add_argument("--duration", type=float, default=8.0, metavar="S", help="wall time to run (default 8)")
+    live.add_argument("--foxglove", type=int, nargs="?", const=8765, metavar="PORT",
+                      help="also serve the signals to Foxglove on ws://127.0.0.1:PORT (default 8765)")
     live.set_defaults(func=cmd_run)
     ev = sub.add_parser("evaluate", help="Monte-Carlo verification on randomized bench runs")
     ev.add_argument("--runs", type=int, default=200, help="jammed and as many free runs (default 200)")
@@ -332,6 +356,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from . import progress
+
+    progress.enable(not getattr(args, "json", False))
     try:
         return args.func(args)
     except (ParameterError, RecordingError) as exc:

@@ -41,13 +41,15 @@ def _last_stamp(result: dict) -> float:
 
 
 def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=sys.stdout,
-        until_stamp_s: float | None = None, node_overrides: dict | None = None, monitor=None) -> dict:
+        until_stamp_s: float | None = None, node_overrides: dict | None = None, monitor=None,
+        foxglove_port: int | None = None) -> dict:
     """Start the three nodes, watch /eha_fdd/jam and /diagnostics for ``duration_s`` of wall time
     after the bench's first sample (its latched bench/locked message), stop them. With
     ``until_stamp_s``, run instead until the evaluator reports that stamp (``duration_s`` then
     bounds the wait), so a slow machine still covers the whole scenario. ``node_overrides``
     are parameters given to the detector and the evaluator; ``monitor`` (benchmarks) has
     ``attach(node)``, called before the nodes start, and ``poll(procs)``, called as it spins.
+    With ``foxglove_port``, a fourth process serves the signals to Foxglove (``foxglove_live``).
 
     Returns {'jam': bool, 'jam_changes': [(s, value)], 'lock_changes': [(s, value)],
     'diagnostics': {name: (level, message, values)}}; times in s since the monitor started.
@@ -97,6 +99,11 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
         # first samples are not lost to discovery
         for name in ("evaluator", "detector"):
             procs.append(subprocess.Popen(node_command(name, params_file, node_overrides or {}), env=env))
+        if foxglove_port is not None:
+            procs.append(subprocess.Popen([sys.executable, "-m", "eha_fdd.foxglove_live", "--port",
+                                           str(foxglove_port)], env=env))
+            print(f"Foxglove live view: ws://127.0.0.1:{foxglove_port} (layout: config/foxglove_layout.json)",
+                  file=out, flush=True)
         while not (node.count_publishers("eha_fdd/residuals") and node.count_subscribers("eha_fdd/residuals")
                    and node.count_subscribers("eha/position")):
             executor.spin_once(timeout_sec=0.05)

@@ -17,8 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from . import cdr
+from .cdr import header_stamp_ns
 from .core.pairing import StampPairer
 from .core.params import PlausibilityParams, ServiceParams
+from .progress import bar
 
 REQUIRED = {
     "/eha/position": ("sensor_msgs/msg/JointState", "position"),
@@ -138,8 +140,10 @@ def _paired(path, service, plausibility, with_force):
             part = np.full(max(fields) + 1, -1)        # connection id -> index of the input it carries
             for i, t in enumerate(REQUIRED):
                 part[by_topic[t].id] = i
+            shown = bar(total=sum(c.msgcount for c in wanted), desc=f"read {path.name}", unit="msg")
             for cids, decoded in _decoded_batches(reader, wanted, fields, store):
                 n = len(cids)
+                shown.update(n)
                 stamps, values = np.empty(n, dtype=np.int64), np.empty(n)
                 for cid, (st, val) in decoded.items():
                     at = cids == cid
@@ -425,8 +429,8 @@ def read_pressures(path: str | Path, stamp_ns: np.ndarray) -> tuple[np.ndarray, 
                                          "expected sensor_msgs/msg/FluidPressure")
             for conn, _log_ns, raw in reader.messages(connections=conns):
                 msg = store.deserialize_cdr(raw, conn.msgtype)
-                stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-                found[PRESSURE_TOPICS.index(conn.topic)].setdefault(stamp, float(msg.fluid_pressure))
+                found[PRESSURE_TOPICS.index(conn.topic)].setdefault(header_stamp_ns(msg.header),
+                                                                    float(msg.fluid_pressure))
     except RecordingError:
         raise
     except Exception as exc:  # rosbags raises many types for damaged storage files

@@ -42,10 +42,11 @@ def _batches(bag, det_params):
         check_samples(bag, s, det_params.detection.sample_time_s)   # refuses: no complete sample
 
 
-def replay_verdict(bag: str | Path, det_params: DetectorParams) -> dict:
-    """The interface contract's ``eha-fdd replay --json`` object for a recording."""
+def verdict_of(batches, sample_time_s: float) -> dict:
+    """The interface contract's ``eha-fdd replay --json`` object from (samples, output or None)
+    batches in order; the last batch's ``dropped`` is the total."""
     n, first_s, last_s, jam_stamp, dropped = 0, None, None, None, 0
-    for s, out in _batches(bag, det_params):
+    for s, out in batches:
         dropped = s.dropped
         if out is None:
             continue
@@ -54,6 +55,11 @@ def replay_verdict(bag: str | Path, det_params: DetectorParams) -> dict:
         first_s = float(s.stamp_s[0]) if first_s is None else first_s
         last_s = float(s.stamp_s[-1])
         n += len(s.stamp_ns)
-    duration = round(last_s - first_s + det_params.detection.sample_time_s, 6) if n else 0.0
+    duration = round(last_s - first_s + sample_time_s, 6) if n else 0.0
     return {"jam": jam_stamp is not None, "jam_stamp": jam_stamp, "samples": n, "dropped": dropped,
             "duration_s": duration}
+
+
+def replay_verdict(bag: str | Path, det_params: DetectorParams) -> dict:
+    """The contract's JSON object for a recording, streamed where it can be (``_batches``)."""
+    return verdict_of(_batches(bag, det_params), det_params.detection.sample_time_s)

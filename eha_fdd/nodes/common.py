@@ -25,10 +25,6 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=R
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def stamp_ns(header) -> int:
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
-
-
 def set_stamp(header, ns: int) -> None:
     header.stamp.sec, header.stamp.nanosec = divmod(int(ns), 1_000_000_000)
 
@@ -182,7 +178,8 @@ def run_node(factory, args=None) -> int:
         check_parameter_files(args)
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         node = factory()
-        service = node.params.values.get("service")
+        binding = getattr(node, "params", None)   # nodes without parameters (the Foxglove bridge) spin singly
+        service = binding.values.get("service") if binding else None
         executor = make_executor(service.executor if service else "single")
         executor.add_node(node)
         with StopFlag() as stop:

@@ -24,10 +24,11 @@ from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, JointState
 
+from ..cdr import header_stamp_ns as stamp_ns
 from ..core.pairing import GapWatch, OptionalJoin, StampPairer
 from ..core.params import DetectorParams
 from ..core.pipeline import LoadSimEstimator, make_estimator
-from .common import ParameterBinding, publish_status, run_node, sensor_qos, set_stamp, stamp_ns
+from .common import ParameterBinding, publish_status, run_node, sensor_qos, set_stamp
 
 # topic -> (index in the sample, JointState field); order = Estimator.step's arguments
 INPUTS = {"eha/torque_command": (0, "effort"), "eha/position": (1, "position"),

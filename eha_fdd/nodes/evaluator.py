@@ -20,10 +20,11 @@ from rclpy.node import Node
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
+from ..cdr import header_stamp_ns as stamp_ns
 from ..core.params import DetectorParams
 from ..core.pairing import GapWatch, StampPairer
 from ..core.pipeline import Evaluator
-from .common import LATCHED_QOS, ParameterBinding, finite, publish_status, run_node, sensor_qos, set_stamp, stamp_ns
+from .common import LATCHED_QOS, ParameterBinding, finite, publish_status, run_node, sensor_qos, set_stamp
 
 
 class EvaluatorNode(Node):
