@@ -163,8 +163,9 @@ def test_faults_show_in_diagnostics_recover_and_raise_no_false_jam(ros):
     # hears nothing there
     rig.switch(free, START)
     rig.phase = "wrong type"
-    assert rig.play(lambda: rig.seen(DETECTOR, "STALE"), 10.0, skip_topic="eha/position")
-    assert rig.last(DETECTOR) == ("STALE", "no input on eha/position")
+    # the first status of the phase may still predate the other topics' first messages
+    only_position = ("STALE", "no input on eha/position")
+    assert rig.play(lambda: rig.last(DETECTOR) == only_position, 15.0, skip_topic="eha/position"), rig.last(DETECTOR)
     assert detector.poll() is None
 
     ok = lambda: rig.last(DETECTOR) == ("OK", "inputs complete") and rig.last(EVALUATOR) == ("OK", "no jam")  # noqa: E731
