@@ -14,7 +14,7 @@ import pytest
 from eha_fdd.bench.params import BenchParams, EhaPlantParams, IntegrationParams, SensorParams
 from eha_fdd.bench.plant import N_STATES, Rig
 from eha_fdd.bench.scenarios import (FREE_LOAD_N, JAM_LOAD_N, LOAD_RAMP_S, LOAD_START_S, LOCK_TIME_S,
-                                     MOTION_START_S, table_case, with_)
+                                     MOTION_START_S, random_scenario, table_case, with_)
 from eha_fdd.bench.simulate import SIGNALS, simulate
 from eha_fdd.bench.table import CaseResult, calibrate, run_table
 from eha_fdd.core.params import DetectorParams
@@ -367,6 +367,18 @@ def test_table_case_rejects_unknown_case():
     for n in (0, 13, -1):
         with pytest.raises(ValueError):
             table_case(n)
+
+
+def test_random_scenario_draws_are_pinned():
+    """Seed 0 as the README's Monte-Carlo figures drew it: the ranges now live in shared constants
+    (the worst-case search uses them too), the draws must not have moved."""
+    sc, rig = random_scenario(0, jammed=True)
+    assert (sc.reference, sc.amplitude_m, sc.load_n, sc.load_sine_hz, sc.jam_s) == (
+        "random", 0.0001778496954787699, 11557.15616377621, 1.5942448414759975, 22.946312461594403)
+    assert rig.plant.leakage_m3_per_s_pa == 2.0577702638101662e-12
+    assert rig.controller.speed_integral_n_m_per_rad == 72.79029305492466
+    assert rig.sensors.position_resolution_m == 3.6974070148364634e-06
+    assert rig.rig.lock_stiffness_n_per_m == 42100114.45233508
 
 
 def test_sawtooth_is_a_symmetric_triangle():

@@ -110,48 +110,77 @@ def with_(scenario: Scenario, **changes) -> Scenario:
     return replace(scenario, **changes)
 
 
+# The randomized bench's ranges, defined once for ``random_scenario`` and the worst-case search
+# (bench/worst_case.py). Reference kinds with random_scenario's odds of drawing them:
+REFERENCE_KINDS = {"sine": 0.25, "sawtooth": 0.15, "steps": 0.15, "random": 0.2, "move": 0.15, "hold": 0.1}
+SMALL_AMPLITUDE_M, SMALL_FREQUENCY_HZ = (0.1e-3, 2e-3), (0.2, 3.0)    # every kind but "move"
+MOVE_AMPLITUDE_M, MOVE_FREQUENCY_HZ = (2e-3, 20e-3), (0.1, 0.5)      # large point-to-point moves
+POSITION_RANGE_M = (0.02, 0.13)
+LOAD_RANGE_N = (-14e3, 14e3)
+LOAD_SINE_RANGE_N, LOAD_SINE_RANGE_HZ = (1e3, 2e3), (0.5, 2.0)       # Figs. 5.6-5.7
+# Rig spread, in the order random_scenario draws it: factors on the base rig, except the
+# feed-forward fraction and the encoder step, which are absolute.
+RIG_SPREAD = {
+    "viscous_friction_factor": (0.7, 1.3), "coulomb_friction_factor": (0.7, 1.3),
+    "bulk_modulus_factor": (0.8, 1.2), "leakage_factor": (0.0, 2.0), "mass_factor": (0.9, 1.1),
+    "speed_loop_gain_factor": (0.6, 1.4), "position_gain_factor": (0.5, 1.5), "feedforward": (0.6, 1.0),
+    "speed_integral_factor": (0.7, 1.3),   # on top of the speed-loop factor: the PI corner moves too
+    "position_resolution_m": (1e-6, 10e-6), "speed_noise_factor": (0.5, 3.0),
+}
+
+
+def motion_ranges(kind: str) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(amplitude range [m], frequency range [Hz]) of reference ``kind``."""
+    return (MOVE_AMPLITUDE_M, MOVE_FREQUENCY_HZ) if kind == "move" else (SMALL_AMPLITUDE_M, SMALL_FREQUENCY_HZ)
+
+
+def spread_rig(base: BenchParams, spread: dict[str, float]) -> BenchParams:
+    """``base`` with the rig spread ``spread`` (keys of ``RIG_SPREAD``) applied."""
+    e, c, sn = base.plant, base.controller, base.sensors
+    plant = replace(e, viscous_friction_n_s_per_m=e.viscous_friction_n_s_per_m * spread["viscous_friction_factor"],
+                    coulomb_friction_n=e.coulomb_friction_n * spread["coulomb_friction_factor"],
+                    bulk_modulus_pa=e.bulk_modulus_pa * spread["bulk_modulus_factor"],
+                    leakage_m3_per_s_pa=e.leakage_m3_per_s_pa * spread["leakage_factor"],
+                    mass_kg=e.mass_kg * spread["mass_factor"])
+    speed = spread["speed_loop_gain_factor"]
+    controller = replace(c, position_gain_rad_per_s_per_m=c.position_gain_rad_per_s_per_m
+                         * spread["position_gain_factor"], feedforward=spread["feedforward"],
+                         speed_gain_n_m_s_per_rad=c.speed_gain_n_m_s_per_rad * speed,
+                         speed_integral_n_m_per_rad=c.speed_integral_n_m_per_rad * speed
+                         * spread["speed_integral_factor"])
+    sensors = replace(sn, position_resolution_m=spread["position_resolution_m"],
+                      speed_noise_rad_per_s=sn.speed_noise_rad_per_s * spread["speed_noise_factor"])
+    return replace(base, plant=plant, controller=controller, sensors=sensors)
+
+
 def random_scenario(seed: int, jammed: bool, base: BenchParams | None = None) -> tuple[Scenario, BenchParams]:
     """A seeded random bench run and the rig it runs on.
 
     References sine/sawtooth/smoothed steps/band-limited random (0.1-2 mm at 0.2-3 Hz),
-    large point-to-point moves (2-20 mm at 0.1-0.5 Hz) and holds, around 20-150 mm; loads
+    large point-to-point moves (2-20 mm at 0.1-0.5 Hz) and holds, around 20-130 mm; loads
     -14..+14 kN, half of them with a 1-2 kN sine at 0.5-2 Hz (Figs. 5.6-5.7); jam at a random
     time in the motion phase, a third of them compliant (3e7-3e8 N/m). Rig spread, so that
     no quirk of one bench is learned: friction +-30 %, bulk modulus +-20 %, leakage 0-2x,
     mass +-10 %; position gain 0.5-1.5x, speed-loop gains 0.6-1.4x, feed-forward 0.6-1;
-    encoder resolution 1-10 um, speed noise 0.5-3x.
+    encoder resolution 1-10 um, speed noise 0.5-3x (``RIG_SPREAD``).
     """
     rng = np.random.default_rng(seed)
     base = base or BenchParams()
-    kind = str(rng.choice(["sine", "sawtooth", "steps", "random", "move", "hold"],
-                          p=[0.25, 0.15, 0.15, 0.2, 0.15, 0.1]))
-    large = kind == "move"
+    kind = str(rng.choice(list(REFERENCE_KINDS), p=list(REFERENCE_KINDS.values())))
+    amplitude_m, frequency_hz = motion_ranges(kind)
     sine_load = rng.random() < 0.5
     end_s = 28.0
     scenario = Scenario(
         name=f"random{seed}-{'jammed' if jammed else 'free'}", reference=kind,
-        amplitude_m=float(rng.uniform(2e-3, 20e-3) if large else rng.uniform(0.1e-3, 2e-3)),
-        frequency_hz=float(rng.uniform(0.1, 0.5) if large else rng.uniform(0.2, 3.0)),
-        position_m=float(rng.uniform(0.02, 0.13)), load_n=float(rng.uniform(-14e3, 14e3)),
-        load_sine_n=float(rng.uniform(1e3, 2e3)) if sine_load else 0.0,
-        load_sine_hz=float(rng.uniform(0.5, 2.0)) if sine_load else 0.0,
+        amplitude_m=float(rng.uniform(*amplitude_m)), frequency_hz=float(rng.uniform(*frequency_hz)),
+        position_m=float(rng.uniform(*POSITION_RANGE_M)), load_n=float(rng.uniform(*LOAD_RANGE_N)),
+        load_sine_n=float(rng.uniform(*LOAD_SINE_RANGE_N)) if sine_load else 0.0,
+        load_sine_hz=float(rng.uniform(*LOAD_SINE_RANGE_HZ)) if sine_load else 0.0,
         jam_s=float(rng.uniform(MOTION_START_S + 0.5, end_s - 3.0)) if jammed else None,
         end_s=end_s, seed=seed)
-    e, c, sn, rig = base.plant, base.controller, base.sensors, base.rig
-    plant = replace(e, viscous_friction_n_s_per_m=e.viscous_friction_n_s_per_m * rng.uniform(0.7, 1.3),
-                    coulomb_friction_n=e.coulomb_friction_n * rng.uniform(0.7, 1.3),
-                    bulk_modulus_pa=e.bulk_modulus_pa * rng.uniform(0.8, 1.2),
-                    leakage_m3_per_s_pa=e.leakage_m3_per_s_pa * rng.uniform(0.0, 2.0),
-                    mass_kg=e.mass_kg * rng.uniform(0.9, 1.1))
-    speed = rng.uniform(0.6, 1.4)
-    controller = replace(c, position_gain_rad_per_s_per_m=c.position_gain_rad_per_s_per_m * rng.uniform(0.5, 1.5),
-                         feedforward=float(rng.uniform(0.6, 1.0)),
-                         speed_gain_n_m_s_per_rad=c.speed_gain_n_m_s_per_rad * speed,
-                         speed_integral_n_m_per_rad=c.speed_integral_n_m_per_rad * speed * rng.uniform(0.7, 1.3))
-    sensors = replace(sn, position_resolution_m=float(rng.uniform(1e-6, 10e-6)),
-                      speed_noise_rad_per_s=sn.speed_noise_rad_per_s * rng.uniform(0.5, 3.0))
-    rig = replace(rig, lock_stiffness_n_per_m=float(10 ** rng.uniform(7.5, 8.5)) if rng.random() < 1 / 3 else 0.0)
-    return scenario, replace(base, plant=plant, controller=controller, sensors=sensors, rig=rig)
+    bench = spread_rig(base, {name: float(rng.uniform(*bounds)) for name, bounds in RIG_SPREAD.items()})
+    rig = replace(bench.rig, lock_stiffness_n_per_m=float(10 ** rng.uniform(7.5, 8.5)) if rng.random() < 1 / 3 else 0.0)
+    return scenario, replace(bench, rig=rig)
 
 
 def from_params(p) -> Scenario:
