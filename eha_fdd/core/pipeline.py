@@ -81,10 +81,19 @@ class Evaluation(NamedTuple):
     decision: Decision
 
 
+# What the latch ANDs for each method: (first indicator, its threshold, second indicator, its
+# threshold) as batch-output fields (``BATCH_FIELDS``) and ``DetectionParams`` fields.
+LATCH_INPUTS = {
+    "thesis": ("variance_n2_per_s2", "variance_threshold_n2_per_s2", "error_mean_m", "error_threshold_m"),
+    "flow": ("flow_rms_m_per_s", "flow_threshold_m_per_s", "error_mean_m", "error_threshold_m"),
+    "stall": ("stall_push_n", "stall_push_threshold_n", "stall_travel_m", "stall_travel_threshold_m"),
+}
+
+
 class Evaluator:
     """Windowed variance of the rate (Eq. 5.26-5.28), RMS flow mismatch, moving average of |e|,
     and the latch on (variance, or flow RMS with ``method: flow``) AND |e|; with ``method: stall``
-    on the stall push AND the stall travel."""
+    on the stall push AND the stall travel (``LATCH_INPUTS``)."""
 
     def __init__(self, detection: DetectionParams):
         self.latch = JamLatch(0.0, 0.0)
@@ -93,11 +102,9 @@ class Evaluator:
     def configure(self, detection: DetectionParams) -> None:
         """Apply new thresholds at once; new windows, warm-up or method restart the windows."""
         self.method = detection.method
-        self.latch.detect_threshold = {"flow": detection.flow_threshold_m_per_s,
-                                       "stall": detection.stall_push_threshold_n}.get(
-                                           self.method, detection.variance_threshold_n2_per_s2)
-        self.latch.error_threshold = (detection.stall_travel_threshold_m if self.method == "stall"
-                                      else detection.error_threshold_m)
+        _, first, _, second = LATCH_INPUTS[self.method]
+        self.latch.detect_threshold = getattr(detection, first)
+        self.latch.error_threshold = getattr(detection, second)
         warmup = int(round(detection.warmup_s / detection.sample_time_s))
         windows = (detection.variance_window, detection.error_window, detection.flow_window, warmup,
                    detection.method)
@@ -127,6 +134,16 @@ class Evaluator:
         first, window = (flow, self.flow_sq) if self.method == "flow" else (var, self.variance)
         armed = warm and window.full and self.error.full
         return Evaluation(var, err, flow, armed, self.latch.step(first, err, armed))
+
+
+def jam_margin(out: dict[str, np.ndarray], detection: DetectionParams) -> float:
+    """How close a batch run (``Detector.run`` output) came to the jam flag: the maximum over
+    armed samples of the smaller of the two indicator/threshold ratios the latch ANDs. The latch
+    needs both at once, so the margin is >= 1 exactly when the flag rises (nan never counts);
+    -inf if never armed."""
+    first, first_tau, second, second_tau = LATCH_INPUTS[detection.method]
+    ratio = np.minimum(out[first] / getattr(detection, first_tau), out[second] / getattr(detection, second_tau))
+    return float(np.max(ratio[out["armed"] & ~np.isnan(ratio)], initial=-np.inf))
 
 
 class Output(NamedTuple):
