@@ -8,9 +8,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from .core.params import ParameterError
+from .core.params import DetectionParams, ParameterError
 from .recordings import RecordingError
 
+METHODS = DetectionParams.__dataclass_fields__["method"].metadata["choices"]
 REPO_CONFIG = Path(__file__).resolve().parent.parent / "config" / "eha_fdd.yaml"
 
 
@@ -234,6 +235,31 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def cmd_worst_case(args) -> int:
+    """Worst-case search for false alarms over free bench runs, per method."""
+    from dataclasses import replace
+
+    from . import config_file
+    from .bench.worst_case import describe, search, write_report
+
+    det_params, bench_params = config_file.load(args.params_file)
+    names = args.method or [det_params.detection.method]
+    methods = {m: replace(det_params, detection=replace(det_params.detection, method=m)) for m in names}
+    if args.budget < 1:
+        return _fail(f"--budget {args.budget}: needs at least one run")
+    log = (lambda msg: print(f"  {msg}", file=sys.stderr, flush=True)) if sys.stderr.isatty() else None
+    records = search(methods, args.budget, args.seed, bench_params, workers=args.workers, log=log)
+    out = Path(args.out)
+    worst = write_report(records, methods, out, args.budget, args.seed)
+    print("| method | worst margin | false alarm | worst scenario |")
+    print("|---|---|---|---|")
+    for m, r in worst.items():
+        margin = r["margins"][m]
+        print(f"| {m} | {margin:.4g} | {'YES' if margin >= 1.0 else 'no'} | {describe(r['point'])} |")
+    print(f"\n{len(records)} runs; report (worst_case.json, worst_case.md, worst_case.png) in {out}/")
+    return 0
+
+
 def cmd_params(args) -> int:
     """Print (or write) the parameter file generated from the declarations."""
     from . import config_file
@@ -314,7 +340,15 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--workers", type=int, default=2)
     ev.add_argument("--json", action="store_true", help="print the summaries as one JSON object")
     ev.set_defaults(func=cmd_evaluate)
-    for p in (demo, params, sim, replay, table, plot, cal, live, ev):
+    wc = sub.add_parser("worst-case", help="search the free bench runs for the one closest to a false alarm")
+    wc.add_argument("--method", action="append", choices=METHODS,
+                    help="method(s) to search for (default: the parameter file's)")
+    wc.add_argument("--budget", type=int, default=200, help="simulated runs in all (default 200)")
+    wc.add_argument("--seed", type=int, default=0, help="seed of the random stage (the search follows from it)")
+    wc.add_argument("--out", default="out/worst-case", metavar="DIR")
+    wc.add_argument("--workers", type=int, default=2)
+    wc.set_defaults(func=cmd_worst_case)
+    for p in (demo, params, sim, replay, table, plot, cal, live, ev, wc):
         p.add_argument("--params-file", metavar="FILE.yaml", help="ROS 2 parameter file (node: ros__parameters:)")
     return parser
 

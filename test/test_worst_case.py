@@ -1,7 +1,13 @@
-"""Worst-case false-alarm search: the jam margin agrees with the latch."""
+"""Worst-case false-alarm search: the jam margin agrees with the latch, and the command is
+reproducible from its seed."""
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +17,8 @@ from eha_fdd.bench.simulate import simulate
 from eha_fdd.bench.table import detect
 from eha_fdd.core.params import DetectorParams
 from eha_fdd.core.pipeline import LATCH_INPUTS, jam_margin
+
+EHA_FDD = Path(sys.executable).parent / "eha-fdd"
 
 
 @pytest.fixture(scope="module")
@@ -50,3 +58,25 @@ def test_margin_is_at_least_one_exactly_when_the_latch_rises(runs, method):
             assert (margin_q >= 1.0) == bool(out_q["jam"].any())
     assert outcomes == {True, False}, "the runs should give one flag and one quiet run"
 
+
+def test_worst_case_command_is_reproducible_and_writes_its_report(tmp_path):
+    def run(i):
+        return subprocess.run([str(EHA_FDD), "worst-case", "--method", "thesis", "--method", "stall", "--budget", "4",
+                               "--seed", "3", "--workers", "1", "--out", str(tmp_path / f"w{i}")],
+                              capture_output=True, text=True, timeout=120)
+
+    with ThreadPoolExecutor(max_workers=2) as pool:      # two commands of one process each
+        procs = list(pool.map(run, range(2)))
+    for proc in procs:
+        assert proc.returncode == 0, proc.stderr
+        assert "| thesis |" in proc.stdout and "| stall |" in proc.stdout
+    reports = [json.loads((tmp_path / f"w{i}" / "worst_case.json").read_text()) for i in range(2)]
+    assert reports[0] == reports[1]
+    runs_ = reports[0]["runs"]
+    assert len(runs_) <= 4 and {r["stage"] for r in runs_} == {"random", "refine"}
+    assert {r.get("refined_for") for r in runs_ if r["stage"] == "refine"} == {"thesis", "stall"}
+    for m in ("thesis", "stall"):
+        assert reports[0]["worst"][m]["margins"][m] == max(r["margins"][m] for r in runs_)
+    md = (tmp_path / "w0" / "worst_case.md").read_text()
+    assert "## thesis" in md and "## stall" in md and "Top 5" in md
+    assert (tmp_path / "w0" / "worst_case.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
