@@ -151,7 +151,7 @@ def ranked(records: list[dict], method: str) -> list[dict]:
 
 # how a parameter is shown: label, unit, scale from SI (the rig factors are shown as they are)
 _SHOWN = dict(amplitude_m=("amplitude", "mm", 1e3), frequency_hz=("frequency", "Hz", 1.0),
-              position_m=("position", "mm", 1e3), load_n=("load", "kN", 1e-3), abs_load_n=("|load|", "kN", 1e-3),
+              position_m=("position", "mm", 1e3), load_n=("load", "kN", 1e-3), abs_load_n=("abs(load)", "kN", 1e-3),
               load_sine_n=("load sine", "kN", 1e-3), load_sine_hz=("load sine", "Hz", 1.0),
               position_resolution_m=("encoder step", "um", 1e6))
 
