@@ -211,6 +211,18 @@ def test_stall_partial_following_below_the_ratio_is_a_stall():
     assert _stall(ref, following, np.zeros(n))[:, 0].max() < 20e-6 / 0.3 * 1.05
 
 
+def test_stall_reference_closing_in_on_a_rod_that_got_there_first_is_no_travel():
+    """A saturated fast step: the rod overshoots to the plateau before the lagged reference
+    arrives and stays there; the reference's last millimetres approach the rod."""
+    n = 400
+    ref = np.concatenate([0.05 + np.linspace(0.0, 2e-3, 100), np.full(n - 100, 0.052)])
+    rod = np.concatenate([0.05 + np.linspace(0.0, 2.3e-3, 60), np.full(n - 60, 0.0523)])
+    assert _stall(ref, rod, np.zeros(n))[:, 0].max() < 1e-12
+    # the same rod locked while the reference goes on past it is a stall
+    ref_on = np.concatenate([ref[:100], 0.052 + np.linspace(0.0, 1e-3, n - 100)])
+    assert _stall(ref_on, rod, np.zeros(n))[-1, 0] > 0.5e-3
+
+
 def test_stall_reset_forgets_the_anchor():
     m = StallMonitor(0, 0.0, 0.0, 1)
     m.step(0.0, 0.0, 0.0)

@@ -134,16 +134,16 @@ def _stall(m: StallMonitor, reference: np.ndarray, position: np.ndarray, d: np.n
     np.negative(push, out=push, where=lagged < position)
     travel = np.zeros(len(reference))
     band, ratio, anchor = m.band, m.ratio, m._anchor
+    y0, r0, closest = anchor if anchor is not None else (None, None, None)
     for j, (y, r) in enumerate(zip(position.tolist(), lagged.tolist())):
-        if anchor is None:
-            anchor = (y, r)
-            continue
-        excursion = abs(r - anchor[1])
-        if abs(y - anchor[0]) > band + ratio * excursion:
-            anchor = (y, r)
+        if y0 is None or abs(y - y0) > band + ratio * abs(r - r0):
+            y0, r0, closest = y, r, abs(r - y)
         else:
-            travel[j] = excursion
-    m._anchor = anchor
+            gap = abs(r - y0)
+            if gap < closest:
+                closest = gap
+            travel[j] = gap - closest
+    m._anchor = None if y0 is None else [y0, r0, closest]
     m._k += len(reference)
     _ring_store(m._refs, m._k, refs)
     _ring_store(m._forces, m._k, forces)

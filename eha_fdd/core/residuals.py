@@ -95,8 +95,10 @@ class StallMonitor:
     ``lag_samples`` so that a loop's response lag is not mistaken for a stall. Returned per
     sample:
 
-    - excursion [m]: how far the lagged reference has travelled since the rod last moved
-      (0 on re-anchoring) -- stiction holds a rod only while the demand creeps by tens of um;
+    - travel [m]: how far the lagged reference has moved away from the rod since the rod last
+      moved, counted from their closest approach since then (0 on re-anchoring; a reference
+      closing in on a rod that got there first, as after an overshoot, is no evidence until it
+      goes on past it) -- stiction holds a rod only while the demand creeps by tens of um;
     - push [N]: change of the disturbance estimate over the last ``force_samples``, signed so
       that it is positive when the drive pushes towards the reference (positive force opposes
       positive motion) -- a lock turns the controller's effort into force within ~0.1 s, a
@@ -112,7 +114,7 @@ class StallMonitor:
 
     def reset(self) -> None:
         self._k = -1
-        self._anchor: tuple[float, float] | None = None
+        self._anchor: list[float] | None = None   # rod, lagged reference, their closest gap since
 
     def step(self, reference_m: float, position_m: float, disturbance_n: float) -> tuple[float, float]:
         self._k += 1
@@ -126,15 +128,14 @@ class StallMonitor:
         push = disturbance_n - forces[(j + 1) % len(forces)]
         if lagged < position_m:
             push = -push
-        if self._anchor is None:
-            self._anchor = (position_m, lagged)
+        anchor = self._anchor
+        if anchor is None or abs(position_m - anchor[0]) > self.band + self.ratio * abs(lagged - anchor[1]):
+            self._anchor = [position_m, lagged, abs(lagged - position_m)]
             return 0.0, push
-        y0, r0 = self._anchor
-        travel = abs(lagged - r0)
-        if abs(position_m - y0) > self.band + self.ratio * travel:
-            self._anchor = (position_m, lagged)
-            return 0.0, push
-        return travel, push
+        gap = abs(lagged - anchor[0])
+        if gap < anchor[2]:
+            anchor[2] = gap
+        return gap - anchor[2], push
 
 
 class _RingWindow:
