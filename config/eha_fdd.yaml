@@ -31,7 +31,7 @@
       variance_threshold_n2_per_s2: 560000000.0  # [(N/s)^2] threshold on the variance of the disturbance rate; Eq. 5.20 tau (not printed): 3x the max over the 12 free bench runs (Table 5.1 even cases at 4 kN + odd counterparts at 14 kN; README, Calibration)
       error_threshold_m: 9.8e-05  # [m] threshold on the moving average of |reference - position|; Eq. 5.25 tau_j (not printed): 1.25x the max over the same 12 free bench runs
       warmup_s: 0.5  # [s] time after the first sample before a jam may be raised; chosen: observer transient after start-up
-      method: thesis  # [-] thesis: variance of the disturbance rate AND moving average of |e|; flow: RMS of the pump/rod flow mismatch AND moving average of |e|; stall: reference travel while the rod stays put AND the drive pushing towards it; thesis: Sec. 5.1.4; flow, stall: project (README, Detection methods)
+      method: stall  # [-] thesis: variance of the disturbance rate AND moving average of |e|; flow: RMS of the pump/rod flow mismatch AND moving average of |e|; stall: reference travel while the rod stays put AND the drive pushing towards it; thesis: Sec. 5.1.4; flow, stall: project; stall the default as it beats thesis on held-out randomized runs (README, Detection methods)
       flow_cutoff_hz: 10.0  # [Hz] low-pass of both velocities in the flow mismatch; chosen: above the 0.2-3 Hz demands, below quantization noise
       flow_leak_time_constant_s: 1.0  # [s] high-pass time constant removing the leakage flow from the flow mismatch; chosen: loads change over seconds; the jam signature within 0.2 s
       flow_window: 100  # [samples] window of the RMS flow mismatch; chosen: 0.1 s
@@ -41,7 +41,7 @@
       stall_follow_ratio: 0.2  # [1] fraction of the reference travel the rod must follow to count as free (method stall); chosen: a free rod follows >= 0.6 of its demand below 3 Hz
       stall_travel_threshold_m: 0.0001  # [m] reference travel while the rod stays put that confirms a stall (method stall); chosen: above the ~65 um a rod sticks by friction on the randomized bench
       stall_force_window_s: 0.1  # [s] horizon of the push (method stall); chosen: a lock builds kN within 0.1 s, a 2 kN 2 Hz load sine changes < 2.5 kN
-      stall_push_threshold_n: 5000.0  # [N] increase of the disturbance towards the reference over the force window (method stall); 0 false alarms on 200 randomized free runs, seeds 0-199 (README, Detection methods)
+      stall_push_threshold_n: 5000.0  # [N] increase of the disturbance towards the reference over the force window (method stall); chosen: 0 false alarms on 200 randomized free runs, seeds 0-199; held out: seeds 1000-1199 and the worst-case search (README, Detection methods)
     service:  # Live-service behaviour of the nodes (no effect on the numbers).
       stale_timeout_s: 0.5  # [s] no input for this long -> STALE; chosen: 500 missed samples
       status_period_s: 1.0  # [s] period of /diagnostics and of the jam re-publication; interface contract (jam at >= 1 Hz)

@@ -243,7 +243,8 @@ def cmd_evaluate(args) -> int:
         print(json.dumps(summaries))
         return 0
     keys = ("detection_rate", "false_alarms", "false_alarm_rate_95_upper", "false_alarms_per_hour",
-            "delay_p50_s", "delay_p95_s", "delay_max_s")
+            "max_free_margin", "delay_p50_s", "delay_p95_s", "delay_max_s", "demand_delay_p95_s",
+            "demand_delay_max_s")
     print("| method | detectable jams | " + " | ".join(keys) + " |")
     print("|---|---|" + "---|" * len(keys))
     for m, s in summaries.items():

@@ -303,7 +303,7 @@ def test_evaluator_keeps_its_windows_when_an_update_is_rejected(live_node):
         res = node.set_parameters([Parameter(name, value=bad)])[0]
         assert not res.successful and reason in res.reason
     assert node.evaluator.variance is window and node.params.values["detection"].variance_window == 200
-    assert node.evaluator.latch.detect_threshold == 5.6e8
+    assert node.params.values["detection"].variance_threshold_n2_per_s2 == 5.6e8
 
 
 # ----------------------------------------------------------------------------- samples

@@ -450,3 +450,28 @@ def test_calibrate_factor_times_armed_max():
 def test_calibrate_needs_a_run():
     with pytest.raises(ValueError):
         calibrate([], [])
+
+
+def test_evaluation_summary_counts_early_flags_and_delays_from_the_demand():
+    """A flag before the lock is a false alarm even in a jammed run; delays are counted both from
+    the lock and from the first demand after it; the failure lines name both."""
+    from eha_fdd.bench.evaluation import RunResult, failure_features, summarise
+
+    def run(seed, jammed, flag_s, demand_s=None, jam_s=20.0):
+        delay = None if flag_s is None or not jammed else flag_s - jam_s
+        return RunResult(seed=seed, jammed=jammed, detectable=demand_s is not None, reference="sine",
+                         amplitude_mm=1.0, frequency_hz=1.0, load_kn=0.0, load_sine_kn=0.0,
+                         lock_stiffness_n_per_m=0.0, jam_s=jam_s if jammed else None, demand_s=demand_s,
+                         flag_s=flag_s, delay_s=delay,
+                         demand_delay_s=None if flag_s is None or demand_s is None else flag_s - demand_s,
+                         margin=2.0 if flag_s else 0.5, max_variance=0.0, max_error_mm=0.0, max_flow_mm_s=0.0,
+                         duration_s=11.0)
+
+    runs = [run(1, True, 20.8, demand_s=20.6), run(2, True, 19.0), run(3, False, None), run(4, True, None, 20.1)]
+    s = summarise(runs)
+    assert (s["detectable_jams"], s["false_alarms"], s["missed"]) == (2, 1, [4])
+    assert s["delay_max_s"] == pytest.approx(0.8) and s["demand_delay_max_s"] == pytest.approx(0.2)
+    assert s["max_free_margin"] == 0.5
+    lines = failure_features(runs)
+    assert any(line.startswith("FALSE ALARM: seed 2 jammed") for line in lines)
+    assert any(line.startswith("SLOW: seed 1") and "0.200 s after the demand" in line for line in lines)

@@ -34,7 +34,7 @@ def _double(name, value):
 
 def test_runtime_threshold_change_reset_and_rejection(ros):
     node, start = ros
-    start("evaluator", {"detection.warmup_s": 0.0})
+    start("evaluator", {"detection.warmup_s": 0.0, "detection.method": "thesis"})   # fed variance and |e|
     jam = []
     node.create_subscription(Bool, "eha_fdd/jam", lambda m: jam.append(m.data), LATCHED_QOS)
     pub = node.create_publisher(Vector3Stamped, "eha_fdd/residuals", SENSOR_QOS)

@@ -163,7 +163,8 @@ def huge_rates(n):
 
 
 def detection(**kw):
-    base = dict(variance_window=50, error_window=30, warmup_s=0.1,
+    """The thesis method's windows and thresholds (what these tests are about), scaled down."""
+    base = dict(method="thesis", variance_window=50, error_window=30, warmup_s=0.1,
                 variance_threshold_n2_per_s2=2e5, error_threshold_m=4e-5)
     base.update(kw)
     return DetectionParams(**base)
@@ -190,11 +191,23 @@ def test_no_jam_while_windows_fill_or_during_warmup(kw, first):
 
 
 def test_defaults_arm_half_a_second_after_the_first_sample():
-    d = DetectionParams()
+    d = DetectionParams(method="thesis")   # the windows' defaults
     ev = Evaluator(d)
     out = eval_run(ev, huge_rates(600), np.full(600, 1.0))
     first = next(k for k, o in enumerate(out) if o.decision.jam)
     assert first * d.sample_time_s == pytest.approx(d.warmup_s)
+
+
+def test_default_method_stall_arms_after_the_warm_up_alone():
+    d = DetectionParams()
+    assert d.method == "stall"
+    ev = Evaluator(d)
+    out = [ev.step(0.0, 0.0, 0.0, 1e-3, 1e4) for _ in range(600)]   # 1 mm travel, 10 kN push
+    first = next(k for k, o in enumerate(out) if o.decision.jam)
+    assert first * d.sample_time_s == pytest.approx(d.warmup_s)
+    ev.restart()
+    ev.latch.reset()
+    assert not any(ev.step(0.0, 0.0, 0.0, 1e-3, 4e3).decision.jam for _ in range(600))   # push below 5 kN
 
 
 def test_nan_indicators_never_raise_the_flag():

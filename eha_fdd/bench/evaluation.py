@@ -15,8 +15,10 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import chi2
 
 from ..core.params import DetectorParams
+from ..core.pipeline import jam_margin
 from ..progress import bar
 from .params import BenchParams
 from .scenarios import random_scenario
@@ -38,9 +40,13 @@ class RunResult:
     frequency_hz: float
     load_kn: float
     load_sine_kn: float
+    lock_stiffness_n_per_m: float  # 0: rigid lock
     jam_s: float | None
+    demand_s: float | None        # first stamp after the lock with the reference DETECTABLE_DEMAND_M away
     flag_s: float | None          # stamp of the first jam flag, None if never
     delay_s: float | None         # flag - lock, for jammed runs
+    demand_delay_s: float | None  # flag - demand: the part of the delay a detector can act on
+    margin: float                 # pipeline.jam_margin: >= 1 where the flag rose
     max_variance: float
     max_error_mm: float
     max_flow_mm_s: float
@@ -57,11 +63,11 @@ def run_one(job) -> dict[str, RunResult]:
     scenario, plant = random_scenario(seed, jammed, bench_params)
     sig = simulate(scenario, plant)
     t = sig["t"]
-    detectable = False
+    demand = None
     if jammed:
-        after = (t >= scenario.jam_s) & (t <= scenario.jam_s + DEMAND_HORIZON_S)
-        ref = sig["reference_m"][after]
-        detectable = bool(np.max(np.abs(ref - ref[0])) >= DETECTABLE_DEMAND_M)
+        after = np.flatnonzero((t >= scenario.jam_s) & (t <= scenario.jam_s + DEMAND_HORIZON_S))
+        moved = np.abs(sig["reference_m"][after] - sig["reference_m"][after[0]]) >= DETECTABLE_DEMAND_M
+        demand = float(t[after[np.argmax(moved)]]) if moved.any() else None
     results = {}
     for name, det_params in methods.items():
         out = detect(sig, det_params)
@@ -69,11 +75,14 @@ def run_one(job) -> dict[str, RunResult]:
         flag = float(t[k]) if k >= 0 else None
         armed = out["armed"]
         results[name] = RunResult(
-            seed=seed, jammed=jammed, detectable=detectable, reference=scenario.reference,
+            seed=seed, jammed=jammed, detectable=demand is not None, reference=scenario.reference,
             amplitude_mm=round(scenario.amplitude_m * 1e3, 4), frequency_hz=round(scenario.frequency_hz, 4),
             load_kn=round(scenario.load_n / 1e3, 4), load_sine_kn=round(scenario.load_sine_n / 1e3, 4),
-            jam_s=scenario.jam_s, flag_s=flag,
+            lock_stiffness_n_per_m=plant.rig.lock_stiffness_n_per_m,
+            jam_s=scenario.jam_s, demand_s=demand, flag_s=flag,
             delay_s=None if (flag is None or not jammed) else flag - scenario.jam_s,
+            demand_delay_s=None if (flag is None or demand is None) else flag - demand,
+            margin=jam_margin(out, det_params.detection),
             max_variance=float(np.nanmax(out["variance_n2_per_s2"][armed])),
             max_error_mm=float(np.max(out["error_mean_m"][armed]) * 1e3),
             max_flow_mm_s=float(np.max(out["flow_rms_m_per_s"][armed]) * 1e3),
@@ -106,19 +115,24 @@ def summarise(results: list[RunResult]) -> dict:
     hours = sum(r.duration_s for r in free) / 3600 + sum((r.jam_s - 17.0) for r in jammed) / 3600
     n_fa = len(fa_free) + len(fa_early)
 
-    def pct(q):
-        return float(np.percentile(delays, q)) if delays.size else math.nan
+    demand_delays = np.array([r.demand_delay_s for r in hit]) if hit else np.zeros(0)
+
+    def pct(x, q):
+        return float(np.percentile(x, q)) if x.size else math.nan
 
     return dict(
         free_runs=len(free), jammed_runs=len(jammed), detectable_jams=len(detectable),
         detection_rate=len(hit) / len(detectable) if detectable else math.nan,
         missed=[r.seed for r in detectable if r not in hit],
         false_alarms=n_fa, false_alarm_rate_per_run=n_fa / max(len(free), 1),
-        # rule of three: no event in n trials bounds the rate below 3/n at 95 % confidence
-        false_alarm_rate_95_upper=(3.0 if n_fa == 0 else n_fa * 1.96) / max(len(free), 1),
+        # one-sided 95 % Poisson bound on the count (3.0 for none: the rule of three), per free run
+        false_alarm_rate_95_upper=float(chi2.ppf(0.95, 2 * (n_fa + 1)) / 2) / max(len(free), 1),
+        max_free_margin=max((r.margin for r in free), default=math.nan),
         nominal_hours=hours, false_alarms_per_hour=n_fa / hours if hours else math.nan,
         false_alarm_seeds=[(r.seed, r.jammed) for r in fa_free + fa_early],
-        delay_p50_s=pct(50), delay_p95_s=pct(95), delay_max_s=float(delays.max()) if delays.size else math.nan)
+        delay_p50_s=pct(delays, 50), delay_p95_s=pct(delays, 95), delay_max_s=pct(delays, 100),
+        demand_delay_p50_s=pct(demand_delays, 50), demand_delay_p95_s=pct(demand_delays, 95),
+        demand_delay_max_s=pct(demand_delays, 100))
 
 
 def failure_features(results: list[RunResult]) -> list[str]:
@@ -131,8 +145,10 @@ def failure_features(results: list[RunResult]) -> list[str]:
         if kind:
             lines.append(f"{kind}: seed {r.seed} {'jammed' if r.jammed else 'free'} {r.reference} "
                          f"{r.amplitude_mm:.2f} mm {r.frequency_hz:.2f} Hz, load {r.load_kn:+.1f} kN "
-                         f"+ {r.load_sine_kn:.1f} kN sine"
-                         + (f", delay {r.delay_s:.3f} s" if r.delay_s is not None else ""))
+                         f"+ {r.load_sine_kn:.1f} kN sine, lock "
+                         + (f"{r.lock_stiffness_n_per_m:.2g} N/m" if r.lock_stiffness_n_per_m else "rigid")
+                         + (f", delay {r.delay_s:.3f} s" if r.delay_s is not None else "")
+                         + (f" ({r.demand_delay_s:.3f} s after the demand)" if r.demand_delay_s is not None else ""))
     return lines
 
 
@@ -145,7 +161,8 @@ def write_report(results: list[RunResult], out_dir: Path, title: str) -> dict:
     lines = [f"# {title}", "", "| figure | value |", "|---|---|"]
     for key in ("free_runs", "jammed_runs", "detectable_jams", "detection_rate", "false_alarms",
                 "false_alarm_rate_per_run", "false_alarm_rate_95_upper", "false_alarms_per_hour",
-                "delay_p50_s", "delay_p95_s", "delay_max_s"):
+                "max_free_margin", "delay_p50_s", "delay_p95_s", "delay_max_s", "demand_delay_p50_s",
+                "demand_delay_p95_s", "demand_delay_max_s"):
         v = summary[key]
         lines.append(f"| {key} | {v:.4g} |" if isinstance(v, float) else f"| {key} | {v} |")
     lines += ["", "## Failures", ""] + (failure_features(results) or ["none"])

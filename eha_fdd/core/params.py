@@ -187,7 +187,8 @@ class DetectionParams:
         "threshold on the moving average of |reference - position|", 0.0, low_open=True)
     warmup_s: float = spec(0.5, "s", "chosen: observer transient after start-up",
                            "time after the first sample before a jam may be raised", 0.0, 60.0)
-    method: str = spec("thesis", "-", "thesis: Sec. 5.1.4; flow, stall: project (README, Detection methods)",
+    method: str = spec("stall", "-", "thesis: Sec. 5.1.4; flow, stall: project; stall the default as it beats "
+                       "thesis on held-out randomized runs (README, Detection methods)",
                        "thesis: variance of the disturbance rate AND moving average of |e|; flow: RMS of the "
                        "pump/rod flow mismatch AND moving average of |e|; stall: reference travel while the rod "
                        "stays put AND the drive pushing towards it", choices=("thesis", "flow", "stall"))
@@ -214,7 +215,8 @@ class DetectionParams:
     stall_force_window_s: float = spec(0.1, "s", "chosen: a lock builds kN within 0.1 s, a 2 kN 2 Hz load "
                                        "sine changes < 2.5 kN", "horizon of the push (method stall)", 0.001, 10.0)
     stall_push_threshold_n: float = spec(
-        5000.0, "N", "0 false alarms on 200 randomized free runs, seeds 0-199 (README, Detection methods)",
+        5000.0, "N", "chosen: 0 false alarms on 200 randomized free runs, seeds 0-199; held out: seeds "
+        "1000-1199 and the worst-case search (README, Detection methods)",
         "increase of the disturbance towards the reference over the force window (method stall)",
         0.0, low_open=True)
 
