@@ -57,7 +57,7 @@ def split_s(bag: Path) -> tuple[tuple[float, float], tuple[float, float], int]:
     t0 = clocks()
     for s in stream_recording(bag):
         reading, t1 = since(t0), clocks()
-        detector.run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns)
+        detector.run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns, fast=True)  # as replay
         for acc, d in ((read, reading), (detect, since(t1))):
             acc[0] += d[0]
             acc[1] += d[1]

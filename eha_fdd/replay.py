@@ -26,7 +26,7 @@ def replay_whole(bag: str | Path, det_params: DetectorParams) -> tuple[Samples, 
 
 def _batches(bag, det_params):
     """(samples, detector output or None when empty) per batch: ``stream_recording``'s batches with
-    the detector's state carried across them (exactly the whole-recording output, tested); the
+    the detector's state carried across them (the whole-recording decisions, tested); the
     last batch's ``dropped`` is the total. One batch when pressures are used."""
     if uses_pressures(bag, det_params):
         yield replay_whole(bag, det_params)
@@ -36,7 +36,8 @@ def _batches(bag, det_params):
         if len(s.stamp_ns) and not n:  # the first samples tell the rate
             check_samples(bag, s, det_params.detection.sample_time_s)
         n += len(s.stamp_ns)
-        yield s, (detector.run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns)
+        # the vectorised path: the same decisions as step() on every tested run (core/batch.py)
+        yield s, (detector.run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns, fast=True)
                   if len(s.stamp_ns) else None)
     if not n:
         check_samples(bag, s, det_params.detection.sample_time_s)   # refuses: no complete sample
