@@ -182,21 +182,32 @@ def cmd_calibrate(args) -> int:
         return _fail(f"parameter file '{out}': already exists, not overwritten")
     outputs = []
     d = det_params.detection
+    from dataclasses import replace
+
     from .progress import bar
 
+    # the thesis indicators are judged where the thesis latch is armed (windows full); the stall
+    # evidence does not depend on the method
+    thesis = replace(det_params, detection=replace(d, method="thesis"))
     for bag in bar(args.bags, desc="calibrate", unit="bag"):
-        _, o = replay_whole(bag, det_params)
+        _, o = replay_whole(bag, thesis)
         if not o["armed"].any():
             return _fail(f"recording '{bag}': shorter than the warm-up and windows, cannot calibrate")
         outputs.append(o)
-    tau_v, tau_e, report = calibrate(outputs, [o["armed"] for o in outputs], args.variance_factor,
-                                     args.error_factor)
+    tau_v, tau_e, tau_p, report = calibrate(outputs, [o["armed"] for o in outputs], args.variance_factor,
+                                            args.error_factor, args.push_factor, d.stall_travel_threshold_m)
     fields = {**d.__dict__, "variance_threshold_n2_per_s2": tau_v, "error_threshold_m": tau_e}
+    if tau_p is not None and tau_p > 0:
+        fields["stall_push_threshold_n"] = tau_p
     det_params.detection = DetectionParams(**fields)
     out.write_text(config_file.render(det_params, bench_params))
+    push = (f"max stall push with travel >= {d.stall_travel_threshold_m * 1e3:g} mm "
+            f"{report['max_push_with_travel_n']:.4g} N -> tau {tau_p:.4g} N" if tau_p else
+            f"stall travel never reached {d.stall_travel_threshold_m * 1e3:g} mm: stall push threshold kept "
+            f"({d.stall_push_threshold_n:g} N)")
     print(f"{report['rule']}: {report['nominal_runs']} runs, max variance {report['max_variance_n2_per_s2']:.4g} "
           f"(N/s)^2 -> tau {tau_v:.4g}; max moving average |e| {report['max_error_mean_m'] * 1e3:.4f} mm -> "
-          f"tau {tau_e * 1e3:.4f} mm; wrote {out}")
+          f"tau {tau_e * 1e3:.4f} mm; {push}; wrote {out}")
     return 0
 
 
@@ -354,6 +365,9 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--out", required=True, metavar="FILE.yaml")
     cal.add_argument("--variance-factor", type=float, default=3.0)
     cal.add_argument("--error-factor", type=float, default=1.25)
+    cal.add_argument("--push-factor", type=float, default=1.25,
+                     help="stall push threshold = factor x the largest push seen while the stall travel was over "
+                          "its threshold (kept when it never was)")
     cal.set_defaults(func=cmd_calibrate)
     live = sub.add_parser("run", help="live: bench + detector + evaluator nodes, print the jam flag")
     live.add_argument("--case", type=int, default=5, choices=range(1, 13), metavar="N",

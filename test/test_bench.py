@@ -438,12 +438,18 @@ def test_calibrate_factor_times_armed_max():
           "error_mean_m": np.array([1.0, 3e-5, 1e-5, 1e-5])}
     a1 = np.array([False, False, True, True, True])
     a2 = np.array([False, True, True, True])
-    tau_v, tau_e, report = calibrate([o1, o2], [a1, a2])
+    for o, travel, push in ((o1, [0.0, 1.0, 2e-4, 0.0, 5e-5], [0.0, 9e9, 3e3, 8e3, 9e3]),
+                            (o2, [1.0, 1.5e-4, 0.0, 0.0], [9e9, 1e3, 7e3, 7e3])):
+        o["stall_travel_m"], o["stall_push_n"] = np.array(travel), np.array(push)
+    tau_v, tau_e, tau_p, report = calibrate([o1, o2], [a1, a2], travel_threshold_m=1e-4)
+    assert tau_p == pytest.approx(1.25 * 3e3)    # only armed samples whose travel reached 0.1 mm
+    assert report["max_push_with_travel_n"] == 3e3
+    assert calibrate([o1], [a1], travel_threshold_m=1.0)[2] is None   # travel never there: no figure
     assert tau_v == pytest.approx(3.0 * 7.0)
     assert tau_e == pytest.approx(1.25 * 3e-5)
     assert report["nominal_runs"] == 2
     assert report["max_variance_n2_per_s2"] == 7.0 and report["max_error_mean_m"] == 3e-5
-    tau_v, tau_e, _ = calibrate([o1], [a1], variance_factor=2.0, error_factor=1.5)
+    tau_v, tau_e, _, _ = calibrate([o1], [a1], variance_factor=2.0, error_factor=1.5)
     assert (tau_v, tau_e) == (pytest.approx(10.0), pytest.approx(3e-5))
 
 

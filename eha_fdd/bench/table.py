@@ -6,6 +6,8 @@ import io
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 
 from ..core.params import DetectorParams
@@ -124,17 +126,26 @@ def format_csv(results: list[CaseResult]) -> str:
 
 
 def calibrate(outputs: list[dict], armed: list[np.ndarray], variance_factor: float = 3.0,
-              error_factor: float = 1.25) -> tuple[float, float, dict]:
+              error_factor: float = 1.25, push_factor: float = 1.25,
+              travel_threshold_m: float | None = None) -> tuple[float, float, float | None, dict]:
     """Thresholds from nominal (unjammed) runs only: factor x the largest armed indicator.
 
     ``outputs`` are detector outputs (``Detector.run``), ``armed`` masks of the samples
-    where the detector could decide. Returns (tau_variance, tau_error, report).
+    where the detector could decide. The stall push is calibrated only where it decides: the
+    largest push over armed samples whose stall travel reached ``travel_threshold_m`` (None
+    when no nominal sample got there: the data say nothing about it). Returns (tau_variance,
+    tau_error, tau_push or None, report).
     """
     if not outputs:
         raise ValueError("calibration needs at least one nominal recording")
     vmax = max(float(np.nanmax(o["variance_n2_per_s2"][a])) for o, a in zip(outputs, armed))
     emax = max(float(np.max(o["error_mean_m"][a])) for o, a in zip(outputs, armed))
+    travel = travel_threshold_m if travel_threshold_m is not None else math.inf
+    pushes = [o["stall_push_n"][a & (o["stall_travel_m"] >= travel)] for o, a in zip(outputs, armed)]
+    pmax = max((float(p.max()) for p in pushes if p.size), default=None)
     report = dict(rule=f"tau = factor x max over nominal runs (variance x{variance_factor:g}, "
-                       f"error x{error_factor:g})", nominal_runs=len(outputs),
-                  max_variance_n2_per_s2=vmax, max_error_mean_m=emax)
-    return variance_factor * vmax, error_factor * emax, report
+                       f"error x{error_factor:g}, stall push x{push_factor:g} where the travel reached its "
+                       f"threshold)", nominal_runs=len(outputs),
+                  max_variance_n2_per_s2=vmax, max_error_mean_m=emax, max_push_with_travel_n=pmax)
+    return (variance_factor * vmax, error_factor * emax, None if pmax is None else push_factor * max(pmax, 0.0),
+            report)
