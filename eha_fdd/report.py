@@ -12,7 +12,8 @@ import numpy as np
 from .core.params import DetectorParams, iter_fields
 from .recordings import RecordingError, Samples, check_bag_dir, unreadable
 
-PANELS = ("position", "error", "disturbance", "rate", "variance", "jam")
+# both methods' indicators: thesis (variance AND mean abs(e)), stall (travel AND push)
+PANELS = ("position", "error", "disturbance", "rate", "variance", "travel", "push", "jam")
 
 
 def topic_counts(bag: str | Path) -> dict[str, tuple[str, int]]:
@@ -70,7 +71,7 @@ def plot_recording(path: Path, title: str, s: Samples, out: dict, det_params: De
 
     d = det_params.detection
     t = s.stamp_s
-    fig, ax = panel_figure(PANELS, 14)
+    fig, ax = panel_figure(PANELS, 18)
     ax["position"].plot(t, s.reference_m * 1e3, "k--", lw=1, label="reference")
     load = s.load_force_n if s.load_force_n is not None and np.isfinite(s.load_force_n).any() else None
     draw_run(ax, t, s.position_m, out, "tab:red" if out["jam_index"] >= 0 else "tab:blue", "detector", load)

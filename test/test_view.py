@@ -107,7 +107,7 @@ def test_report_image_and_page(short_bags, replays):
     report = short_bags["work"] / "report"
     for name, colour, other in (("jammed", TAB_RED, TAB_BLUE), ("free", TAB_BLUE, TAB_RED)):
         png, page = report / f"{name}.png", (report / f"{name}.html").read_text()
-        assert imread(png).shape[:2] == (1120, 800)              # 10 x 14 in at 80 dpi
+        assert imread(png).shape[:2] == (1440, 800)              # 10 x 18 in at 80 dpi
         assert _pixels(png, colour) > 1000 and _pixels(png, other) < 50   # the run drawn in its verdict's colour
         embedded = re.search(r'src="data:image/png;base64,([^"]+)"', page).group(1)
         assert base64.b64decode(embedded) == png.read_bytes()    # self-contained

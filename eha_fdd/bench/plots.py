@@ -17,6 +17,8 @@ TITLES = {
     "rate": "rate of the estimated disturbance [kN/s] (Fig. 5.25)",
     "variance": "variance of the disturbance rate [(N/s)^2] (Fig. 5.26)",
     "error": "moving average of |reference - position| [mm] (Fig. 5.27)",
+    "travel": "stall travel: reference away from the held rod [mm] (method stall)",
+    "push": "stall push: disturbance change towards the reference [kN] (method stall)",
     "jam": "jam flag (Fig. 5.28)",
 }
 
@@ -36,7 +38,8 @@ def draw_run(axes: dict, t: np.ndarray, position_m: np.ndarray, out: dict, colou
     """One run's position and detector outputs (``Detector.run``) onto whichever panels exist."""
     panels = {"position": (position_m * 1e3, "plot"), "disturbance": (out["disturbance_n"] / 1e3, "plot"),
               "rate": (out["rate_n_per_s"] / 1e3, "plot"), "variance": (out["variance_n2_per_s2"], "semilogy"),
-              "error": (out["error_mean_m"] * 1e3, "plot")}
+              "error": (out["error_mean_m"] * 1e3, "plot"), "travel": (out["stall_travel_m"] * 1e3, "plot"),
+              "push": (out["stall_push_n"] / 1e3, "plot")}
     for name, (y, how) in panels.items():
         if name in axes:
             getattr(axes[name], how)(t, y, color=colour, lw=0.6 if name == "rate" else 1, label=label)
@@ -52,6 +55,10 @@ def finish_panels(axes: dict, detection: DetectionParams) -> None:
         axes["variance"].axhline(detection.variance_threshold_n2_per_s2, color="k", ls=":", label="threshold tau")
     if "error" in axes:
         axes["error"].axhline(detection.error_threshold_m * 1e3, color="k", ls=":", label="threshold tau_j")
+    if "travel" in axes:
+        axes["travel"].axhline(detection.stall_travel_threshold_m * 1e3, color="k", ls=":", label="threshold")
+    if "push" in axes:
+        axes["push"].axhline(detection.stall_push_threshold_n / 1e3, color="k", ls=":", label="threshold")
     if "jam" in axes:
         axes["jam"].set_yticks([0, 1])
     for name, a in axes.items():
