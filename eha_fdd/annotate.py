@@ -114,7 +114,7 @@ LAYOUT_FILE = Path(__file__).resolve().parent.parent / "config" / "foxglove_layo
 
 def foxglove_layout(detection: DetectionParams | None = None) -> dict:
     """A Foxglove Studio layout (Layouts > Import from file) of the inputs and outputs: one Plot
-    panel each for position/reference, disturbance/load cell, rate, both indicators, jam flag.
+    panel each for position/reference, disturbance/load cell, rate, both methods' indicators, jam flag.
     Time axis: receive (log) time, which an annotated bench recording keeps equal to the stamps."""
     d = detection or DetectionParams()
     plots = [
@@ -127,6 +127,10 @@ def foxglove_layout(detection: DetectionParams | None = None) -> dict:
          [("/eha_fdd/indicators.vector.x", "variance")]),
         (f"moving average abs(reference - position) [m], threshold {d.error_threshold_m:.3g} by default",
          [("/eha_fdd/indicators.vector.y", "mean abs(e)"), ("/eha_fdd/residuals.vector.y", "abs(e)")]),
+        (f"stall travel [m], threshold {d.stall_travel_threshold_m:.3g} by default",
+         [("/eha_fdd/stall.vector.x", "travel")]),
+        (f"stall push [N], threshold {d.stall_push_threshold_n:.3g} by default",
+         [("/eha_fdd/stall.vector.y", "push")]),
         ("jam flag", [("/eha_fdd/jam.data", "jam")]),
     ]
     config = {f"Plot!eha{i}": {"foxglovePanelTitle": title, "paths": [{"value": v, "label": label, "enabled": True,
