@@ -170,10 +170,12 @@ def cmd_validate_observers(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
-    """Choose both thresholds from nominal (unjammed) recordings only; write a parameter file."""
+    """Choose the thresholds from nominal (unjammed) recordings only; write a parameter file."""
+    from dataclasses import replace
+
     from . import config_file
     from .bench.table import calibrate
-    from .core.params import DetectionParams
+    from .progress import bar
     from .replay import replay_whole
 
     det_params, bench_params = config_file.load(args.params_file)
@@ -182,10 +184,6 @@ def cmd_calibrate(args) -> int:
         return _fail(f"parameter file '{out}': already exists, not overwritten")
     outputs = []
     d = det_params.detection
-    from dataclasses import replace
-
-    from .progress import bar
-
     # the thesis indicators are judged where the thesis latch is armed (windows full); the stall
     # evidence does not depend on the method
     thesis = replace(det_params, detection=replace(d, method="thesis"))

@@ -19,7 +19,9 @@ def replay_whole(bag: str | Path, det_params: DetectorParams) -> tuple[Samples, 
     the stamps; the chamber pressures where the recording has them and the parameters allow)."""
     s = read_recording(bag, det_params.service, det_params.plausibility)
     check_samples(bag, s, det_params.detection.sample_time_s)
-    pa, pb = (read_pressures(bag, s.stamp_ns) if uses_pressures(bag, det_params) else None) or (None, None)
+    # read_pressures gives None for a recording without pressure topics
+    pa, pb = (None if det_params.observer.pressure_feedback == "off" else read_pressures(bag, s.stamp_ns)) \
+        or (None, None)
     return s, Detector(det_params).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns,
                                        pressure_a_pa=pa, pressure_b_pa=pb)
 

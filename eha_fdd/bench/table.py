@@ -3,10 +3,9 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-
-import math
 
 import numpy as np
 

@@ -122,7 +122,7 @@ def _ring_store(ring: list[float], k: int, values: np.ndarray) -> None:
 
 def _stall(m: StallMonitor, reference: np.ndarray, position: np.ndarray, d: np.ndarray):
     """``StallMonitor.step`` over arrays: the push is a lagged difference; the anchor is a
-    sequential decision, run as a plain-float loop (the same operations, hence bit-identical)."""
+    sequential decision, made by the monitor's own ``travel`` sample by sample (bit-identical)."""
     lag, window = len(m._refs) - 1, len(m._forces) - 1
     if m._k < 0:  # as step(): at rest before the first sample
         past_r, past_f = np.full(lag, reference[0]), np.full(window, d[0])
@@ -132,18 +132,7 @@ def _stall(m: StallMonitor, reference: np.ndarray, position: np.ndarray, d: np.n
     lagged = refs[:len(reference)]
     push = d - forces[:len(d)]
     np.negative(push, out=push, where=lagged < position)
-    travel = np.zeros(len(reference))
-    band, ratio, anchor = m.band, m.ratio, m._anchor
-    y0, r0, closest = anchor if anchor is not None else (None, None, None)
-    for j, (y, r) in enumerate(zip(position.tolist(), lagged.tolist())):
-        if y0 is None or abs(y - y0) > band + ratio * abs(r - r0):
-            y0, r0, closest = y, r, abs(r - y)
-        else:
-            gap = abs(r - y0)
-            if gap < closest:
-                closest = gap
-            travel[j] = gap - closest
-    m._anchor = None if y0 is None else [y0, r0, closest]
+    travel = np.fromiter(map(m.travel, position.tolist(), lagged.tolist()), dtype=float, count=len(reference))
     m._k += len(reference)
     _ring_store(m._refs, m._k, refs)
     _ring_store(m._forces, m._k, forces)

@@ -128,14 +128,19 @@ class StallMonitor:
         push = disturbance_n - forces[(j + 1) % len(forces)]
         if lagged < position_m:
             push = -push
+        return self.travel(position_m, lagged), push
+
+    def travel(self, position_m: float, lagged_reference_m: float) -> float:
+        """The anchor decision for one sample (re-anchor, or keep and update the closest gap);
+        the travel it leaves. The batch path calls it too: it is sequential."""
         anchor = self._anchor
-        if anchor is None or abs(position_m - anchor[0]) > self.band + self.ratio * abs(lagged - anchor[1]):
-            self._anchor = [position_m, lagged, abs(lagged - position_m)]
-            return 0.0, push
-        gap = abs(lagged - anchor[0])
+        if anchor is None or abs(position_m - anchor[0]) > self.band + self.ratio * abs(lagged_reference_m - anchor[1]):
+            self._anchor = [position_m, lagged_reference_m, abs(lagged_reference_m - position_m)]
+            return 0.0
+        gap = abs(lagged_reference_m - anchor[0])
         if gap < anchor[2]:
             anchor[2] = gap
-        return gap - anchor[2], push
+        return gap - anchor[2]
 
 
 class _RingWindow:
