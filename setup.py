@@ -38,10 +38,10 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'eha-fdd = eha_fdd.cli:main',
-            'detector = eha_fdd.nodes.detector:main',
-            'evaluator = eha_fdd.nodes.evaluator:main',
-            'bench = eha_fdd.nodes.bench:main',
+            'eha-fdd = eha_fdd.app.cli:main',
+            'detector = eha_fdd.ros.detector:main',
+            'evaluator = eha_fdd.ros.evaluator:main',
+            'bench = eha_fdd.ros.bench:main',
         ],
     },
 )

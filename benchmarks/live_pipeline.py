@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from eha_fdd import live
+from eha_fdd.ros import run as live
 from eha_fdd.core.params import ServiceParams
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -68,7 +68,7 @@ class Monitor:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Bool
 
-        from eha_fdd.nodes.common import LATCHED_QOS, SENSOR_QOS
+        from eha_fdd.ros.common import LATCHED_QOS, SENSOR_QOS
 
         def on_input(msg, info):
             k = self._index(msg)
@@ -128,10 +128,10 @@ def measure(duration_s: float, executor: str, depth: int) -> dict:
     unseen = int(((mon.input_src[:last] > 0) & (mon.decision_src[:last] == 0)).sum())
     lat = (mon.decision_src[both] - mon.input_src[both]) / 1e6
     p50, p99, mx = (np.percentile(lat, [50, 99]).tolist() + [float(lat.max())]) if lat.size else (np.nan,) * 3
-    jam_stamp = diag.get("jam", {}).get("jam stamp [s]", "")
+    jam_stamp = result["jam_stamp_s"]
     jam_latency = None
-    if jam_stamp and mon.jam_src is not None:
-        k = int(round((float(jam_stamp) - START_S) * 1000))
+    if jam_stamp is not None and mon.jam_src is not None:
+        k = int(round((jam_stamp - START_S) * 1000))
         if 0 <= k < len(mon.input_src) and mon.input_src[k]:
             jam_latency = (mon.jam_src - int(mon.input_src[k])) / 1e6
     node_drops = sum(int(diag.get(task, {}).get(key, 0) or 0)

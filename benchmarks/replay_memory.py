@@ -30,7 +30,7 @@ def peak_rss_mb(cmd: list[str]) -> float:
 def main(short_min: float, long_min: float) -> None:
     bags = {m: contract_bag(m, "mcap") for m in (short_min, long_min)}
     replay = {m: peak_rss_mb([str(EHA_FDD), "replay", str(b), "--json"]) for m, b in bags.items()}
-    whole = {m: peak_rss_mb([sys.executable, "-c", "import sys; from eha_fdd.recordings import read_recording; "
+    whole = {m: peak_rss_mb([sys.executable, "-c", "import sys; from eha_fdd.io.recordings import read_recording; "
                              "read_recording(sys.argv[1])", str(b)]) for m, b in bags.items()}
     growth = replay[long_min] / replay[short_min]
     for m in bags:

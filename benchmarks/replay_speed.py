@@ -23,7 +23,7 @@ from synthetic_bag import contract_bag
 
 from eha_fdd.core.params import DetectorParams
 from eha_fdd.core.pipeline import Detector
-from eha_fdd.recordings import REQUIRED, _typestore, stream_recording
+from eha_fdd.io.recordings import REQUIRED, _typestore, stream_recording
 
 TARGET_X = 200
 EHA_FDD = Path(sys.executable).with_name("eha-fdd")

@@ -14,7 +14,7 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
 from eha_fdd.bench.scenarios import table_case, with_
 from eha_fdd.bench.simulate import simulate
-from eha_fdd.recordings import REQUIRED, _typestore, write_recording
+from eha_fdd.io.recordings import REQUIRED, _typestore, write_recording
 
 ROOT = Path(tempfile.gettempdir()) / "eha_fdd_bench"
 TILE_S = 10

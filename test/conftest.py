@@ -175,7 +175,7 @@ def ros_client(monkeypatch, domain: int, name: str = "test_client"):
 
     import rclpy
 
-    from eha_fdd.live import node_command
+    from eha_fdd.ros.run import node_command
 
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))

@@ -22,9 +22,9 @@ import yaml
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from eha_fdd.cli import main
+from eha_fdd.app.cli import main
 from eha_fdd.core.pairing import StampPairer
-from eha_fdd.recordings import REQUIRED, read_recording, write_recording
+from eha_fdd.io.recordings import REQUIRED, read_recording, write_recording
 from conftest import dds_domain
 from test_cli import REPO, assert_one_line_error, verdict
 
@@ -172,7 +172,7 @@ def test_bad_recording_is_a_one_line_error_naming_it(cases, name, needle):
     path, proc = cases[name]
     line = assert_one_line_error(proc, str(path), needle)
     if name in ("500hz", "2khz"):
-        assert "/eha/position" in line and "1000 Hz" in line
+        assert "/eha/torque_command" in line and "1000 Hz" in line   # the first input in the contract's order
 
 
 def test_reference_slice_is_free_and_complete(cases):
@@ -240,7 +240,7 @@ def test_nodes_refuse_bad_parameters_at_start(bad_params_files, monkeypatch):
     """A node given a bad parameter file exits 2 with the same one line (unknown keys included,
     which rclpy itself would ignore)."""
     pytest.importorskip("rclpy")
-    from eha_fdd.live import node_command
+    from eha_fdd.ros.run import node_command
 
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("ROS_DOMAIN_ID", str(dds_domain(63)))
@@ -273,7 +273,7 @@ def live_node(monkeypatch):
 def test_detector_keeps_its_observer_when_an_update_is_rejected(live_node):
     from rclpy.parameter import Parameter
 
-    from eha_fdd.nodes.detector import DetectorNode
+    from eha_fdd.ros.detector import DetectorNode
 
     node = live_node(DetectorNode)
     old = node.estimator
@@ -293,7 +293,7 @@ def test_detector_keeps_its_observer_when_an_update_is_rejected(live_node):
 def test_evaluator_keeps_its_windows_when_an_update_is_rejected(live_node):
     from rclpy.parameter import Parameter
 
-    from eha_fdd.nodes.evaluator import EvaluatorNode
+    from eha_fdd.ros.evaluator import EvaluatorNode
 
     node = live_node(EvaluatorNode)
     window = node.evaluator.variance
@@ -311,8 +311,8 @@ def _sender(node):
     """send(stamp_ns, topic, value or None for an empty array) through the node's own callbacks."""
     from sensor_msgs.msg import JointState
 
-    from eha_fdd.nodes.common import set_stamp
-    from eha_fdd.nodes.detector import INPUTS
+    from eha_fdd.ros.common import set_stamp
+    from eha_fdd.ros.detector import INPUTS
 
     callbacks = {s.topic_name.lstrip("/"): s.callback for s in node.subscriptions}
 
@@ -329,7 +329,7 @@ def test_detector_node_drops_bad_samples_and_counts_them(live_node):
     """The live callbacks (called directly): NaN or inf in any field, an empty array, a value beyond
     its plausibility bound, a duplicate and an out-of-order part are dropped and counted; the good
     samples around them pass, and a stamp jump back restarts pairing instead of dropping the rest."""
-    from eha_fdd.nodes.detector import INPUTS, DetectorNode
+    from eha_fdd.ros.detector import INPUTS, DetectorNode
 
     node = live_node(DetectorNode)
     good = {"eha/torque_command": 1.0, "eha/position": 0.1, "eha/motor_speed": 2.0, "eha/position_reference": 0.1}
@@ -372,7 +372,7 @@ def test_detector_node_warns_on_input_at_another_rate(live_node):
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
 
-    from eha_fdd.nodes.detector import INPUTS, DetectorNode
+    from eha_fdd.ros.detector import INPUTS, DetectorNode
 
     node = live_node(DetectorNode)
     send = _sender(node)

@@ -17,7 +17,7 @@ from eha_fdd.core.batch import FAST_RTOL, window_stats
 from eha_fdd.core.params import DetectionParams, DetectorParams, ObserverParams
 from eha_fdd.core.pipeline import BATCH_FIELDS, Detector
 from eha_fdd.core.residuals import MovingAverage, WindowedVariance
-from eha_fdd.recordings import read_recording
+from eha_fdd.io.recordings import read_recording
 
 KEYS = ("torque_n_m", "position_m", "speed_rad_per_s", "reference_m")
 DECISIONS = ("armed", "detect", "confirm", "jam")

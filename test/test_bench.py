@@ -16,7 +16,7 @@ from eha_fdd.bench.plant import N_STATES, Rig
 from eha_fdd.bench.scenarios import (FREE_LOAD_N, JAM_LOAD_N, LOAD_RAMP_S, LOAD_START_S, LOCK_TIME_S,
                                      MOTION_START_S, random_scenario, table_case, with_)
 from eha_fdd.bench.simulate import SIGNALS, simulate
-from eha_fdd.bench.table import CaseResult, calibrate, run_table
+from eha_fdd.studies.table import CaseResult, calibrate, run_table
 from eha_fdd.core.params import DetectorParams
 
 P = BenchParams()
@@ -461,7 +461,7 @@ def test_calibrate_needs_a_run():
 def test_evaluation_summary_counts_early_flags_and_delays_from_the_demand():
     """A flag before the lock is a false alarm even in a jammed run; delays are counted both from
     the lock and from the first demand after it; the failure lines name both."""
-    from eha_fdd.bench.evaluation import RunResult, failure_features, summarise
+    from eha_fdd.studies.evaluation import RunResult, failure_features, summarise
 
     def run(seed, jammed, flag_s, demand_s=None, jam_s=20.0):
         delay = None if flag_s is None or not jammed else flag_s - jam_s

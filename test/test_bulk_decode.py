@@ -1,4 +1,4 @@
-"""The bulk paths equal the one-by-one reference: CDR decoding (``eha_fdd.cdr``) equals ``rosbags``
+"""The bulk paths equal the one-by-one reference: CDR decoding (``eha_fdd.io.cdr``) equals ``rosbags``
 ``deserialize_cdr`` on every message, and ``StampPairer.add_many`` equals ``add`` part by part."""
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import pytest
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from eha_fdd import cdr
+from eha_fdd.io import cdr
 from eha_fdd.core.pairing import StampPairer
-from eha_fdd.recordings import LOAD_FORCE_TOPIC, REQUIRED
+from eha_fdd.io.recordings import LOAD_FORCE_TOPIC, REQUIRED
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 T = STORE.types
@@ -36,7 +36,7 @@ def assert_same(raws, msgtype, field):
 def test_every_message_of_the_reference_bags(bag):
     with Reader(bag) as reader:
         for conn in reader.connections:
-            field = REQUIRED[conn.topic][1] if conn.topic in REQUIRED else "force.x"
+            field = REQUIRED[conn.topic][1] if conn.topic in REQUIRED else "wrench.force.x"
             assert conn.topic in REQUIRED or conn.topic == LOAD_FORCE_TOPIC
             raws = [raw for _, _, raw in reader.messages(connections=[conn])]
             assert len(raws) == conn.msgcount > 0
@@ -86,7 +86,7 @@ def test_wrench_and_pressure():
     V = T["geometry_msgs/msg/Vector3"]
     wrenches = [STORE.serialize_cdr(T[wr](header=header(10**9 * k + k, "f" * (k % 4)), wrench=T["geometry_msgs/msg/Wrench"](
         force=V(x=k * 0.5 - 3, y=1.0, z=2.0), torque=V(x=0.0, y=0.0, z=float("nan")))), wr) for k in range(50)]
-    assert_same(wrenches, wr, "force.x")
+    assert_same(wrenches, wr, "wrench.force.x")
     pressures = [STORE.serialize_cdr(T[fp](header=header(k, "p" * (k % 3)), fluid_pressure=1e5 + k, variance=0.0), fp)
                  for k in range(50)]
     assert_same(pressures, fp, "fluid_pressure")

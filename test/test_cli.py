@@ -17,16 +17,16 @@ import numpy as np
 import pytest
 import yaml
 
-from eha_fdd import config_file
+from eha_fdd.io import param_file as config_file
 from eha_fdd.core.params import DetectorParams
 from eha_fdd.core.pipeline import Detector
-from eha_fdd.recordings import read_ground_truth, read_recording
+from eha_fdd.io.recordings import read_ground_truth, read_recording
 
 REPO = Path(__file__).resolve().parent.parent
 _SCRIPT = Path(sys.executable).parent / "eha-fdd"
 # the console script of this interpreter's environment (the venv); elsewhere (a colcon install puts
 # it in lib/eha_fdd, off PATH) the same entry point through the module
-EHA_FDD = [str(_SCRIPT)] if _SCRIPT.is_file() else [sys.executable, "-m", "eha_fdd.cli"]
+EHA_FDD = [str(_SCRIPT)] if _SCRIPT.is_file() else [sys.executable, "-m", "eha_fdd.app.cli"]
 CONFIG = REPO / "config" / "eha_fdd.yaml"
 VERDICT_KEYS = {"jam", "jam_stamp", "samples", "dropped", "duration_s"}
 

@@ -28,9 +28,9 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Bool  # noqa: E402
 
-from eha_fdd.live import LEVELS, node_command  # noqa: E402
-from eha_fdd.nodes.common import LATCHED_QOS, SENSOR_QOS, set_stamp  # noqa: E402
-from eha_fdd.recordings import read_recording  # noqa: E402
+from eha_fdd.ros.run import LEVELS, node_command  # noqa: E402
+from eha_fdd.ros.common import LATCHED_QOS, SENSOR_QOS, set_stamp  # noqa: E402
+from eha_fdd.io.recordings import read_recording  # noqa: E402
 
 DOMAIN = dds_domain(64)
 BAGS = Path(__file__).resolve().parent.parent / "bags"

@@ -7,7 +7,7 @@ pytest.importorskip("rclpy")
 
 from conftest import dds_domain  # noqa: E402
 
-from eha_fdd import live  # noqa: E402
+from eha_fdd.ros import run as live  # noqa: E402
 
 DOMAIN = dds_domain(60)  # unique per test module: tests of other modules may run DDS at the same time
 
@@ -92,7 +92,8 @@ def test_live_recording_replays_to_the_live_verdict(tmp_path):
         rec.wait(timeout=30)
     assert rec.returncode == 0, rec.stderr.read()
     rec.stderr.close()
-    live_stamp = float(_evaluator(result)[2]["jam stamp [s]"])
+    live_stamp = result["jam_stamp_s"]   # the structured verdict (eha_fdd/jam_stamp)
+    assert live_stamp == float(_evaluator(result)[2]["jam stamp [s]"])
     replay = subprocess.run([str(cli), "replay", str(bag), "--json"], capture_output=True, text=True, timeout=120)
     verdict = json.loads(replay.stdout)
     # SIGINT can cut the last sample between its topics: at most that one is incomplete

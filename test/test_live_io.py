@@ -27,10 +27,10 @@ from conftest import dds_domain  # noqa: E402
 
 from eha_fdd.bench.scenarios import table_case, with_  # noqa: E402
 from eha_fdd.bench.simulate import simulate  # noqa: E402
-from eha_fdd.recordings import read_recording, write_recording  # noqa: E402
+from eha_fdd.io.recordings import read_recording, write_recording  # noqa: E402
 
 _SCRIPT = Path(sys.executable).parent / "eha-fdd"
-EHA_FDD = [str(_SCRIPT)] if _SCRIPT.is_file() else [sys.executable, "-m", "eha_fdd.cli"]
+EHA_FDD = [str(_SCRIPT)] if _SCRIPT.is_file() else [sys.executable, "-m", "eha_fdd.app.cli"]
 DOMAIN_BASE = dds_domain(50)
 TEST_BUDGET_S = 55.0
 A_SAMPLES = 2500          # 2.5 s at 1 kHz
@@ -212,8 +212,8 @@ def _bad_bags(bag_a: Path, tmp_path: Path) -> list[Path]:
 
 
 def test_bad_bags_give_the_messages_of_read_recording(bag_a, tmp_path):
-    from eha_fdd import live_io
-    from eha_fdd.recordings import RecordingError
+    from eha_fdd.ros import record_play as live_io
+    from eha_fdd.io.recordings import RecordingError
 
     for bag in _bad_bags(bag_a, tmp_path):    # all refused before rclpy starts
         with pytest.raises(RecordingError) as offline:

@@ -11,7 +11,7 @@ from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
 from std_msgs.msg import Bool  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from eha_fdd.nodes.common import LATCHED_QOS, SENSOR_QOS  # noqa: E402
+from eha_fdd.ros.common import LATCHED_QOS, SENSOR_QOS  # noqa: E402
 
 DOMAIN = dds_domain(61)
 

@@ -21,7 +21,8 @@ import pytest
 
 from eha_fdd.core.model import THESIS_EQ_5_10_A, THESIS_EQ_5_14_L, eha_model
 from eha_fdd.core.observers import design_observer
-from eha_fdd.core.params import EhaParams, ObserverParams, ParameterError
+from eha_fdd.core.params import EhaParams, ObserverParams
+from eha_fdd.core.spec import ParameterError
 
 T = 1e-3
 STRUCTURES = ("augmented", "thesis")
@@ -83,7 +84,9 @@ def test_thesis_state_observer_reaches_eq_5_13_and_joint_observer_is_eq_5_18_5_1
     match(d.continuous_poles(), np.linalg.eigvals(f), 1e-6)
     # same input -> disturbance transfer at DC (continuous: -h F^-1 G)
     dc_mine = -np.array([0, 0, 0, 0, 1.0]) @ np.linalg.solve(f, g)
-    np.testing.assert_allclose(d.dc_gain_to_disturbance(), dc_mine, rtol=1e-6, atol=1e-6)
+    # atol on the gains' scale (N per N*m and rad/s: ~2e4): the position gain is 0 up to the rounding of
+    # a solve through the -0.1 rad/s pole (seen -5.8e-6 with numpy 2.4 / OpenBLAS on this machine)
+    np.testing.assert_allclose(d.dc_gain_to_disturbance(), dc_mine, rtol=1e-6, atol=1e-9 * np.abs(dc_mine).max())
     # the slow poles of Eq. 5.13 survive into the joint observer
     match(d.continuous_poles(), [-386.27 + 1643.73j, -386.27 - 1643.73j, -27.446, -2.1497, -0.96547],
           1e-4)
@@ -97,7 +100,7 @@ def test_discretisation_is_exact_zoh(structure):
     assert np.abs(d.discrete_poles()).max() < 1.0
     # ZOH: the discrete DC gain equals the continuous one (-h F^-1 G) exactly
     dc_c = -d.h @ np.linalg.solve(d.F, d.G)
-    np.testing.assert_allclose(d.dc_gain_to_disturbance(), dc_c, rtol=1e-7, atol=1e-6)
+    np.testing.assert_allclose(d.dc_gain_to_disturbance(), dc_c, rtol=1e-7, atol=1e-9 * np.abs(dc_c).max())
     # and gamma = integral of expm(F s) ds G, i.e. F^-1 (phi - I) G
     np.testing.assert_allclose(d.gamma, np.linalg.solve(d.F, (d.phi - np.eye(5)) @ d.G),
                                rtol=1e-6, atol=1e-12 * np.abs(d.gamma).max())

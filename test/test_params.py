@@ -8,9 +8,9 @@ import re
 import pytest
 import yaml
 
-from eha_fdd.core.params import (DetectionParams, DetectorParams, EhaParams, LoadSimParams,
-                                 ObserverParams, ParameterError, flat_dict, iter_fields, load_detector_params,
-                                 to_dict)
+from eha_fdd.core.params import DetectionParams, DetectorParams, EhaParams, LoadSimParams, ObserverParams
+from eha_fdd.core.spec import ParameterError, flat_dict, iter_fields, to_dict
+from eha_fdd.io.param_file import load_detector_params
 
 
 def write(tmp_path, doc, name="params.yaml"):
@@ -242,7 +242,7 @@ def test_every_leaf_parameter_documents_unit_source_and_description():
 
 def test_every_default_passes_its_own_bounds():
     """The defaults must satisfy the constraints they declare (what a file is checked against)."""
-    from eha_fdd.core.params import check_value
+    from eha_fdd.core.spec import check_value
     for name, f, value in iter_fields(DetectorParams):
         assert check_value(name, f, value) == value, name
 

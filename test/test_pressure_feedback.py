@@ -12,8 +12,8 @@ from eha_fdd.bench.scenarios import Scenario
 from eha_fdd.bench.simulate import simulate
 from eha_fdd.core.model import THESIS_EQ_5_3_A, THESIS_EQ_5_7_L, load_sim_model
 from eha_fdd.core.observers import design_load_sim_observer, design_pressure_observer
-from eha_fdd.core.params import (DetectorParams, EhaParams, LoadSimObserverParams, LoadSimParams, ObserverParams,
-                                 ParameterError)
+from eha_fdd.core.params import DetectorParams, EhaParams, LoadSimObserverParams, LoadSimParams, ObserverParams
+from eha_fdd.core.spec import ParameterError
 from eha_fdd.core.pipeline import Detector, LoadSimEstimator, make_estimator
 
 T = 1e-3
@@ -178,8 +178,8 @@ def test_replay_uses_recorded_pressures_when_allowed(bench, tmp_path):
     import sys
     from pathlib import Path
 
-    from eha_fdd.replay import replay_whole as _replay
-    from eha_fdd.recordings import read_pressures, write_recording
+    from eha_fdd.io.replay import replay_whole as _replay
+    from eha_fdd.io.recordings import read_pressures, write_recording
 
     bag = write_recording(tmp_path / "with", bench)
     auto = dataclasses.replace(DetectorParams(), observer=ObserverParams(pressure_feedback="auto"))
@@ -197,7 +197,7 @@ def test_replay_uses_recorded_pressures_when_allowed(bench, tmp_path):
     params = tmp_path / "pf.yaml"
     params.write_text("/**:\n  ros__parameters:\n    observer:\n      pressure_feedback: auto\n")
     script = Path(sys.executable).parent / "eha-fdd"
-    cmd = [str(script)] if script.is_file() else [sys.executable, "-m", "eha_fdd.cli"]
+    cmd = [str(script)] if script.is_file() else [sys.executable, "-m", "eha_fdd.app.cli"]
     proc = subprocess.run(cmd + ["replay", str(bag), "--json", "--params-file", str(params)],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
@@ -208,7 +208,7 @@ def test_replay_uses_recorded_pressures_when_allowed(bench, tmp_path):
 
 def test_validation_tables_compare_the_observers(bench):
     """The pieces of ``eha-fdd validate-observers`` (whose 48 s run is too long for the suite)."""
-    from eha_fdd.bench.validation import _markdown, error_table, run_observers, shuttle_table
+    from eha_fdd.studies.validation import _markdown, error_table, run_observers, shuttle_table
 
     est = run_observers(DetectorParams(), bench)
     rows = {(r["signal"], r["mode"]): r for r in error_table(bench["t"], est, settled_s=1.0)}

@@ -45,7 +45,7 @@ from sensor_msgs.msg import FluidPressure, JointState  # noqa: E402
 
 from eha_fdd.bench.scenarios import Scenario  # noqa: E402
 from eha_fdd.bench.simulate import simulate  # noqa: E402
-from eha_fdd.nodes.common import SENSOR_QOS  # noqa: E402
+from eha_fdd.ros.common import SENSOR_QOS  # noqa: E402
 
 DOMAIN = dds_domain(65)
 

@@ -14,7 +14,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from eha_fdd.bench.scenarios import table_case, with_
 from eha_fdd.bench.simulate import simulate
-from eha_fdd.recordings import (GROUND_TRUTH_FILE, REQUIRED, RecordingError, read_ground_truth,
+from eha_fdd.io.recordings import (GROUND_TRUTH_FILE, REQUIRED, RecordingError, read_ground_truth,
                                 read_recording, write_recording)
 
 STORE = get_typestore(Stores.ROS2_JAZZY)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from eha_fdd.recordings import read_ground_truth
+from eha_fdd.io.recordings import read_ground_truth
 
 BAGS = Path(__file__).resolve().parent.parent / "bags"
 EXPECTED = json.loads((BAGS / "expected.json").read_text())

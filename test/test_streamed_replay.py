@@ -15,14 +15,15 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
-from eha_fdd import recordings
+from eha_fdd.io import recordings
 from eha_fdd.bench.scenarios import table_case, with_
 from eha_fdd.bench.simulate import simulate
 from eha_fdd.core.pairing import StampPairer
 from eha_fdd.core.params import DetectorParams, PlausibilityParams, ServiceParams
 from eha_fdd.core.pipeline import BATCH_FIELDS, Detector
-from eha_fdd.recordings import LOAD_FORCE_TOPIC, REQUIRED, read_recording, stream_recording, write_recording
-from eha_fdd.replay import replay_verdict
+from eha_fdd import contract
+from eha_fdd.io.recordings import COLUMNS, LOAD_FORCE_TOPIC, REQUIRED, read_recording, stream_recording, write_recording
+from eha_fdd.io.replay import replay_verdict
 from test_recordings import CONTRACT, JOINT, STORE, build_bag, joint, regular_records
 
 BAGS = sorted(p for p in (Path(__file__).resolve().parent.parent / "bags").iterdir() if p.is_dir())
@@ -42,7 +43,7 @@ def _reference_read(path, service):
     svc = service or ServiceParams()
     # the live detector's rule: plausibility bounds, and a jump back beyond max_gap_s restarts
     pairer = StampPairer(4, int(round(svc.reorder_window_s * 1e9)), svc.pending_limit,
-                         PlausibilityParams().bounds(("position", "speed", "torque", "reference")),
+                         PlausibilityParams().bounds(contract.INPUT_PARTS),
                          int(round(svc.max_gap_s * 1e9)))
     index = {t: i for i, t in enumerate(REQUIRED)}
     force, rows = {}, []
@@ -67,7 +68,7 @@ def assert_reads_as_reference(path, service=None):
     stamps, values, dropped, load = reference_read(path, service)
     s = read_recording(path, service)
     np.testing.assert_array_equal(s.stamp_ns, stamps)
-    got = np.column_stack([s.position_m, s.speed_rad_per_s, s.torque_n_m, s.reference_m])
+    got = np.column_stack([getattr(s, name) for name in COLUMNS])
     assert got.tobytes() == values.tobytes()
     assert s.dropped == dropped
     assert (s.load_force_n is None) == (load is None)

@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 from eha_fdd.bench.params import BenchParams, LiveBenchParams, ScenarioParams
-from eha_fdd.core.params import DetectorParams, iter_fields
+from eha_fdd.core.params import DetectorParams
+from eha_fdd.core.spec import iter_fields
 
 from test_cli import REPO, run, verdict
 
@@ -45,7 +46,7 @@ def _cropped(src: Path, dst: Path, start_s: float, end_s: float, holes=()) -> Pa
     (stamp ranges [a, b) in s), written by the project's own writer."""
     import numpy as np
 
-    from eha_fdd.recordings import read_recording, write_recording
+    from eha_fdd.io.recordings import read_recording, write_recording
 
     s = read_recording(src)
     keep = (s.stamp_s >= start_s) & (s.stamp_s < end_s)
@@ -119,8 +120,8 @@ def test_report_image_and_page(short_bags, replays):
 
 def test_report_statistics_find_the_holes(short_bags):
     from eha_fdd.core.params import DetectorParams
-    from eha_fdd.recordings import read_recording
-    from eha_fdd.report import input_statistics
+    from eha_fdd.io.recordings import read_recording
+    from eha_fdd.app.report import input_statistics
 
     stats = input_statistics(short_bags["jammed"], read_recording(short_bags["jammed"]), DetectorParams())
     assert (stats["holes"], stats["missing_samples"], stats["observer_restarts"]) == (3, 103, 1)
@@ -134,7 +135,7 @@ def test_annotated_bag_holds_the_recording_and_the_replay(short_bags, replays):
     from rosbags.typesys import Stores, get_typestore
 
     from eha_fdd.core.pipeline import Detector
-    from eha_fdd.recordings import read_recording
+    from eha_fdd.io.recordings import read_recording
 
     store = get_typestore(Stores.ROS2_JAZZY)
 
@@ -191,9 +192,9 @@ def test_foxglove_layout_is_generated_and_plots_the_annotated_topics(short_bags,
     import json
     from rosbags.rosbag2 import Reader
 
-    from eha_fdd.annotate import LAYOUT_FILE, layout_text
+    from eha_fdd.io.annotate import LAYOUT_FILE, layout_text
 
-    assert LAYOUT_FILE.read_text() == layout_text(), "run `python -m eha_fdd.annotate` to regenerate it"
+    assert LAYOUT_FILE.read_text() == layout_text(), "run `python -m eha_fdd.io.annotate` to regenerate it"
     layout = json.loads(LAYOUT_FILE.read_text())
     with Reader(short_bags["work"] / "annotated") as reader:
         topics = {c.topic for c in reader.connections}

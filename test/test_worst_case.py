@@ -14,7 +14,7 @@ import pytest
 
 from eha_fdd.bench.scenarios import table_case, with_
 from eha_fdd.bench.simulate import simulate
-from eha_fdd.bench.table import detect
+from eha_fdd.studies.table import detect
 from eha_fdd.core.params import DetectorParams
 from eha_fdd.core.pipeline import LATCH_INPUTS, jam_margin
 

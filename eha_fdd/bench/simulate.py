@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import contract
 from ..core.model import load_sim_linearisation
 from .params import BenchParams
 from .plant import Rig
@@ -61,6 +62,11 @@ SIGNALS = ("t", "reference_m", "position_m", "speed_rad_per_s", "torque_n_m", "l
            "true_position_m", "true_load_force_n", "pressure_a_pa", "pressure_b_pa",
            "load_sim_position_m", "valve_command", "load_sim_pressure_a_pa", "load_sim_pressure_b_pa",
            "locked", "true_velocity_m_per_s")
+# the measured signals on the contract's topics: what a recording or the bench node carries
+REQUIRED_SIGNALS = dict(zip(contract.INPUTS, ("torque_n_m", "position_m", "speed_rad_per_s", "reference_m")))
+OPTIONAL_SIGNALS = {**dict(zip(contract.PRESSURES, ("pressure_a_pa", "pressure_b_pa"))),
+                    **dict(zip(contract.LOAD_SIM, ("valve_command", "load_sim_position_m", "load_sim_pressure_a_pa",
+                                                   "load_sim_pressure_b_pa")))}
 
 
 _BLOCK = 1000  # samples of reference and noise computed at a time

@@ -28,7 +28,8 @@ import numpy as np
 from scipy.linalg import expm
 
 from .model import LinearModel, eha_model, load_sim_model
-from .params import EhaParams, LoadSimObserverParams, LoadSimParams, ObserverParams, ParameterError
+from .params import EhaParams, LoadSimObserverParams, LoadSimParams, ObserverParams
+from .spec import ParameterError
 
 # Typical magnitudes of [position m, velocity m/s, pressure Pa, speed rad/s, force N]:
 # pole placement and expm run on states scaled by these, since the raw entries span 1e-3..1e10.

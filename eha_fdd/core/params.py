@@ -4,7 +4,7 @@ One dataclass tree is the single definition of a parameter: the YAML file, the
 ROS 2 parameter declarations and the documentation are all derived from the
 field metadata declared here with :func:`spec`.
 
-Parameter files are ROS 2 parameter files::
+Parameter files (``io.param_file``) are ROS 2 parameter files::
 
     /**:                      # or a node name: detector, evaluator, bench
       ros__parameters:
@@ -15,33 +15,10 @@ Nested keys become dotted ROS parameter names (``eha.mass_kg``).
 """
 from __future__ import annotations
 
-import dataclasses
 import math
-import re
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Iterator
 
-import yaml
-
-
-class ParameterError(ValueError):
-    """A parameter file or value is invalid; the message names the parameter."""
-
-
-def spec(default, unit: str, source: str, description: str,
-         low: float | None = None, high: float | None = None,
-         choices: tuple[str, ...] | None = None, low_open: bool = False, high_open: bool = False):
-    """A dataclass field carrying what a user needs to tune it.
-
-    ``low``/``high`` bound the value (for lists: every element); ``low_open`` /
-    ``high_open`` make a bound exclusive (``> low``, ``< high``).
-    """
-    meta = dict(unit=unit, source=source, description=description, low=low,
-                high=high, choices=choices, low_open=low_open, high_open=high_open)
-    if isinstance(default, list):
-        return field(default_factory=lambda: list(default), metadata=meta)
-    return field(default=default, metadata=meta)
+from .spec import spec
 
 
 # --- Chapter 3: the EHA (Tables 3.2, 3.3; Section 4.2) --------------------------
@@ -49,29 +26,29 @@ def spec(default, unit: str, source: str, description: str,
 class EhaParams:
     """Linear EHA model of Eq. 3.56-3.60, converted to SI."""
 
-    mass_kg: float = spec(9.6, "kg", "Table 3.3 m_eha", "piston and rod mass", 0.0, low_open=True)
+    mass_kg: float = spec(9.6, "kg", "Table 3.3 m_eha", "piston and rod mass", 0.0, low_open=True, mutable=("detector",))
     viscous_friction_n_s_per_m: float = spec(
-        6300.0, "N*s/m", "Table 3.3 b_eha (6.3 N*s/mm)", "actuator viscous friction", 0.0)
+        6300.0, "N*s/m", "Table 3.3 b_eha (6.3 N*s/mm)", "actuator viscous friction", 0.0, mutable=("detector",))
     piston_area_m2: float = spec(
         2.8274e-3, "m^2", "Table 3.3 A_p_eha (2827.4 mm^2, 60 mm bore)", "piston-side area",
-        0.0, low_open=True)
+        0.0, low_open=True, mutable=("detector",))
     area_ratio: float = spec(0.75, "1", "Table 3.3 a_eha (30 mm rod)", "rod-side / piston-side area",
-                             0.0, 1.0, low_open=True)
+                             0.0, 1.0, low_open=True, mutable=("detector",))
     capacitance_m3_per_pa: float = spec(
         3.025e-13, "m^3/Pa", "Table 3.3 C_a = C_b (302.5 mm^3/MPa; printed unit has a stray /s)",
-        "hydraulic capacitance at mid stroke", 0.0, low_open=True)
+        "hydraulic capacitance at mid stroke", 0.0, low_open=True, mutable=("detector",))
     pump_displacement_m3_per_rad: float = spec(
         8e-6 / (2 * math.pi), "m^3/rad",
         "Section 4.2: 8 cm^3/rev (Table 3.2 prints cm^3/rad)", "pump displacement D_p",
-        0.0, low_open=True)
+        0.0, low_open=True, mutable=("detector",))
     motor_inertia_kg_m2: float = spec(
         27.3e-4 + 1.93e-4, "kg*m^2", "Table 3.2 J_M + J_P", "motor + pump inertia J'_M",
-        0.0, low_open=True)
+        0.0, low_open=True, mutable=("detector",))
     motor_friction_n_m_s_per_rad: float = spec(
-        0.007 + 0.035, "N*m*s/rad", "Table 3.2 b_M + b_p_eha", "motor + pump viscous friction b'_M", 0.0)
+        0.007 + 0.035, "N*m*s/rad", "Table 3.2 b_M + b_p_eha", "motor + pump viscous friction b'_M", 0.0, mutable=("detector",))
     leakage_m3_per_s_pa: float = spec(
         0.0, "m^3/(s*Pa)", "Eq. 3.59 H (value not given; printed A has 0)",
-        "pump leakage coefficient the observer assumes", 0.0)
+        "pump leakage coefficient the observer assumes", 0.0, mutable=("detector",))
 
 
 # --- Chapter 3.1: the load simulator (Table 3.1) -----------------------------
@@ -80,23 +57,23 @@ class LoadSimParams:
     """Valve-controlled load simulator of Eq. 3.45-3.55 at zero spool opening, in SI."""
 
     piston_area_m2: float = spec(2.8274e-3, "m^2", "Table 3.1 A_A (2827.4 mm^2)",
-                                 "piston-side area", 0.0, low_open=True)
+                                 "piston-side area", 0.0, low_open=True, mutable=("detector",))
     rod_area_m2: float = spec(2.1206e-3, "m^2", "Table 3.1 A_B (2120.6 mm^2)",
-                              "rod-side area", 0.0, low_open=True)
-    mass_kg: float = spec(3.0, "kg", "Table 3.1 m_p", "piston mass", 0.0, low_open=True)
+                              "rod-side area", 0.0, low_open=True, mutable=("detector",))
+    mass_kg: float = spec(3.0, "kg", "Table 3.1 m_p", "piston mass", 0.0, low_open=True, mutable=("detector",))
     valve_flow_gain_m3_per_s_sqrt_pa: float = spec(
         22270e-9 / math.sqrt(1e6), "m^3/(s*V*sqrt(Pa))", "Table 3.1 K_v (22270 mm^3/(s V sqrt(MPa)))",
-        "valve flow gain per unit command", 0.0, low_open=True)
+        "valve flow gain per unit command", 0.0, low_open=True, mutable=("detector",))
     valve_time_constant_s: float = spec(0.002, "s", "Table 3.1 T_v", "valve spool time constant",
-                                        0.0, low_open=True)
+                                        0.0, low_open=True, mutable=("detector",))
     volume_a0_m3: float = spec(325200e-9, "m^3", "Table 3.1 V_A0", "piston-side volume at mid stroke",
-                               0.0, low_open=True)
+                               0.0, low_open=True, mutable=("detector",))
     volume_b0_m3: float = spec(243900e-9, "m^3", "Table 3.1 V_B0", "rod-side volume at mid stroke",
-                               0.0, low_open=True)
+                               0.0, low_open=True, mutable=("detector",))
     viscous_friction_n_s_per_m: float = spec(6500.0, "N*s/m", "Table 3.1 b_p (6.5 N*s/mm)",
-                                             "viscous friction", 0.0)
-    supply_pressure_pa: float = spec(12e6, "Pa", "Table 3.1 p_s", "supply pressure", 0.0, low_open=True)
-    bulk_modulus_pa: float = spec(1300e6, "Pa", "Table 3.1 beta", "oil bulk modulus", 0.0, low_open=True)
+                                             "viscous friction", 0.0, mutable=("detector",))
+    supply_pressure_pa: float = spec(12e6, "Pa", "Table 3.1 p_s", "supply pressure", 0.0, low_open=True, mutable=("detector",))
+    bulk_modulus_pa: float = spec(1300e6, "Pa", "Table 3.1 beta", "oil bulk modulus", 0.0, low_open=True, mutable=("detector",))
 
 
 # --- Chapter 5: observers (Sections 5.1.2, 5.1.3) ------------------------------
@@ -112,36 +89,36 @@ class ObserverParams:
     """
 
     structure: str = spec("augmented", "-", "project choice (see README, Observer design)",
-                          "observer structure", choices=("augmented", "thesis"))
+                          "observer structure", choices=("augmented", "thesis"), mutable=("detector",))
     state_poles_re: list = spec([-0.1, -400.0, -400.0, -3.0], "rad/s", "Eq. 5.13",
                                 "real parts of the 4 state-observer poles (thesis structure)",
-                                high=0.0, high_open=True)
+                                high=0.0, high_open=True, mutable=("detector",))
     state_poles_im: list = spec([0.0, 1646.9, -1646.9, 0.0], "rad/s", "Eq. 5.13",
-                                "imaginary parts of the 4 state-observer poles (thesis structure)")
+                                "imaginary parts of the 4 state-observer poles (thesis structure)", mutable=("detector",))
     disturbance_gain_per_s: float = spec(
         3000.0, "1/s", "chosen: Eq. 5.17-5.19 L_1, value not printed",
-        "auxiliary-variable disturbance-observer gain L_1 (thesis structure)", 0.0, low_open=True)
+        "auxiliary-variable disturbance-observer gain L_1 (thesis structure)", 0.0, low_open=True, mutable=("detector",))
     augmented_poles_re: list = spec(
         [-30.0, -400.0, -400.0, -100.0, -60.0], "rad/s",
         "chosen: Eq. 5.13 hydraulic pair kept, slow poles moved (notes, observer structure)",
-        "real parts of the 5 augmented-observer poles", high=0.0, high_open=True)
+        "real parts of the 5 augmented-observer poles", high=0.0, high_open=True, mutable=("detector",))
     augmented_poles_im: list = spec([0.0, 1646.9, -1646.9, 0.0, 0.0], "rad/s",
                                     "chosen, with Eq. 5.13's pair",
-                                    "imaginary parts of the 5 augmented-observer poles")
+                                    "imaginary parts of the 5 augmented-observer poles", mutable=("detector",))
     # --- pressure feedback (Section 5.1.3, Figs. 5.12-5.17) ---
     pressure_feedback: str = spec(
         "off", "-", "Section 5.1.3 (with / without pressure feedback); default off: thresholds are "
         "calibrated on the sensorless estimate",
         "off: sensorless observer only; auto: use eha/pressure_a|b while they arrive, sensorless otherwise; "
-        "on: as auto, and their absence is a WARN", choices=("off", "auto", "on"))
+        "on: as auto, and their absence is a WARN", choices=("off", "auto", "on"), mutable=("detector",))
     pressure_poles_re: list = spec(
         [-100.0, -150.0, -200.0, -250.0], "rad/s", "chosen on the validation run: 45 N RMS error, rate noise "
         "1.9 kN/s std in a hold (README, pressure feedback)",
-        "real parts of the 4 poles of the pressure-feedback observer", high=0.0, high_open=True)
+        "real parts of the 4 poles of the pressure-feedback observer", high=0.0, high_open=True, mutable=("detector",))
     pressure_poles_im: list = spec([0.0, 0.0, 0.0, 0.0], "rad/s", "chosen",
-                                   "imaginary parts of the 4 poles of the pressure-feedback observer")
+                                   "imaginary parts of the 4 poles of the pressure-feedback observer", mutable=("detector",))
     pressure_timeout_s: float = spec(0.1, "s", "chosen: 100 missed samples",
-                                     "no pressure message for this long -> sensorless fallback (WARN)", 0.002, 60.0)
+                                     "no pressure message for this long -> sensorless fallback (WARN)", 0.002, 60.0, mutable=("detector",))
 
 
 # --- Section 5.1.1: the load simulator's observers ---------------------------------
@@ -173,34 +150,34 @@ class DetectionParams:
     rate_cutoff_hz: float = spec(
         20.0, "Hz", "chosen: the thesis filters nothing and calls the rate 'quite noisy' (Fig. 5.25)",
         "first-order low-pass cut-off applied to the disturbance before differencing",
-        0.0, 500.0, low_open=True)
+        0.0, 500.0, low_open=True, mutable=("detector",))
     variance_window: int = spec(200, "samples", "Eq. 5.21 n (value not printed; chosen)",
-                                "window of the disturbance-rate variance", 2, 1_000_000)
+                                "window of the disturbance-rate variance", 2, 1_000_000, mutable=("evaluator",))
     error_window: int = spec(200, "samples", "Eq. 5.24-5.25 moving average (length not printed; chosen)",
-                             "window of the moving average of |reference - position|", 1, 1_000_000)
+                             "window of the moving average of |reference - position|", 1, 1_000_000, mutable=("evaluator",))
     variance_threshold_n2_per_s2: float = spec(
         5.6e8, "(N/s)^2", "Eq. 5.20 tau (not printed): 3x the max over the 12 free bench runs "
         "(Table 5.1 even cases at 4 kN + odd counterparts at 14 kN; README, Calibration)",
-        "threshold on the variance of the disturbance rate", 0.0, low_open=True)
+        "threshold on the variance of the disturbance rate", 0.0, low_open=True, mutable=("evaluator",))
     error_threshold_m: float = spec(
         9.8e-5, "m", "Eq. 5.25 tau_j (not printed): 1.25x the max over the same 12 free bench runs",
-        "threshold on the moving average of |reference - position|", 0.0, low_open=True)
+        "threshold on the moving average of |reference - position|", 0.0, low_open=True, mutable=("evaluator",))
     warmup_s: float = spec(0.5, "s", "chosen: observer transient after start-up",
-                           "time after the first sample before a jam may be raised", 0.0, 60.0)
+                           "time after the first sample before a jam may be raised", 0.0, 60.0, mutable=("evaluator",))
     method: str = spec("stall", "-", "thesis: Sec. 5.1.4; flow, stall: project; stall the default as it beats "
                        "thesis on held-out randomized runs (README, Detection methods)",
                        "thesis: variance of the disturbance rate AND moving average of |e|; flow: RMS of the "
                        "pump/rod flow mismatch AND moving average of |e|; stall: reference travel while the rod "
-                       "stays put AND the drive pushing towards it", choices=("thesis", "flow", "stall"))
+                       "stays put AND the drive pushing towards it", choices=("thesis", "flow", "stall"), mutable=("evaluator",))
     flow_cutoff_hz: float = spec(10.0, "Hz", "chosen: above the 0.2-3 Hz demands, below quantization noise",
-                                 "low-pass of both velocities in the flow mismatch", 0.0, 500.0, low_open=True)
+                                 "low-pass of both velocities in the flow mismatch", 0.0, 500.0, low_open=True, mutable=("detector",))
     flow_leak_time_constant_s: float = spec(
         1.0, "s", "chosen: loads change over seconds; the jam signature within 0.2 s",
-        "high-pass time constant removing the leakage flow from the flow mismatch", 0.0, 600.0, low_open=True)
-    flow_window: int = spec(100, "samples", "chosen: 0.1 s", "window of the RMS flow mismatch", 1, 1_000_000)
+        "high-pass time constant removing the leakage flow from the flow mismatch", 0.0, 600.0, low_open=True, mutable=("detector",))
+    flow_window: int = spec(100, "samples", "chosen: 0.1 s", "window of the RMS flow mismatch", 1, 1_000_000, mutable=("evaluator",))
     flow_threshold_m_per_s: float = spec(
         1.26e-2, "m/s", "1.25x the max over 40 free randomized bench runs (seeds 1000-1039; README)",
-        "threshold on the RMS flow mismatch (method flow)", 0.0, low_open=True)
+        "threshold on the RMS flow mismatch (method flow)", 0.0, low_open=True, mutable=("evaluator",))
     stall_lag_s: float = spec(0.03, "s", "chosen: >= the position loop's lag on the randomized bench "
                               "(gains 0.5-1.5x; README, Detection methods)",
                               "delay of the reference before it is compared with the rod (method stall)", 0.0, 1.0)
@@ -211,14 +188,14 @@ class DetectionParams:
                                      "(method stall)", 0.0, 1.0)
     stall_travel_threshold_m: float = spec(
         1e-4, "m", "chosen: above the ~65 um a rod sticks by friction on the randomized bench",
-        "reference travel while the rod stays put that confirms a stall (method stall)", 0.0, low_open=True)
+        "reference travel while the rod stays put that confirms a stall (method stall)", 0.0, low_open=True, mutable=("evaluator",))
     stall_force_window_s: float = spec(0.1, "s", "chosen: a lock builds kN within 0.1 s, a 2 kN 2 Hz load "
                                        "sine changes < 2.5 kN", "horizon of the push (method stall)", 0.001, 10.0)
     stall_push_threshold_n: float = spec(
         5000.0, "N", "chosen: 0 false alarms on 200 randomized free runs, seeds 0-199; held out: seeds "
         "1000-1199 and the worst-case search (README, Detection methods)",
         "increase of the disturbance towards the reference over the force window (method stall)",
-        0.0, low_open=True)
+        0.0, low_open=True, mutable=("evaluator",))
 
 
 @dataclass
@@ -226,7 +203,7 @@ class ServiceParams:
     """Live-service behaviour of the nodes (no effect on the numbers)."""
 
     stale_timeout_s: float = spec(0.5, "s", "chosen: 500 missed samples", "no input for this long -> STALE",
-                                  0.01, 60.0)
+                                  0.01, 60.0, mutable=("detector", "evaluator"))
     status_period_s: float = spec(1.0, "s", "interface contract (jam at >= 1 Hz)",
                                   "period of /diagnostics and of the jam re-publication", 0.01, 1.0)
     pending_limit: int = spec(1000, "samples", "chosen: 1 s of 1 kHz input",
@@ -278,168 +255,3 @@ class DetectorParams:
     plausibility: PlausibilityParams = field(default_factory=PlausibilityParams)
     load_sim: LoadSimParams = field(default_factory=LoadSimParams)
     load_sim_observer: LoadSimObserverParams = field(default_factory=LoadSimObserverParams)
-
-
-# --- generic dataclass <-> parameter-file machinery ---------------------------------------
-def iter_fields(obj_or_cls, prefix: str = "") -> Iterator[tuple[str, dataclasses.Field, Any]]:
-    """Yield (dotted name, field, value or default) for every leaf parameter."""
-    for f in dataclasses.fields(obj_or_cls):
-        name = f"{prefix}{f.name}"
-        if isinstance(obj_or_cls, type):
-            value = f.default_factory() if f.default is dataclasses.MISSING else f.default
-        else:
-            value = getattr(obj_or_cls, f.name)
-        if dataclasses.is_dataclass(value):
-            yield from iter_fields(value, name + ".")
-        else:
-            yield name, f, value
-
-
-def _check_number(name: str, value, meta: dict, want_int: bool) -> float | int:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParameterError(f"parameter '{name}': expected a number, got {value!r}")
-    if want_int and not isinstance(value, int):  # ROS 2 types 200.0 as a double: refuse it here too
-        raise ParameterError(f"parameter '{name}': expected an integer, got {value!r}")
-    if not math.isfinite(value):
-        raise ParameterError(f"parameter '{name}': must be finite, got {value!r}")
-    low, high = meta.get("low"), meta.get("high")
-    if low is not None and (value < low or (meta.get("low_open") and value == low)):
-        op = ">" if meta.get("low_open") else ">="
-        raise ParameterError(f"parameter '{name}': must be {op} {low}, got {value!r}")
-    if high is not None and (value > high or (meta.get("high_open") and value == high)):
-        op = "<" if meta.get("high_open") else "<="
-        raise ParameterError(f"parameter '{name}': must be {op} {high}, got {value!r}")
-    return int(value) if want_int else float(value)
-
-
-def check_value(name: str, f: dataclasses.Field, value):
-    """Validate one value against its field; return it converted, or raise ParameterError."""
-    meta = f.metadata
-    if f.type in ("str", str):
-        if not isinstance(value, str):
-            raise ParameterError(f"parameter '{name}': expected a string, got {value!r}")
-        if meta.get("choices") and value not in meta["choices"]:
-            raise ParameterError(f"parameter '{name}': must be one of {list(meta['choices'])}, got {value!r}")
-        return value
-    if f.type in ("list", list):
-        if not isinstance(value, (list, tuple)) or not value:
-            raise ParameterError(f"parameter '{name}': expected a non-empty list of numbers, got {value!r}")
-        return [_check_number(f"{name}[{i}]", v, meta, False) for i, v in enumerate(value)]
-    if f.type in ("bool", bool):
-        if not isinstance(value, bool):
-            raise ParameterError(f"parameter '{name}': expected true/false, got {value!r}")
-        return value
-    return _check_number(name, value, meta, f.type in ("int", int))
-
-
-def from_dict(cls, data: dict, prefix: str = ""):
-    """Build dataclass ``cls`` from a nested dict, rejecting unknown keys and bad values."""
-    if not isinstance(data, dict):
-        raise ParameterError(f"parameter section '{prefix.rstrip('.') or '/'}': expected a mapping")
-    known = {f.name: f for f in dataclasses.fields(cls)}
-    for key in data:
-        if key not in known:
-            raise ParameterError(f"unknown parameter '{prefix}{key}'")
-    kwargs = {}
-    for name, f in known.items():
-        if name not in data:
-            continue
-        sub = f.default_factory if f.default is dataclasses.MISSING else None
-        if sub is not None and dataclasses.is_dataclass(sub):
-            kwargs[name] = from_dict(sub, data[name], f"{prefix}{name}.")
-        else:
-            kwargs[name] = check_value(f"{prefix}{name}", f, data[name])
-    return cls(**kwargs)
-
-
-def to_dict(obj) -> dict:
-    """Nested plain dict of a parameter dataclass (the ``ros__parameters`` body)."""
-    return dataclasses.asdict(obj)
-
-
-def flat_dict(obj) -> dict:
-    """Dotted-name -> value, as ROS 2 declares them."""
-    return {name: value for name, _, value in iter_fields(obj)}
-
-
-def unflatten(flat: dict) -> dict:
-    """Dotted-name dict -> nested dict."""
-    nested: dict = {}
-    for name, value in flat.items():
-        node = nested
-        *parents, leaf = name.split(".")
-        for p in parents:
-            node = node.setdefault(p, {})
-        node[leaf] = value
-    return nested
-
-
-class _RosYamlLoader(yaml.SafeLoader):
-    """YAML 1.1 reads 2e5 (no decimal point) as a string; ROS 2's parser (strtod) reads a double."""
-
-
-_RosYamlLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"))
-
-
-def read_parameter_file(path: str | Path, node_names: tuple[str, ...]) -> dict:
-    """The merged ``ros__parameters`` for ``node_names`` (``/**`` first, then each node in order).
-
-    Sections for other nodes are ignored, as ROS 2 does. Raises ParameterError with
-    the file name on anything malformed.
-    """
-    path = Path(path)
-    try:
-        doc = yaml.load(path.read_text(), Loader=_RosYamlLoader)
-    except FileNotFoundError:
-        raise ParameterError(f"parameter file '{path}': not found") from None
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ParameterError(f"parameter file '{path}': unreadable ({first})") from None
-    if not isinstance(doc, dict):
-        raise ParameterError(f"parameter file '{path}': expected 'node_name: ros__parameters: ...'")
-    merged: dict = {}
-    for key in ("/**", *node_names, *(f"/{n}" for n in node_names)):
-        section = doc.get(key)
-        if section is None:
-            continue
-        if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
-            raise ParameterError(f"parameter file '{path}': section '{key}' has no 'ros__parameters' mapping")
-        _deep_merge(merged, section["ros__parameters"])
-    return merged
-
-
-def _deep_merge(into: dict, new: dict) -> None:
-    for key, value in new.items():
-        if isinstance(value, dict) and isinstance(into.get(key), dict):
-            _deep_merge(into[key], value)
-        else:
-            into[key] = value
-
-
-def split_sections(params: dict, classes: dict[str, type]) -> dict:
-    """Split a merged ros__parameters dict into dataclasses by top-level section.
-
-    ``classes`` maps section name -> dataclass; a top-level key no class claims is an error.
-    """
-    for key in params:
-        if key not in classes:
-            raise ParameterError(f"unknown parameter '{key}'")
-    return {name: from_dict(cls, params.get(name, {}), f"{name}.") for name, cls in classes.items()}
-
-
-DETECTOR_NODES = ("detector", "evaluator")
-
-
-def load_detector_params(path: str | Path | None = None, extra_sections: dict[str, type] | None = None):
-    """DetectorParams from a parameter file (defaults when ``path`` is None).
-
-    ``extra_sections`` names further top-level sections the file may hold (e.g. the
-    bench's), which are returned alongside: ``(DetectorParams, {section: obj})``.
-    """
-    own = {f.name: f.default_factory for f in dataclasses.fields(DetectorParams)}
-    raw = read_parameter_file(path, DETECTOR_NODES + ("bench",)) if path else {}
-    parts = split_sections(raw, {**own, **(extra_sections or {})})
-    return DetectorParams(**{k: parts.pop(k) for k in own}), parts

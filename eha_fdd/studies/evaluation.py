@@ -19,10 +19,10 @@ from scipy.stats import chi2
 
 from ..core.params import DetectorParams
 from ..core.pipeline import jam_margin
-from ..progress import bar
-from .params import BenchParams
-from .scenarios import random_scenario
-from .simulate import simulate
+from ..io.progress import bar
+from ..bench.params import BenchParams
+from ..bench.scenarios import random_scenario
+from ..bench.simulate import simulate
 from .table import detect
 
 # 10x the encoder resolution (Section 4.2: 5 um): demand any position sensor can resolve

@@ -2,7 +2,7 @@
 indicators, the jam flag and the diagnostics to a Foxglove WebSocket server on 127.0.0.1 (the
 ``foxglove-sdk`` package), as the CDR bytes it receives with their ROS 2 schemas, so the channels
 have the topic names and message paths of a recording and ``config/foxglove_layout.json`` shows
-both. ``eha-fdd run --foxglove [PORT]`` starts it; alone: ``python -m eha_fdd.foxglove_live --port P``.
+both. ``eha-fdd run --foxglove [PORT]`` starts it; alone: ``python -m eha_fdd.ros.foxglove --port P``.
 """
 from __future__ import annotations
 
@@ -13,17 +13,13 @@ import sys
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from .annotate import OUTPUTS
-from .core.params import ParameterError
-from .nodes.common import LATCHED_QOS, run_node
-from .recordings import LOAD_FORCE_TOPIC, REQUIRED, _typestore
+from .. import contract
+from ..core.spec import ParameterError
+from ..io.recordings import _typestore
+from .common import qos_profile, run_node
 
 DEFAULT_PORT = 8765   # Foxglove's default WebSocket port
 # resolved relative to the node's namespace, like the detector's own topics
-TOPICS = {**{t.lstrip("/"): mt for t, (mt, _) in REQUIRED.items()}, LOAD_FORCE_TOPIC.lstrip("/"):
-          "geometry_msgs/msg/WrenchStamped", **{t.lstrip("/"): mt for t, mt in OUTPUTS.items()},
-          "bench/locked": "std_msgs/msg/Bool", "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray"}
-LATCHED = ("eha_fdd/jam", "bench/locked")
 # a viewer may fall behind: best effort, so a slow one costs the publishers no resends
 VIEW_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
 
@@ -44,14 +40,14 @@ class FoxgloveBridge(Node):
             raise ParameterError(f"--foxglove port {port}: cannot serve ({exc})") from None
         store = _typestore()
         self.channels = {}
-        for topic, msgtype in TOPICS.items():
-            name = self.resolve_topic_name(topic)
-            schema = foxglove.Schema(name=msgtype, encoding="ros2msg",
-                                     data=store.generate_msgdef(msgtype, ros_version=2)[0].encode())
+        for topic in contract.ALL:
+            name = self.resolve_topic_name(topic.name)
+            schema = foxglove.Schema(name=topic.msgtype, encoding="ros2msg",
+                                     data=store.generate_msgdef(topic.msgtype, ros_version=2)[0].encode())
             channel = foxglove.Channel(name, message_encoding="cdr", schema=schema)
             self.channels[name] = channel
-            self.create_subscription(_message_class(msgtype), topic, self._forward(channel),
-                                     LATCHED_QOS if topic in LATCHED else VIEW_QOS, raw=True)
+            self.create_subscription(_message_class(topic.msgtype), topic.name, self._forward(channel),
+                                     qos_profile(topic.qos) if topic.qos.transient_local else VIEW_QOS, raw=True)
         self.get_logger().info(f"Foxglove: ws://127.0.0.1:{self.server.port} ({len(self.channels)} channels)")
 
     def _forward(self, channel):

@@ -17,9 +17,9 @@ import numpy as np
 from ..core.params import DetectorParams
 from ..core.pipeline import LoadSimEstimator, make_estimator
 from ..core.residuals import RateFilter
-from .params import BenchParams
-from .scenarios import observer_validation
-from .simulate import simulate
+from ..bench.params import BenchParams
+from ..bench.scenarios import observer_validation
+from ..bench.simulate import simulate
 
 SETTLED_S = 7.0   # errors from here: the move to 100 mm is over (Fig. 5.6)
 # load bins [N] of the shuttle-valve table: partially open below ~2 kN (7-8 bar, Section 3.2)

@@ -16,19 +16,18 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import contract
+from ..core.pairing import StampPairer
+from ..core.params import PlausibilityParams, ServiceParams
 from . import cdr
 from .cdr import header_stamp_ns
-from .core.pairing import StampPairer
-from .core.params import PlausibilityParams, ServiceParams
 from .progress import bar
 
-REQUIRED = {
-    "/eha/position": ("sensor_msgs/msg/JointState", "position"),
-    "/eha/motor_speed": ("sensor_msgs/msg/JointState", "velocity"),
-    "/eha/torque_command": ("sensor_msgs/msg/JointState", "effort"),
-    "/eha/position_reference": ("sensor_msgs/msg/JointState", "position"),
-}
-LOAD_FORCE_TOPIC = "/eha/load_force"
+# absolute topic -> (type, field) of the four inputs, in the contract's sample order
+REQUIRED = {t.path: (t.msgtype, t.field) for t in contract.INPUTS}
+# the Samples columns in that order
+COLUMNS = ("torque_n_m", "position_m", "speed_rad_per_s", "reference_m")
+LOAD_FORCE_TOPIC = contract.LOAD_FORCE.path
 GROUND_TRUTH_FILE = "ground_truth.json"
 
 
@@ -106,8 +105,8 @@ def stream_recording(path: str | Path, service: ServiceParams | None = None,
 
 def _samples(stamps: np.ndarray, values: np.ndarray, dropped: int) -> Samples:
     values = values.reshape(-1, len(REQUIRED))
-    return Samples(stamp_s=stamps / 1e9, stamp_ns=stamps, position_m=values[:, 0], speed_rad_per_s=values[:, 1],
-                   torque_n_m=values[:, 2], reference_m=values[:, 3], dropped=dropped)
+    return Samples(stamp_s=stamps / 1e9, stamp_ns=stamps, dropped=dropped,
+                   **{name: values[:, i] for i, name in enumerate(COLUMNS)})
 
 
 def _paired(path, service, plausibility, with_force):
@@ -117,7 +116,7 @@ def _paired(path, service, plausibility, with_force):
     path = check_bag_dir(path)
     svc = service or ServiceParams()
     pairer = StampPairer(len(REQUIRED), int(round(svc.reorder_window_s * 1e9)), svc.pending_limit,
-                         (plausibility or PlausibilityParams()).bounds(("position", "speed", "torque", "reference")),
+                         (plausibility or PlausibilityParams()).bounds(contract.INPUT_PARTS),
                          int(round(svc.max_gap_s * 1e9)))
     store = _typestore()
     no_force = np.zeros(0, dtype=np.int64), np.zeros(0)
@@ -133,8 +132,8 @@ def _paired(path, service, plausibility, with_force):
                                          f"expected {msgtype}")
             fields = {by_topic[t].id: (msgtype, field) for t, (msgtype, field) in REQUIRED.items()}
             fconn = by_topic.get(LOAD_FORCE_TOPIC)
-            if with_force and fconn is not None and fconn.msgtype == "geometry_msgs/msg/WrenchStamped":
-                fields[fconn.id] = (fconn.msgtype, "force.x")
+            if with_force and fconn is not None and fconn.msgtype == contract.LOAD_FORCE.msgtype:
+                fields[fconn.id] = (fconn.msgtype, contract.LOAD_FORCE.field)
             wanted = [c for c in reader.connections if c.id in fields]
             counts = dict.fromkeys(fields, 0)
             part = np.full(max(fields) + 1, -1)        # connection id -> index of the input it carries
@@ -312,6 +311,8 @@ def write_recording(path: str | Path, signals: dict[str, np.ndarray], storage: s
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
 
+    from ..bench.simulate import OPTIONAL_SIGNALS, REQUIRED_SIGNALS
+
     path = Path(path)
     if path.exists():
         raise RecordingError(f"recording '{path}': already exists, not overwritten")
@@ -334,38 +335,25 @@ def write_recording(path: str | Path, signals: dict[str, np.ndarray], storage: s
         arrays[field] = np.array([value])
         return JointState(header=header, name=["eha"], **arrays)
 
-    topics = [(topic, msgtype, field, key) for (topic, (msgtype, field)), key in
-              zip(REQUIRED.items(), ("position_m", "speed_rad_per_s", "torque_n_m", "reference_m"))]
-    optional = [("/eha/pressure_a", "pressure_a_pa"), ("/eha/pressure_b", "pressure_b_pa"),
-                ("/load_sim/pressure_a", "load_sim_pressure_a_pa"),
-                ("/load_sim/pressure_b", "load_sim_pressure_b_pa")]
+    topics = list(REQUIRED_SIGNALS.items()) + (list(OPTIONAL_SIGNALS.items()) if with_optional else [])
     writer = Writer(path, version=9, storage_plugin=plugin)
     if compress:
         from rosbags.rosbag2 import CompressionFormat, CompressionMode
         writer.set_compression(CompressionMode.FILE, CompressionFormat.ZSTD)
     with writer:
-        conns = {t: writer.add_connection(t, mt, typestore=store) for t, mt, _, _ in topics}
-        conns[LOAD_FORCE_TOPIC] = writer.add_connection(LOAD_FORCE_TOPIC, WrenchStamped.__msgtype__,
-                                                        typestore=store)
-        if with_optional:
-            for topic, _ in optional:
-                conns[topic] = writer.add_connection(topic, FluidPressure.__msgtype__, typestore=store)
-            for topic in ("/load_sim/position", "/load_sim/valve_command"):
-                conns[topic] = writer.add_connection(topic, JointState.__msgtype__, typestore=store)
+        conns = {t: writer.add_connection(t.path, t.msgtype, typestore=store) for t, _ in topics}
+        force = writer.add_connection(LOAD_FORCE_TOPIC, contract.LOAD_FORCE.msgtype, typestore=store)
         cols = {k: np.asarray(v).tolist() for k, v in signals.items()}
         for k, t in enumerate(cols["t"]):
             ns = int(round(t * 1e9))
             header = Header(stamp=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id="eha")
-            msgs = [(topic, joint(header, field, cols[key][k])) for topic, _, field, key in topics]
-            msgs.append((LOAD_FORCE_TOPIC, WrenchStamped(header=header, wrench=Wrench(
-                force=Vector3(x=cols["load_force_n"][k], y=0.0, z=0.0), torque=Vector3(x=0.0, y=0.0, z=0.0)))))
-            if with_optional:
-                msgs += [(topic, FluidPressure(header=header, fluid_pressure=cols[key][k], variance=0.0))
-                         for topic, key in optional]
-                msgs.append(("/load_sim/position", joint(header, "position", cols["load_sim_position_m"][k])))
-                msgs.append(("/load_sim/valve_command", joint(header, "effort", cols["valve_command"][k])))
-            for topic, msg in msgs:
+            for topic, key in topics:
+                msg = (joint(header, topic.field, cols[key][k]) if topic.msgtype == JointState.__msgtype__ else
+                       FluidPressure(header=header, fluid_pressure=cols[key][k], variance=0.0))
                 writer.write(conns[topic], ns, store.serialize_cdr(msg, msg.__msgtype__))
+            msg = WrenchStamped(header=header, wrench=Wrench(force=Vector3(x=cols["load_force_n"][k], y=0.0, z=0.0),
+                                                             torque=Vector3(x=0.0, y=0.0, z=0.0)))
+            writer.write(force, ns, store.serialize_cdr(msg, msg.__msgtype__))
     if ground_truth is not None:
         (path / GROUND_TRUTH_FILE).write_text(json.dumps(ground_truth, indent=2) + "\n")
     return path
@@ -391,7 +379,7 @@ def check_samples(path: str | Path, samples: Samples, sample_time_s: float) -> N
                 f"(detection.sample_time_s {sample_time_s:g} s): resample the recording first")
 
 
-PRESSURE_TOPICS = ("/eha/pressure_a", "/eha/pressure_b")
+PRESSURE_TOPICS = tuple(t.path for t in contract.PRESSURES)
 
 
 def has_pressures(path: str | Path) -> bool:

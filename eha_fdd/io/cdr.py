@@ -25,7 +25,7 @@ FIELDS = {  # (msgtype, field name) -> index in LAYOUTS; arrays give their first
     ("sensor_msgs/msg/JointState", "position"): 2,
     ("sensor_msgs/msg/JointState", "velocity"): 3,
     ("sensor_msgs/msg/JointState", "effort"): 4,
-    ("geometry_msgs/msg/WrenchStamped", "force.x"): 1,
+    ("geometry_msgs/msg/WrenchStamped", "wrench.force.x"): 1,
     ("sensor_msgs/msg/FluidPressure", "fluid_pressure"): 1,
 }
 _LE = b"\x00\x01"   # CDR_LE encapsulation
@@ -139,7 +139,7 @@ def decode_one(raw: bytes, msgtype: str, field: str, store) -> tuple[int, float]
     """One message through ``rosbags`` (the reference the bulk path is tested against)."""
     msg = store.deserialize_cdr(raw, msgtype)
     stamp = header_stamp_ns(msg.header)
-    if field == "force.x":
+    if field == "wrench.force.x":
         return stamp, float(msg.wrench.force.x)
     values = getattr(msg, field)
     if isinstance(values, float):

@@ -6,7 +6,7 @@ Publishes   eha/position, eha/motor_speed, eha/torque_command, eha/position_refe
             bench/locked (std_msgs/Bool, latched): ground truth of the mechanical lock
             /diagnostics: timer jitter and late samples
 Service     bench/lock (std_srvs/SetBool): engage (true) or release (false) the lock now
-Parameters  scenario.* (bench.params.ScenarioParams; changeable at run time except case), bench.*
+Parameters  scenario.* (bench.params.ScenarioParams; changeable at run time except seed), bench.*
 Stamps are scenario time (first sample at 17.000 s, as ``eha-fdd simulate``), 1 ms apart; a
 late timer catches up by publishing every sample that is due, so the rate stays 1 kHz on average.
 """
@@ -23,44 +23,39 @@ from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 
+from .. import contract
 from ..bench.params import BenchParams, LiveBenchParams, ScenarioParams
 from ..bench.scenarios import from_params
-from ..bench.simulate import SIGNALS, BenchRun
-from .common import LATCHED_QOS, SENSOR_QOS, ParameterBinding, publish_status, run_node
+from ..bench.simulate import OPTIONAL_SIGNALS, REQUIRED_SIGNALS, SIGNALS, BenchRun
+from .common import LATCHED_QOS, SENSOR_QOS, STATUS_QOS, ParameterBinding, publish_status, run_node
 
 _I = {name: i for i, name in enumerate(SIGNALS)}
-JOINT_TOPICS = (("eha/position", "position", "position_m"), ("eha/motor_speed", "velocity", "speed_rad_per_s"),
-                ("eha/torque_command", "effort", "torque_n_m"), ("eha/position_reference", "position", "reference_m"))
-OPTIONAL_JOINT = (("load_sim/position", "position", "load_sim_position_m"),
-                  ("load_sim/valve_command", "effort", "valve_command"))
-PRESSURES = (("eha/pressure_a", "pressure_a_pa"), ("eha/pressure_b", "pressure_b_pa"),
-             ("load_sim/pressure_a", "load_sim_pressure_a_pa"), ("load_sim/pressure_b", "load_sim_pressure_b_pa"))
 
 
 class BenchNode(Node):
     def __init__(self):
         super().__init__("bench")
         self.params = ParameterBinding(
-            self, {"bench": BenchParams(), "scenario": ScenarioParams(), "live": LiveBenchParams()},
-            mutable=("scenario.reference", "scenario.amplitude", "scenario.frequency", "scenario.position",
-                     "scenario.load", "scenario.jam_s", "scenario.duration_s"),
+            self, "bench", {"bench": BenchParams(), "scenario": ScenarioParams(), "live": LiveBenchParams()},
             on_change=self._on_change)
         v = self.params.values
         self.run = BenchRun(from_params(v["scenario"]), v["bench"])
         self.T = self.run.T
         optional = v["live"].publish_optional
-        joints = JOINT_TOPICS + (OPTIONAL_JOINT if optional else ())
+        signals = {**REQUIRED_SIGNALS, **(OPTIONAL_SIGNALS if optional else {})}
         # messages are built once and refilled per sample: construction costs as much as publishing
-        self.pubs = {t: self.create_publisher(JointState, t, SENSOR_QOS) for t, _, _ in joints}
-        self._joint_msgs = [(self.pubs[t], JointState(name=["eha"]), f, _I[k]) for t, f, k in joints]
-        self.pub_force = self.create_publisher(WrenchStamped, "eha/load_force", SENSOR_QOS)
+        self.pubs = {t: self.create_publisher(JointState if t.msgtype == contract.JOINT_STATE else FluidPressure,
+                                              t.name, SENSOR_QOS) for t in signals}
+        self._joint_msgs = [(self.pubs[t], JointState(name=["eha"]), t.field, _I[k])
+                            for t, k in signals.items() if t.msgtype == contract.JOINT_STATE]
+        self.pub_force = self.create_publisher(WrenchStamped, contract.LOAD_FORCE.name, SENSOR_QOS)
         self._force = WrenchStamped()
-        self._pressure_msgs = [(self.create_publisher(FluidPressure, t, SENSOR_QOS), FluidPressure(), _I[k])
-                               for t, k in (PRESSURES if optional else ())]
+        self._pressure_msgs = [(self.pubs[t], FluidPressure(), _I[k])
+                               for t, k in signals.items() if t.msgtype == contract.FLUID_PRESSURE]
         for msg in [m for _, m, *_ in self._joint_msgs + self._pressure_msgs] + [self._force]:
             msg.header.frame_id = "eha"
-        self.pub_locked = self.create_publisher(Bool, "bench/locked", LATCHED_QOS)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.pub_locked = self.create_publisher(Bool, contract.LOCKED.name, LATCHED_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS.name, STATUS_QOS)
         self.create_service(SetBool, "bench/lock", self._on_lock)
         self._locked = None
         self._t0 = time.monotonic()
@@ -88,7 +83,7 @@ class BenchNode(Node):
         if self._waiting:
             # start the clock once every input topic has a reader (or after the wait): samples
             # published before discovery completes are lost to the detector
-            matched = all(self.pubs[t].get_subscription_count() > 0 for t, _, _ in JOINT_TOPICS)
+            matched = all(self.pubs[t].get_subscription_count() > 0 for t in REQUIRED_SIGNALS)
             if not matched and now - self._t0 < self.params.values["live"].wait_for_subscribers_s:
                 return
             self._waiting = False

@@ -1,5 +1,5 @@
 """Detector figures: the thesis-style case pair (Figs. 5.23-5.28), and the panels it shares with
-the replay report (``eha_fdd.report``): one run's signals drawn onto named axes."""
+the replay report (``eha_fdd.app.report``): one run's signals drawn onto named axes."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from ..core.params import DetectionParams, DetectorParams
-from .params import BenchParams
-from .scenarios import table_case
+from ..bench.params import BenchParams
+from ..bench.scenarios import table_case
 from .table import evaluate_case
 
 TITLES = {

@@ -1,19 +1,82 @@
 """The project's parameter file: one ROS 2 YAML for the detector, evaluator and bench nodes.
 
-``config/eha_fdd.yaml`` is generated from the dataclass declarations (units and
-sources as comments) by ``eha-fdd params --write``; a test keeps it in sync.
+Read as ROS 2 reads it (``node_name: ros__parameters:``, ``/**`` first, YAML numbers typed as
+rclpy types them) into the dataclass trees of ``core.params`` and ``bench.params``, with one-line
+errors naming the file or the parameter. ``config/eha_fdd.yaml`` is generated from the
+declarations (units and sources as comments) by ``eha-fdd params --write``; a test keeps it in sync.
 """
 from __future__ import annotations
 
 import dataclasses
+import re
 from pathlib import Path
 
 import yaml
 
-from .bench.params import BenchParams, LiveBenchParams, ScenarioParams
-from .core.params import DetectorParams, ParameterError, iter_fields, load_detector_params
+from .. import contract
+from ..bench.params import BenchParams, LiveBenchParams, ScenarioParams
+from ..core.params import DetectorParams
+from ..core.spec import ParameterError, iter_fields, split_sections
 
 SECTIONS = {"bench": BenchParams, "scenario": ScenarioParams, "live": LiveBenchParams}
+
+
+class _RosYamlLoader(yaml.SafeLoader):
+    """YAML 1.1 reads 2e5 (no decimal point) as a string; ROS 2's parser (strtod) reads a double."""
+
+
+_RosYamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"))
+
+
+def read_parameter_file(path: str | Path, node_names: tuple[str, ...]) -> dict:
+    """The merged ``ros__parameters`` for ``node_names`` (``/**`` first, then each node in order).
+
+    Sections for other nodes are ignored, as ROS 2 does. Raises ParameterError with
+    the file name on anything malformed.
+    """
+    path = Path(path)
+    try:
+        doc = yaml.load(path.read_text(), Loader=_RosYamlLoader)
+    except FileNotFoundError:
+        raise ParameterError(f"parameter file '{path}': not found") from None
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ParameterError(f"parameter file '{path}': unreadable ({first})") from None
+    if not isinstance(doc, dict):
+        raise ParameterError(f"parameter file '{path}': expected 'node_name: ros__parameters: ...'")
+    merged: dict = {}
+    for key in ("/**", *node_names, *(f"/{n}" for n in node_names)):
+        section = doc.get(key)
+        if section is None:
+            continue
+        if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
+            raise ParameterError(f"parameter file '{path}': section '{key}' has no 'ros__parameters' mapping")
+        _deep_merge(merged, section["ros__parameters"])
+    return merged
+
+
+def _deep_merge(into: dict, new: dict) -> None:
+    for key, value in new.items():
+        if isinstance(value, dict) and isinstance(into.get(key), dict):
+            _deep_merge(into[key], value)
+        else:
+            into[key] = value
+
+
+def load_detector_params(path: str | Path | None = None, extra_sections: dict[str, type] | None = None):
+    """DetectorParams from a parameter file (defaults when ``path`` is None).
+
+    ``extra_sections`` names further top-level sections the file may hold (e.g. the
+    bench's), which are returned alongside: ``(DetectorParams, {section: obj})``.
+    """
+    own = {f.name: f.default_factory for f in dataclasses.fields(DetectorParams)}
+    raw = read_parameter_file(path, contract.NODES) if path else {}
+    parts = split_sections(raw, {**own, **(extra_sections or {})})
+    return DetectorParams(**{k: parts.pop(k) for k in own}), parts
+
 
 
 def load(path: str | Path | None) -> tuple[DetectorParams, BenchParams]:
@@ -88,14 +151,17 @@ def render_markdown(det: DetectorParams | None = None, bench: BenchParams | None
              "Generated from the declarations (`eha_fdd/core/params.py`, `eha_fdd/bench/params.py`) by",
              "`eha-fdd params --markdown docs/parameters.md`; `test/test_cli.py` fails when it is stale.",
              "Names are the ROS 2 parameter names (and the keys of `config/eha_fdd.yaml`); ranges: `[` `]`",
-             "inclusive, `(` `)` exclusive, for lists every element.", ""]
+             "inclusive, `(` `)` exclusive, for lists every element. *Run time*: the nodes that apply a",
+             "change while running (`ros2 param set`); anywhere else a change is refused until a restart.", ""]
     for section, obj, doc in _sections(det, bench):
         lines += [f"## `{section}` — {doc}", "",
-                  "| parameter | type | default | range | unit | source | description |", "|---|---|---|---|---|---|---|"]
+                  "| parameter | type | default | range | unit | run time | source | description |",
+                  "|---|---|---|---|---|---|---|---|"]
         for name, f, value in iter_fields(obj, section + "."):
             m = f.metadata
             cells = (f"`{name}`", ROS_TYPES[f.type if isinstance(f.type, str) else f.type.__name__],
-                     f"`{_value_text(value)}`", _range_text(m), m["unit"], m["source"], m["description"])
+                     f"`{_value_text(value)}`", _range_text(m), m["unit"], ", ".join(m["mutable"]) or "no",
+                     m["source"], m["description"])
             lines.append("| " + " | ".join(c.replace("|", "\\|") if i not in (3,) else c
                                            for i, c in enumerate(cells)) + " |")
         lines.append("")

@@ -11,10 +11,10 @@ import numpy as np
 
 from ..core.params import DetectorParams
 from ..core.pipeline import Detector
-from ..progress import bar
-from .params import BenchParams
-from .scenarios import Scenario, table_case
-from .simulate import simulate
+from ..io.progress import bar
+from ..bench.params import BenchParams
+from ..bench.scenarios import Scenario, table_case
+from ..bench.simulate import simulate
 
 # Tables 5.2 (sine) and 5.3 (sawtooth): case pair -> (variance jammed, variance free [(N/s)^2],
 # moving average of |e| jammed, free [mm], detection time [s])

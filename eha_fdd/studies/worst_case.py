@@ -25,10 +25,10 @@ import numpy as np
 
 from ..core.params import DetectorParams
 from ..core.pipeline import LATCH_INPUTS, jam_margin
-from .params import BenchParams
-from .scenarios import (LOAD_RANGE_N, LOAD_SINE_RANGE_HZ, LOAD_SINE_RANGE_N, POSITION_RANGE_M, REFERENCE_KINDS,
+from ..bench.params import BenchParams
+from ..bench.scenarios import (LOAD_RANGE_N, LOAD_SINE_RANGE_HZ, LOAD_SINE_RANGE_N, POSITION_RANGE_M, REFERENCE_KINDS,
                         RIG_SPREAD, Scenario, motion_ranges, spread_rig)
-from .simulate import simulate
+from ..bench.simulate import simulate
 from .table import detect
 
 END_S = 25.0

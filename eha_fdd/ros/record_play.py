@@ -22,27 +22,11 @@ import sys
 import time
 from pathlib import Path
 
-from .recordings import LOAD_FORCE_TOPIC, REQUIRED, RecordingError, check_bag_dir, unreadable
+from .. import contract
+from ..io.recordings import RecordingError, check_bag_dir, unreadable
 
-_JOINT = "sensor_msgs/msg/JointState"
-_PRESSURE = "sensor_msgs/msg/FluidPressure"
-_WRENCH = "geometry_msgs/msg/WrenchStamped"
-_VECTOR = "geometry_msgs/msg/Vector3Stamped"
-
-JAM_TOPIC = "/eha_fdd/jam"
-# topic -> type: the contract's inputs (required and optional) and the detector's outputs
-TOPICS: dict[str, str] = {
-    **{topic: msgtype for topic, (msgtype, _) in REQUIRED.items()},
-    LOAD_FORCE_TOPIC: _WRENCH,
-    "/eha/pressure_a": _PRESSURE, "/eha/pressure_b": _PRESSURE,
-    "/load_sim/pressure_a": _PRESSURE, "/load_sim/pressure_b": _PRESSURE,
-    "/load_sim/position": _JOINT, "/load_sim/valve_command": _JOINT,
-    JAM_TOPIC: "std_msgs/msg/Bool",
-    "/eha_fdd/disturbance": _WRENCH,
-    "/eha_fdd/residuals": _VECTOR,
-    "/eha_fdd/indicators": _VECTOR,
-    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
-}
+# absolute topic -> type: every topic of the contract (inputs, optional inputs, outputs)
+TOPICS: dict[str, str] = {t.path: t.msgtype for t in contract.ALL}
 STORAGES = ("mcap", "sqlite3")
 # play: how long to wait for every topic to have a matched subscriber before starting (what is
 # published before discovery completes is lost to volatile subscribers)
@@ -62,14 +46,18 @@ class LiveError(RecordingError):
 
 
 def _qos(topic: str):
-    from .nodes.common import LATCHED_QOS, SENSOR_QOS
-    return LATCHED_QOS if topic == JAM_TOPIC else SENSOR_QOS
+    """The contract's QoS of a topic (the signal QoS for one it does not name)."""
+    from .common import qos_profile
+    t = contract.by_path().get(topic)
+    return qos_profile(t.qos if t is not None else contract.SIGNAL_QOS)
 
 
 def _bag_qos(topic: str) -> list:
-    """offered_qos_profiles for metadata.yaml: the contract's latched QoS on the jam topic, so a
-    ``ros2 bag play`` elsewhere also publishes it transient_local; the default for the rest."""
-    if topic != JAM_TOPIC:
+    """offered_qos_profiles for metadata.yaml: the contract's latched QoS on the latched topics
+    (jam, bench lock), so a ``ros2 bag play`` elsewhere also publishes them transient_local; the
+    default for the rest."""
+    t = contract.by_path().get(topic)
+    if t is None or not t.qos.transient_local:
         return []
     from rosbags.rosbag2.metadata import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
                                           QosTime)
@@ -193,7 +181,7 @@ def record(out_dir: str | Path, duration_s: float | None = None, topics: list[st
     context = node = executor = None
     started = time.monotonic()
     reason = "stopped"
-    from .nodes.common import StopFlag
+    from .common import StopFlag
 
     try:
         with StopFlag() as stop:
@@ -294,7 +282,7 @@ def play(bag_dir: str | Path, rate: float = 1.0, stream=None) -> int:
         from rclpy.duration import Duration
         from rclpy.node import Node
 
-        from .nodes.common import StopFlag
+        from .common import StopFlag
 
         with StopFlag() as stop:
             context = _init_rclpy()

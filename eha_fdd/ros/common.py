@@ -11,18 +11,25 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..core.params import ParameterError, check_value, from_dict, iter_fields, unflatten
+from .. import contract
+from ..core.spec import ParameterError, check_value, from_dict, iter_fields, unflatten
 
 
-def sensor_qos(depth: int = 1000) -> QoSProfile:
-    """Input and signal topics: reliable; the default 1 s of history lets a 1 kHz stream survive a busy CPU."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+def qos_profile(qos: contract.Qos, depth: int | None = None) -> QoSProfile:
+    """The rclpy profile of a contract QoS (``depth`` overrides its history depth)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=qos.depth if depth is None else depth,
+                      reliability=ReliabilityPolicy.RELIABLE if qos.reliable else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if qos.transient_local else DurabilityPolicy.VOLATILE)
+
+
+def sensor_qos(depth: int | None = None) -> QoSProfile:
+    """The 1 kHz signal topics (``contract.SIGNAL_QOS``), with ``service.qos_depth`` as depth."""
+    return qos_profile(contract.SIGNAL_QOS, depth)
 
 
 SENSOR_QOS = sensor_qos()
-# Interface contract: the jam decision is reliable, transient_local, depth 1 (late joiners see it).
-LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED_QOS = qos_profile(contract.LATCHED_QOS)
+STATUS_QOS = qos_profile(contract.STATUS_QOS)
 
 
 def set_stamp(header, ns: int) -> None:
@@ -55,11 +62,11 @@ class ParameterBinding:
 
     ``on_change(new_sections)`` is called with the rebuilt objects after a change passes
     field validation; it may raise ParameterError to reject it (the old values stay).
-    ``mutable`` lists dotted prefixes that may change at run time; others are rejected.
+    A parameter may change at run time where its declaration lists ``role`` (the node's part:
+    detector, evaluator, bench) as ``mutable`` (``core.spec.spec``).
     """
 
-    def __init__(self, node, sections: dict, mutable: tuple[str, ...] = (),
-                 on_change: Callable[[dict], None] | None = None):
+    def __init__(self, node, role: str, sections: dict, on_change: Callable[[dict], None] | None = None):
         self.node = node
         self.types = {name: type(obj) for name, obj in sections.items()}
         self.fields = {}
@@ -71,8 +78,8 @@ class ParameterBinding:
                 except Exception as exc:  # rclpy: wrong type in the parameter file, out of range
                     raise ParameterError(f"parameter '{name}': {str(exc).splitlines()[0]}") from None
         self.values = self._read({n: self._value(n) for n in self.fields})
-        self.mutable = mutable
         self.on_change = on_change
+        self.role = role
         node.add_on_set_parameters_callback(self._on_set)
 
     def _value(self, name: str):
@@ -91,7 +98,7 @@ class ParameterBinding:
             for p in params:
                 if p.name not in self.fields:
                     continue
-                if not any(p.name.startswith(m) for m in self.mutable):
+                if self.role not in self.fields[p.name].metadata["mutable"]:
                     raise ParameterError(f"parameter '{p.name}': cannot change at run time (restart the node)")
                 flat[p.name] = p.value.tolist() if hasattr(p.value, "tolist") else p.value
             new = self._read(flat)
@@ -148,7 +155,7 @@ class StopFlag:
 def check_parameter_files(args: list[str]) -> None:
     """Each ``--params-file`` after ``--ros-args`` read with the loader of the command line: rclpy
     ignores keys no node declares, so a misspelt parameter would otherwise pass unnoticed."""
-    from ..config_file import load
+    from ..io.param_file import load
 
     ros = args[args.index("--ros-args") + 1:] if "--ros-args" in args else []
     for flag, path in zip(ros, ros[1:]):

@@ -9,8 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .core.params import DetectorParams, iter_fields
-from .recordings import RecordingError, Samples, check_bag_dir, unreadable
+from ..core.params import DetectorParams
+from ..core.spec import iter_fields
+from ..io.recordings import RecordingError, Samples, check_bag_dir, unreadable
 
 # both methods' indicators: thesis (variance AND mean abs(e)), stall (travel AND push)
 PANELS = ("position", "error", "disturbance", "rate", "variance", "travel", "push", "jam")
@@ -67,7 +68,7 @@ def plot_recording(path: Path, title: str, s: Samples, out: dict, det_params: De
     stamps (dropped/missing samples) and where the decision was not armed."""
     import matplotlib.pyplot as plt
 
-    from .bench.plots import draw_run, finish_panels, panel_figure
+    from ..studies.plots import draw_run, finish_panels, panel_figure
 
     d = det_params.detection
     t = s.stamp_s

@@ -12,17 +12,14 @@ import json
 import shutil
 from pathlib import Path
 
-from .core.params import DetectionParams
+from .. import contract
+from ..core.params import DetectionParams
 from .progress import bar
 from .recordings import (GROUND_TRUTH_FILE, LOAD_FORCE_TOPIC, REQUIRED, RecordingError, Samples, header_stamp_ns,
                          _typestore, check_bag_dir, unreadable)
 
-# topic -> type, as eha_fdd/nodes/detector.py and evaluator.py publish them
-OUTPUTS = {"/eha_fdd/disturbance": "geometry_msgs/msg/WrenchStamped",
-           "/eha_fdd/residuals": "geometry_msgs/msg/Vector3Stamped",
-           "/eha_fdd/stall": "geometry_msgs/msg/Vector3Stamped",
-           "/eha_fdd/indicators": "geometry_msgs/msg/Vector3Stamped",
-           "/eha_fdd/jam": "std_msgs/msg/Bool"}
+# topic -> type, as the live detector and evaluator publish them
+OUTPUTS = {t.path: t.msgtype for t in contract.REPLAY_OUTPUTS}
 # used instead when the recording already holds the live outputs, so both can be compared
 REPLAY_PREFIX = "/replay"
 
@@ -109,7 +106,7 @@ def write_annotated(bag: str | Path, out_bag: str | Path, s: Samples, out: dict,
     return prefix
 
 
-LAYOUT_FILE = Path(__file__).resolve().parent.parent / "config" / "foxglove_layout.json"
+LAYOUT_FILE = Path(__file__).resolve().parents[2] / "config" / "foxglove_layout.json"
 
 
 def foxglove_layout(detection: DetectionParams | None = None) -> dict:

@@ -24,20 +24,17 @@ from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, JointState
 
-from ..cdr import header_stamp_ns as stamp_ns
+from .. import contract
+from ..io.cdr import header_stamp_ns as stamp_ns
 from ..core.pairing import GapWatch, OptionalJoin, StampPairer
 from ..core.params import DetectorParams
 from ..core.pipeline import LoadSimEstimator, make_estimator
-from .common import ParameterBinding, publish_status, run_node, sensor_qos, set_stamp
+from .common import STATUS_QOS, ParameterBinding, publish_status, run_node, sensor_qos, set_stamp
 
-# topic -> (index in the sample, JointState field); order = Estimator.step's arguments
-INPUTS = {"eha/torque_command": (0, "effort"), "eha/position": (1, "position"),
-          "eha/motor_speed": (2, "velocity"), "eha/position_reference": (3, "position")}
-PARTS = ("torque", "position", "speed", "reference")   # the same order, as PlausibilityParams names them
-PRESSURES = ("eha/pressure_a", "eha/pressure_b")
-# topic -> (index, field or None for FluidPressure); order = LoadSimEstimator.step's arguments
-LOAD_SIM = {"load_sim/valve_command": (0, "effort"), "load_sim/position": (1, "position"),
-            "load_sim/pressure_a": (2, None), "load_sim/pressure_b": (3, None)}
+# topic -> (index in the sample, JointState field), in the contract's sample order (Estimator.step's)
+INPUTS = {t.name: (i, t.field) for i, t in enumerate(contract.INPUTS)}
+# topic -> (index, JointState field or None for FluidPressure), in LoadSimEstimator.step's order
+LOAD_SIM = {t.name: (i, t.field if t.msgtype == contract.JOINT_STATE else None) for i, t in enumerate(contract.LOAD_SIM)}
 
 
 class DetectorNode(Node):
@@ -45,32 +42,30 @@ class DetectorNode(Node):
         super().__init__("detector")
         defaults = DetectorParams()
         self.params = ParameterBinding(
-            self, {"eha": defaults.eha, "observer": defaults.observer, "detection": defaults.detection,
+            self, "detector", {"eha": defaults.eha, "observer": defaults.observer, "detection": defaults.detection,
                    "service": defaults.service, "plausibility": defaults.plausibility,
                    "load_sim": defaults.load_sim, "load_sim_observer": defaults.load_sim_observer},
-            mutable=("eha.", "observer.", "detection.rate_cutoff_hz", "detection.flow_cutoff_hz",
-                     "detection.flow_leak_time_constant_s", "service.stale_timeout_s", "load_sim."),
             on_change=self._rebuild)
         self._rebuild(self.params.values)
         svc = self.params.values["service"]
         qos = sensor_qos(svc.qos_depth)
         window = int(round(svc.reorder_window_s * 1e9))
         self.pairer = StampPairer(4, window, svc.pending_limit,
-                                  self.params.values["plausibility"].bounds(PARTS), int(round(svc.max_gap_s * 1e9)))
+                                  self.params.values["plausibility"].bounds(contract.INPUT_PARTS), int(round(svc.max_gap_s * 1e9)))
         self.pressures = OptionalJoin(2, window, int(round(self.params.values["observer"].pressure_timeout_s * 1e9)))
         self.gaps = GapWatch(int(round(svc.max_gap_s * 1e9)))
-        self.pub_dist = self.create_publisher(WrenchStamped, "eha_fdd/disturbance", qos)
-        self.pub_res = self.create_publisher(Vector3Stamped, "eha_fdd/residuals", qos)
-        self.pub_stall = self.create_publisher(Vector3Stamped, "eha_fdd/stall", qos)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.pub_dist = self.create_publisher(WrenchStamped, contract.DISTURBANCE.name, qos)
+        self.pub_res = self.create_publisher(Vector3Stamped, contract.RESIDUALS.name, qos)
+        self.pub_stall = self.create_publisher(Vector3Stamped, contract.STALL.name, qos)
+        self.pub_diag = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS.name, STATUS_QOS)
         for topic, (index, field) in INPUTS.items():
             self.create_subscription(JointState, topic, self._callback(topic, index, field), qos)
-        for index, topic in enumerate(PRESSURES):
-            self.create_subscription(FluidPressure, topic, self._pressure_callback(index), qos)
+        for index, topic in enumerate(contract.PRESSURES):
+            self.create_subscription(FluidPressure, topic.name, self._pressure_callback(index), qos)
         if self.params.values["load_sim_observer"].enabled:
             self.load_sim_pairer = StampPairer(4, window, svc.pending_limit)
             self.load_sim_gaps = GapWatch(int(round(svc.max_gap_s * 1e9)))
-            self.pub_load_sim = self.create_publisher(WrenchStamped, "eha_fdd/load_sim_force", qos)
+            self.pub_load_sim = self.create_publisher(WrenchStamped, contract.LOAD_SIM_FORCE.name, qos)
             for topic, (index, field) in LOAD_SIM.items():
                 self.create_subscription(JointState if field else FluidPressure, topic,
                                          self._load_sim_callback(index, field), qos)

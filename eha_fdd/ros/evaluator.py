@@ -4,6 +4,8 @@ Subscribes  eha_fdd/residuals, eha_fdd/stall   geometry_msgs/Vector3Stamped (fro
                                  paired by stamp
 Publishes   eha_fdd/jam          std_msgs/Bool, reliable + transient_local depth 1, on change and
                                  every service.status_period_s
+            eha_fdd/jam_stamp    std_msgs/Header, latched: stamp of the sample that raised the flag,
+                                 frame_id the method (the verdict for programs: no text to parse)
             eha_fdd/indicators   geometry_msgs/Vector3Stamped x = variance of the disturbance rate
                                  [(N/s)^2], y = moving average of |e| [m], z = RMS flow mismatch [m/s]
             /diagnostics         OK / WARN (one indicator over threshold, samples missing, windows restarted) /
@@ -17,14 +19,15 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from rclpy.node import Node
-from std_msgs.msg import Bool
+from std_msgs.msg import Bool, Header
 from std_srvs.srv import Trigger
 
-from ..cdr import header_stamp_ns as stamp_ns
+from .. import contract
+from ..io.cdr import header_stamp_ns as stamp_ns
 from ..core.params import DetectorParams
 from ..core.pairing import GapWatch, StampPairer
 from ..core.pipeline import Evaluator
-from .common import LATCHED_QOS, ParameterBinding, finite, publish_status, run_node, sensor_qos, set_stamp
+from .common import LATCHED_QOS, STATUS_QOS, ParameterBinding, finite, publish_status, run_node, sensor_qos, set_stamp
 
 
 class EvaluatorNode(Node):
@@ -32,24 +35,22 @@ class EvaluatorNode(Node):
         super().__init__("evaluator")
         defaults = DetectorParams()
         self.params = ParameterBinding(
-            self, {"detection": defaults.detection, "service": defaults.service},
-            mutable=("detection.variance_", "detection.error_", "detection.warmup_s", "detection.method",
-                     "detection.flow_window", "detection.flow_threshold", "detection.stall_push_threshold_n",
-                     "detection.stall_travel_threshold_m", "service.stale_timeout_s"),
+            self, "evaluator", {"detection": defaults.detection, "service": defaults.service},
             on_change=lambda v: self.evaluator.configure(v["detection"]))
         self.evaluator = Evaluator(self.params.values["detection"])
         self.gaps = GapWatch(int(round(self.params.values["service"].max_gap_s * 1e9)))
         self._step_ns = int(round(self.params.values["detection"].sample_time_s * 1e9))  # not run-time mutable
         qos = sensor_qos(self.params.values["service"].qos_depth)
-        self.pub_jam = self.create_publisher(Bool, "eha_fdd/jam", LATCHED_QOS)
-        self.pub_ind = self.create_publisher(Vector3Stamped, "eha_fdd/indicators", qos)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.pub_jam = self.create_publisher(Bool, contract.JAM.name, LATCHED_QOS)
+        self.pub_jam_stamp = self.create_publisher(Header, contract.JAM_STAMP.name, LATCHED_QOS)
+        self.pub_ind = self.create_publisher(Vector3Stamped, contract.INDICATORS.name, qos)
+        self.pub_diag = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS.name, STATUS_QOS)
         svc = self.params.values["service"]
         # residual x, y, z and stall x, y of one input sample arrive on two topics: pair by stamp
         self.pairer = StampPairer(5, int(round(svc.reorder_window_s * 1e9)), svc.pending_limit,
                                   restart_ns=self.gaps.max_gap_ns)
-        self.create_subscription(Vector3Stamped, "eha_fdd/residuals", self._on_vectors(0, 3), qos)
-        self.create_subscription(Vector3Stamped, "eha_fdd/stall", self._on_vectors(3, 2), qos)
+        self.create_subscription(Vector3Stamped, contract.RESIDUALS.name, self._on_vectors(0, 3), qos)
+        self.create_subscription(Vector3Stamped, contract.STALL.name, self._on_vectors(3, 2), qos)
         self.create_service(Trigger, "eha_fdd/reset", self._on_reset)
         self.last_stamp: int | None = None
         self.jam_stamp: int | None = None
@@ -96,6 +97,9 @@ class EvaluatorNode(Node):
             self.jam_stamp = stamp
             self.get_logger().warn(f"JAM detected at input stamp {stamp / 1e9:.3f} s")
             self._publish_jam()
+            event = Header(frame_id=self.evaluator.method)
+            set_stamp(event, stamp)
+            self.pub_jam_stamp.publish(event)
 
     def _publish_jam(self) -> None:
         self.pub_jam.publish(Bool(data=self.evaluator.latch.jam))

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .core.params import DetectorParams
-from .core.pipeline import Detector
+from ..core.params import DetectorParams
+from ..core.pipeline import Detector
 from .recordings import Samples, check_samples, has_pressures, read_pressures, read_recording, stream_recording
 
 

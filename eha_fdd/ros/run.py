@@ -14,7 +14,7 @@ LEVELS = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
 
 def node_command(node: str, params_file: str | None, overrides: dict[str, object],
                  namespace: str | None = None) -> list[str]:
-    cmd = [sys.executable, "-m", f"eha_fdd.nodes.{node}", "--ros-args"]
+    cmd = [sys.executable, "-m", f"eha_fdd.ros.{node}", "--ros-args"]
     if namespace:
         cmd += ["-r", f"__ns:={namespace}"]
     if params_file:
@@ -33,13 +33,6 @@ def _check_alive(procs) -> None:
             raise RuntimeError(f"node process {p.args[2]} exited with status {p.returncode}")
 
 
-def _last_stamp(result: dict) -> float:
-    for name, (_, _, values) in result["diagnostics"].items():
-        if name.endswith("evaluator: jam") and values.get("last stamp [s]"):
-            return float(values["last stamp [s]"])
-    return -1.0
-
-
 def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=sys.stdout,
         until_stamp_s: float | None = None, node_overrides: dict | None = None, monitor=None,
         foxglove_port: int | None = None) -> dict:
@@ -51,22 +44,27 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
     ``attach(node)``, called before the nodes start, and ``poll(procs)``, called as it spins.
     With ``foxglove_port``, a fourth process serves the signals to Foxglove (``foxglove_live``).
 
-    Returns {'jam': bool, 'jam_changes': [(s, value)], 'lock_changes': [(s, value)],
-    'diagnostics': {name: (level, message, values)}}; times in s since the monitor started.
+    Returns {'jam': bool, 'jam_stamp_s': input stamp of the first rise or None, 'last_stamp_s': the
+    newest input stamp the evaluator has decided on, 'jam_changes': [(s, value)], 'lock_changes':
+    [(s, value)], 'diagnostics': {name: (level, message, values)}} (shown, never parsed); times in s
+    since the monitor started.
     """
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import Vector3Stamped
     from rclpy.executors import SingleThreadedExecutor
-    from std_msgs.msg import Bool
+    from std_msgs.msg import Bool, Header
 
-    from .nodes.common import LATCHED_QOS
+    from .. import contract
+    from .common import LATCHED_QOS, STATUS_QOS, sensor_qos
 
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     procs = []
     rclpy.init()
     node = rclpy.create_node("eha_fdd_run_monitor")
-    result = {"jam": False, "jam_changes": [], "lock_changes": [], "diagnostics": {}}
+    result = {"jam": False, "jam_stamp_s": None, "last_stamp_s": -1.0, "jam_changes": [], "lock_changes": [],
+              "diagnostics": {}}
     t0 = time.monotonic()
 
     def on_jam(msg: Bool) -> None:
@@ -80,15 +78,24 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
         print(f"[{time.monotonic() - t0:7.3f} s] bench lock {'engaged' if msg.data else 'released'}",
               file=out, flush=True)
 
+    def on_jam_stamp(msg: Header) -> None:
+        if result["jam_stamp_s"] is None:
+            result["jam_stamp_s"] = msg.stamp.sec + msg.stamp.nanosec * 1e-9
+
+    def on_indicators(msg: Vector3Stamped) -> None:
+        result["last_stamp_s"] = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
     def on_diag(msg: DiagnosticArray) -> None:
         for s in msg.status:
             level = s.level[0] if isinstance(s.level, bytes) else s.level  # uint8 arrives as bytes
             result["diagnostics"][s.name] = (LEVELS.get(level, level), s.message,
                                              {kv.key: kv.value for kv in s.values})
 
-    node.create_subscription(Bool, "eha_fdd/jam", on_jam, LATCHED_QOS)
-    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
-    node.create_subscription(Bool, "bench/locked", on_lock, LATCHED_QOS)
+    node.create_subscription(Bool, contract.JAM.name, on_jam, LATCHED_QOS)
+    node.create_subscription(Header, contract.JAM_STAMP.name, on_jam_stamp, LATCHED_QOS)
+    node.create_subscription(Vector3Stamped, contract.INDICATORS.name, on_indicators, sensor_qos())
+    node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS.name, on_diag, STATUS_QOS)
+    node.create_subscription(Bool, contract.LOCKED.name, on_lock, LATCHED_QOS)
     if monitor is not None:
         monitor.attach(node)
     # one executor for the whole run: rclpy.spin_once(node) adds and removes the node every call
@@ -100,12 +107,12 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
         for name in ("evaluator", "detector"):
             procs.append(subprocess.Popen(node_command(name, params_file, node_overrides or {}), env=env))
         if foxglove_port is not None:
-            procs.append(subprocess.Popen([sys.executable, "-m", "eha_fdd.foxglove_live", "--port",
+            procs.append(subprocess.Popen([sys.executable, "-m", "eha_fdd.ros.foxglove", "--port",
                                            str(foxglove_port)], env=env))
             print(f"Foxglove live view: ws://127.0.0.1:{foxglove_port} (layout: config/foxglove_layout.json)",
                   file=out, flush=True)
-        while not (node.count_publishers("eha_fdd/residuals") and node.count_subscribers("eha_fdd/residuals")
-                   and node.count_subscribers("eha/position")):
+        while not (node.count_publishers(contract.RESIDUALS.name) and node.count_subscribers(contract.RESIDUALS.name)
+                   and node.count_subscribers(contract.POSITION.name)):
             executor.spin_once(timeout_sec=0.05)
             _check_alive(procs)
             if time.monotonic() - t0 > STARTUP_TIMEOUT_S:
@@ -122,7 +129,7 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
                 if until_stamp_s is None:
                     break
                 raise RuntimeError(f"the evaluator did not reach stamp {until_stamp_s:g} s in {duration_s:g} s")
-            if until_stamp_s is not None and _last_stamp(result) >= until_stamp_s:
+            if until_stamp_s is not None and result["last_stamp_s"] >= until_stamp_s:
                 break
             _check_alive(procs)
             if monitor is not None:

@@ -1,0 +1,58 @@
+"""eha-fdd evaluate: Monte-Carlo verification: N jammed + N free randomized bench runs per method."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..core.params import DetectionParams
+
+METHODS = DetectionParams.__dataclass_fields__["method"].metadata["choices"]
+NAME = "evaluate"
+HELP = "Monte-Carlo verification on randomized bench runs"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--runs", type=int, default=200, help="jammed and as many free runs (default 200)")
+    parser.add_argument("--seed", type=int, default=0, help="first seed (runs are reproducible from it)")
+    parser.add_argument("--method", action="append", choices=METHODS,
+                        help="method(s) to compare on the same runs (default: the parameter file's)")
+    parser.add_argument("--pressure-feedback", action="append", choices=("off", "on"),
+                        help="observer.pressure_feedback; repeat to compare on the same runs (default: the file's)")
+    parser.add_argument("--out", default="out/evaluation", metavar="DIR")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--json", action="store_true", help="print the summaries as one JSON object")
+
+
+def main(args) -> int:
+    """Monte-Carlo verification: N jammed + N free randomized bench runs per method."""
+    import json
+    from dataclasses import replace
+
+    from ..io import param_file
+    from ..studies.evaluation import evaluate, failure_features, write_report
+
+    det_params, bench_params = param_file.load(args.params_file)
+    names = args.method or [det_params.detection.method]
+    feedback = args.pressure_feedback or [det_params.observer.pressure_feedback]
+    methods = {m if len(feedback) == 1 else f"{m}-pressure-{pf}": replace(
+        det_params, detection=replace(det_params.detection, method=m),
+        observer=replace(det_params.observer, pressure_feedback=pf)) for m in names for pf in feedback}
+    results = evaluate(args.runs, args.seed, methods, bench_params, workers=args.workers)
+    out = Path(args.out)
+    summaries = {m: write_report(r, out / m, f"method {m}: {args.runs} jammed + {args.runs} free runs, "
+                                 f"seeds {args.seed}-{args.seed + args.runs - 1}") for m, r in results.items()}
+    if args.json:
+        print(json.dumps(summaries))
+        return 0
+    keys = ("detection_rate", "false_alarms", "false_alarm_rate_95_upper", "false_alarms_per_hour",
+            "max_free_margin", "delay_p50_s", "delay_p95_s", "delay_max_s", "demand_delay_p95_s",
+            "demand_delay_max_s")
+    print("| method | detectable jams | " + " | ".join(keys) + " |")
+    print("|---|---|" + "---|" * len(keys))
+    for m, s in summaries.items():
+        print(f"| {m} | {s['detectable_jams']} | " + " | ".join(
+            f"{s[k]:.4g}" if isinstance(s[k], float) else str(s[k]) for k in keys) + " |")
+    for m, r in results.items():
+        lines = failure_features(r)
+        print(f"\n{m}: {len(lines)} failures" + "".join(f"\n  {ln}" for ln in lines[:20]))
+    print(f"\nreports (runs.json, summary.md, evaluation.png) in {out}/<method>/")
+    return 0

@@ -1,0 +1,135 @@
+"""The interface contract as data: every topic's name, type, field, unit and QoS, the input order.
+
+``../shared/notes/interface-contract.md`` (v1) is what a rig, a recording and an external tool rely
+on; this module is its one copy in code. Nodes, recordings, record/play, annotate and the Foxglove
+bridge read their topics from here, and the README's topic table is checked against
+``topic_table()`` by a test. No ROS import: QoS is plain data, ``ros.common.qos_profile`` makes the
+rclpy profile.
+
+Names are relative (``eha/position``): a node's namespace moves them all; a recording stores them
+absolute (``Topic.path``, ``/eha/position``). ``/diagnostics`` is absolute by ROS convention.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Qos:
+    """What ``rclpy.qos.QoSProfile`` needs: keep-last ``depth``, reliability, durability."""
+
+    depth: int
+    reliable: bool = True
+    transient_local: bool = False
+
+
+# the 1 kHz signals: 1 s of history lets a stream survive a busy CPU (issue 4: depth 100 lost samples)
+SIGNAL_QOS = Qos(depth=1000)
+# the jam decision and the bench's lock: late joiners see the last value (contract: depth 1)
+LATCHED_QOS = Qos(depth=1, transient_local=True)
+STATUS_QOS = Qos(depth=10)
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic of the contract. ``field`` is the message path of its value; a JointState array
+    field means its element 0 (the contract's one-joint messages)."""
+
+    name: str
+    msgtype: str
+    field: str
+    unit: str
+    meaning: str
+    publisher: str
+    qos: Qos = SIGNAL_QOS
+
+    @property
+    def path(self) -> str:
+        """The absolute name, as a recording holds it."""
+        return self.name if self.name.startswith("/") else "/" + self.name
+
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+FLUID_PRESSURE = "sensor_msgs/msg/FluidPressure"
+WRENCH_STAMPED = "geometry_msgs/msg/WrenchStamped"
+VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
+BOOL = "std_msgs/msg/Bool"
+HEADER = "std_msgs/msg/Header"
+DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+
+# --- inputs: the four required topics, in the order of a sample (``core.pipeline.Estimator.step``) ---
+TORQUE = Topic("eha/torque_command", JOINT_STATE, "effort", "N*m", "servo-motor torque command", "rig / bench")
+POSITION = Topic("eha/position", JOINT_STATE, "position", "m", "measured piston position", "rig / bench")
+SPEED = Topic("eha/motor_speed", JOINT_STATE, "velocity", "rad/s", "measured servo-motor speed", "rig / bench")
+REFERENCE = Topic("eha/position_reference", JOINT_STATE, "position", "m", "commanded piston position",
+                  "rig / bench")
+INPUTS = (TORQUE, POSITION, SPEED, REFERENCE)
+# the same order as ``core.params.PlausibilityParams.bounds`` names the parts
+INPUT_PARTS = ("torque", "position", "speed", "reference")
+
+LOAD_FORCE = Topic("eha/load_force", WRENCH_STAMPED, "wrench.force.x", "N",
+                   "load-cell force, for evaluation only (the detector never needs it)", "rig / bench")
+# optional: EHA chamber pressures (pressure feedback, Section 5.1.3), in the order a, b
+PRESSURES = (Topic("eha/pressure_a", FLUID_PRESSURE, "fluid_pressure", "Pa", "EHA piston-side chamber pressure",
+                   "rig / bench"),
+             Topic("eha/pressure_b", FLUID_PRESSURE, "fluid_pressure", "Pa", "EHA rod-side chamber pressure",
+                   "rig / bench"))
+# optional: the load simulator, in the order of ``core.pipeline.LoadSimEstimator.step``
+LOAD_SIM = (Topic("load_sim/valve_command", JOINT_STATE, "effort", "1", "load-simulator servo-valve command, -1..1",
+                  "rig / bench"),
+            Topic("load_sim/position", JOINT_STATE, "position", "m",
+                  "load-simulator piston position on the EHA's axis (positive = EHA extension)", "rig / bench"),
+            Topic("load_sim/pressure_a", FLUID_PRESSURE, "fluid_pressure", "Pa", "load-simulator chamber a pressure",
+                  "rig / bench"),
+            Topic("load_sim/pressure_b", FLUID_PRESSURE, "fluid_pressure", "Pa", "load-simulator chamber b pressure",
+                  "rig / bench"))
+
+# --- outputs ---
+DISTURBANCE = Topic("eha_fdd/disturbance", WRENCH_STAMPED, "wrench.force.x", "N",
+                    "estimated disturbance force, stamped with the input sample", "detector")
+RESIDUALS = Topic("eha_fdd/residuals", VECTOR3_STAMPED, "vector", "N/s, m, m/s",
+                  "x = disturbance rate, y = abs(reference - position), z = pump/rod flow mismatch", "detector")
+STALL = Topic("eha_fdd/stall", VECTOR3_STAMPED, "vector", "m, N",
+              "x = reference travel since the rod last moved, y = push: disturbance change over the force "
+              "window towards the reference (method stall)", "detector")
+LOAD_SIM_FORCE = Topic("eha_fdd/load_sim_force", WRENCH_STAMPED, "wrench.force.x", "N",
+                       "the load simulator's estimated force (Section 5.1.1 observer; load_sim_observer.enabled)",
+                       "detector")
+INDICATORS = Topic("eha_fdd/indicators", VECTOR3_STAMPED, "vector", "(N/s)^2, m, m/s",
+                   "x = variance of the rate, y = moving average abs(e), z = RMS flow mismatch", "evaluator")
+JAM = Topic("eha_fdd/jam", BOOL, "data", "-", "the jam decision, on every change and every second", "evaluator",
+            LATCHED_QOS)
+JAM_STAMP = Topic("eha_fdd/jam_stamp", HEADER, "stamp", "s",
+                  "input stamp of the sample that raised the jam flag (frame_id: the method); on every rise",
+                  "evaluator", LATCHED_QOS)
+DIAGNOSTICS = Topic("/diagnostics", DIAGNOSTIC_ARRAY, "status", "-",
+                    "OK / WARN / ERROR (jam) / STALE per node task, values as key/values", "all nodes", STATUS_QOS)
+LOCKED = Topic("bench/locked", BOOL, "data", "-", "ground truth of the bench's lock", "bench", LATCHED_QOS)
+
+# what the detector publishes per sample, and what the annotated recordings and the live view carry
+DETECTOR_OUTPUTS = (DISTURBANCE, RESIDUALS, STALL)
+REPLAY_OUTPUTS = (*DETECTOR_OUTPUTS, INDICATORS, JAM)
+# every topic of the contract and the project, in the README's order
+ALL = (*INPUTS, LOAD_FORCE, *PRESSURES, *LOAD_SIM, *DETECTOR_OUTPUTS, LOAD_SIM_FORCE, INDICATORS, JAM, JAM_STAMP,
+       DIAGNOSTICS, LOCKED)
+
+# node names: the sections of a parameter file (``node: ros__parameters:``) the project reads
+NODES = ("detector", "evaluator", "bench")
+
+
+def by_path(topics=ALL) -> dict[str, Topic]:
+    """Absolute name -> Topic."""
+    return {t.path: t for t in topics}
+
+
+def topic_table() -> str:
+    """The README's topic table (Markdown), from the definitions above."""
+    rows = ["| topic | type | by | field | unit | content |", "|---|---|---|---|---|---|"]
+    for t in ALL:
+        qos = ""
+        if t.qos.transient_local:
+            qos = f" (reliable, transient_local, depth {t.qos.depth})"
+        field = f"{t.field}[0]" if t.msgtype == JOINT_STATE else t.field
+        rows.append(f"| `{t.name}` | `{t.msgtype.replace('/msg/', '/')}`{qos} | {t.publisher} | `{field}` | {t.unit} "
+                    f"| {t.meaning} |")
+    return "\n".join(rows) + "\n"
