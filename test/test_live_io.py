@@ -15,6 +15,7 @@ import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,7 @@ pytest.importorskip("rclpy")
 
 from conftest import dds_domain  # noqa: E402
 
+from eha_fdd import contract  # noqa: E402
 from eha_fdd.bench.scenarios import table_case, with_  # noqa: E402
 from eha_fdd.bench.simulate import simulate  # noqa: E402
 from eha_fdd.io.recordings import read_recording, write_recording  # noqa: E402
@@ -140,7 +142,7 @@ def test_record_while_publishing_gives_the_same_samples_and_verdict(bag_a, sampl
     out = tmp_path / "B"
     recorder = Background([*EHA_FDD, "record", out, "--duration", "40"], domain, tmp_path)
     try:
-        recorder.wait_for_line(r"^eha-fdd record: recording 16 topics", deadline.left(15))
+        recorder.wait_for_line(rf"^eha-fdd record: recording {len(contract.ALL)} topics", deadline.left(15))
         play = run(["replay", bag_a, "--publish", "--rate", "1"], domain, tmp_path, deadline.left(30))
         assert play.returncode == 0, play.stderr
         assert play.stdout == "" and "Traceback" not in play.stderr

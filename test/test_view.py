@@ -267,9 +267,8 @@ def test_run_foxglove_serves_the_signals_over_websocket():
     env = {**_env(), "ROS_DOMAIN_ID": str(dds_domain(66))}
     proc = subprocess.Popen([*EHA_FDD, "run", "--foxglove", str(port), "--duration", "2"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    expected = {"/eha/position", "/eha/motor_speed", "/eha/torque_command", "/eha/position_reference",
-                "/eha/load_force", "/eha_fdd/disturbance", "/eha_fdd/residuals", "/eha_fdd/stall",
-                "/eha_fdd/indicators", "/eha_fdd/jam", "/bench/locked", "/diagnostics"}
+    from eha_fdd import contract
+    expected = {topic.path for topic in contract.ALL}   # every topic of the contract, as a recording names it
     store = get_typestore(Stores.ROS2_JAZZY)
 
     async def client():

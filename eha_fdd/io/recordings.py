@@ -123,13 +123,15 @@ def _paired(path, service, plausibility, with_force):
     try:
         with Reader(path) as reader:
             by_topic = {c.topic: c for c in reader.connections}
+            # a wrong type first, as replay --publish reports it, then what is missing
             for topic, (msgtype, _) in REQUIRED.items():
                 conn = by_topic.get(topic)
-                if conn is None:
-                    raise RecordingError(f"recording '{path}': required topic '{topic}' missing")
-                if conn.msgtype != msgtype:
+                if conn is not None and conn.msgtype != msgtype:
                     raise RecordingError(f"recording '{path}': topic '{topic}' has type {conn.msgtype}, "
                                          f"expected {msgtype}")
+            for topic in REQUIRED:
+                if topic not in by_topic:
+                    raise RecordingError(f"recording '{path}': required topic '{topic}' missing")
             fields = {by_topic[t].id: (msgtype, field) for t, (msgtype, field) in REQUIRED.items()}
             fconn = by_topic.get(LOAD_FORCE_TOPIC)
             if with_force and fconn is not None and fconn.msgtype == contract.LOAD_FORCE.msgtype:

@@ -33,6 +33,14 @@ def _check_alive(procs) -> None:
             raise RuntimeError(f"node process {p.args[2]} exited with status {p.returncode}")
 
 
+def _final_statuses(executor, received: dict, timeout_s: float = 3.0) -> None:
+    """Spin until every node has sent its status once more (they send one per
+    ``service.status_period_s``), so the diagnostics returned describe the end of the run."""
+    end = time.monotonic()
+    while any(t < end for t in received.values()) and time.monotonic() - end < timeout_s:
+        executor.spin_once(timeout_sec=0.05)
+
+
 def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=sys.stdout,
         until_stamp_s: float | None = None, node_overrides: dict | None = None, monitor=None,
         foxglove_port: int | None = None) -> dict:
@@ -85,15 +93,19 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
     def on_indicators(msg: Vector3Stamped) -> None:
         result["last_stamp_s"] = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
 
+    received = {}   # status name -> monotonic time it last arrived
+
     def on_diag(msg: DiagnosticArray) -> None:
         for s in msg.status:
+            received[s.name] = time.monotonic()
             level = s.level[0] if isinstance(s.level, bytes) else s.level  # uint8 arrives as bytes
             result["diagnostics"][s.name] = (LEVELS.get(level, level), s.message,
                                              {kv.key: kv.value for kv in s.values})
 
     node.create_subscription(Bool, contract.JAM.name, on_jam, LATCHED_QOS)
     node.create_subscription(Header, contract.JAM_STAMP.name, on_jam_stamp, LATCHED_QOS)
-    node.create_subscription(Vector3Stamped, contract.INDICATORS.name, on_indicators, sensor_qos())
+    if until_stamp_s is not None:   # 1 kHz: only when the run waits for a stamp
+        node.create_subscription(Vector3Stamped, contract.INDICATORS.name, on_indicators, sensor_qos())
     node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS.name, on_diag, STATUS_QOS)
     node.create_subscription(Bool, contract.LOCKED.name, on_lock, LATCHED_QOS)
     if monitor is not None:
@@ -130,6 +142,7 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
                     break
                 raise RuntimeError(f"the evaluator did not reach stamp {until_stamp_s:g} s in {duration_s:g} s")
             if until_stamp_s is not None and result["last_stamp_s"] >= until_stamp_s:
+                _final_statuses(executor, received)
                 break
             _check_alive(procs)
             if monitor is not None:
