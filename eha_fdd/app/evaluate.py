@@ -28,7 +28,7 @@ def main(args) -> int:
     from dataclasses import replace
 
     from ..io import param_file
-    from ..studies.evaluation import evaluate, failure_features, write_report
+    from ..studies.evaluation import comparison_markdown, evaluate, failure_features, write_report
 
     det_params, bench_params = param_file.load(args.params_file)
     names = args.method or [det_params.detection.method]
@@ -43,14 +43,7 @@ def main(args) -> int:
     if args.json:
         print(json.dumps(summaries))
         return 0
-    keys = ("detection_rate", "false_alarms", "false_alarm_rate_95_upper", "false_alarms_per_hour",
-            "max_free_margin", "delay_p50_s", "delay_p95_s", "delay_max_s", "demand_delay_p95_s",
-            "demand_delay_max_s")
-    print("| method | detectable jams | " + " | ".join(keys) + " |")
-    print("|---|---|" + "---|" * len(keys))
-    for m, s in summaries.items():
-        print(f"| {m} | {s['detectable_jams']} | " + " | ".join(
-            f"{s[k]:.4g}" if isinstance(s[k], float) else str(s[k]) for k in keys) + " |")
+    print(comparison_markdown(summaries), end="")
     for m, r in results.items():
         lines = failure_features(r)
         print(f"\n{m}: {len(lines)} failures" + "".join(f"\n  {ln}" for ln in lines[:20]))

@@ -26,7 +26,7 @@ def main(args) -> int:
     from dataclasses import replace
 
     from ..io import param_file
-    from ..studies.worst_case import describe, search, write_report
+    from ..studies.worst_case import search, worst_markdown, write_report
 
     det_params, bench_params = param_file.load(args.params_file)
     names = args.method or [det_params.detection.method]
@@ -37,10 +37,6 @@ def main(args) -> int:
     records = search(methods, args.budget, args.seed, bench_params, workers=args.workers, log=log)
     out = Path(args.out)
     worst = write_report(records, methods, out, args.budget, args.seed)
-    print("| method | worst margin | false alarm | worst scenario |")
-    print("|---|---|---|---|")
-    for m, r in worst.items():
-        margin = r["margins"][m]
-        print(f"| {m} | {margin:.4g} | {'YES' if margin >= 1.0 else 'no'} | {describe(r['point'])} |")
+    print(worst_markdown(worst), end="")
     print(f"\n{len(records)} runs; report (worst_case.json, worst_case.md, worst_case.png) in {out}/")
     return 0

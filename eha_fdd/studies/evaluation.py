@@ -135,6 +135,20 @@ def summarise(results: list[RunResult]) -> dict:
         demand_delay_max_s=pct(demand_delays, 100))
 
 
+COMPARED = ("detection_rate", "false_alarms", "false_alarm_rate_95_upper", "false_alarms_per_hour",
+            "max_free_margin", "delay_p50_s", "delay_p95_s", "delay_max_s", "demand_delay_p95_s",
+            "demand_delay_max_s")
+
+
+def comparison_markdown(summaries: dict[str, dict]) -> str:
+    """One Markdown row per method (``summarise`` outputs) with the figures that compare them."""
+    rows = ["| method | detectable jams | " + " | ".join(COMPARED) + " |", "|---|---|" + "---|" * len(COMPARED)]
+    for m, s in summaries.items():
+        rows.append(f"| {m} | {s['detectable_jams']} | " + " | ".join(
+            f"{s[k]:.4g}" if isinstance(s[k], float) else str(s[k]) for k in COMPARED) + " |")
+    return "\n".join(rows) + "\n"
+
+
 def failure_features(results: list[RunResult]) -> list[str]:
     """One line per failure: what kind of scenario it was."""
     lines = []

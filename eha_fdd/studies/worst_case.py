@@ -173,6 +173,15 @@ def describe(point: dict) -> str:
     return f"{point['reference']}, " + ", ".join(scenario) + f" (seed {point['seed']}); rig: " + ", ".join(rig)
 
 
+def worst_markdown(worst: dict[str, dict]) -> str:
+    """Method -> its worst record (``write_report``'s return) as a Markdown table."""
+    rows = ["| method | worst margin | false alarm | worst scenario |", "|---|---|---|---|"]
+    for m, r in worst.items():
+        margin = r["margins"][m]
+        rows.append(f"| {m} | {margin:.4g} | {'YES' if margin >= 1.0 else 'no'} | {describe(r['point'])} |")
+    return "\n".join(rows) + "\n"
+
+
 def sensitivity(records: list[dict], method: str) -> dict[str, float]:
     """Spearman rank correlation of ``method``'s margin with each parameter over the random stage."""
     from scipy.stats import spearmanr
