@@ -30,14 +30,14 @@ from std_msgs.msg import Bool  # noqa: E402
 
 from eha_fdd.ros.run import LEVELS, node_command  # noqa: E402
 from eha_fdd.ros.common import LATCHED_QOS, SENSOR_QOS, set_stamp  # noqa: E402
-from eha_fdd.io.recordings import read_recording  # noqa: E402
+from eha_fdd import contract  # noqa: E402
+from eha_fdd.io.recordings import COLUMNS, read_recording  # noqa: E402
 
 DOMAIN = dds_domain(64)
 BAGS = Path(__file__).resolve().parent.parent / "bags"
 SERVICE = {"service.status_period_s": 0.2, "service.stale_timeout_s": 0.3}
-# topic -> (Samples attribute, JointState field)
-TOPICS = {"eha/position": ("position_m", "position"), "eha/motor_speed": ("speed_rad_per_s", "velocity"),
-          "eha/torque_command": ("torque_n_m", "effort"), "eha/position_reference": ("reference_m", "position")}
+# topic -> (Samples attribute, JointState field), from the contract
+TOPICS = {topic.name: (column, topic.field) for topic, column in zip(contract.INPUTS, COLUMNS)}
 DETECTOR, EVALUATOR = "/detector: inputs", "/evaluator: jam"
 START = 2000   # the free run from stamp 19 s: load on, motion from 20 s
 WRONG_TYPE_PUBLISHER = """
