@@ -67,6 +67,21 @@ def test_fast_equals_step_within_tolerance_with_gaps(case5, structure, method):
         assert fast["jam_index"] > GAP
 
 
+def test_fast_restarts_on_a_stamp_jump_back_as_the_exact_path(case5):
+    """Issue 13: a 5 s jump back restarts the exact path (``GapWatch.check`` takes |difference|)
+    and did not restart the fast one, whose armed mask then differed on 500 samples."""
+    cols, stamps = case5
+    back = stamps.copy()
+    back[GAP:] -= 5_000_000_000
+    det_exact, det_fast = Detector(params(method="stall")), Detector(params(method="stall"))
+    exact = det_exact.run(*cols, stamps_ns=back)
+    fast = det_fast.run(*cols, stamps_ns=back, fast=True)
+    assert det_exact.gaps.gaps == det_fast.gaps.gaps == 1
+    assert det_exact.gaps.last == det_fast.gaps.last == int(back[-1])
+    assert not exact["armed"][GAP:GAP + 500].any()      # warm-up again after the restart
+    assert_close(exact, fast)
+
+
 @pytest.mark.parametrize("method", ["thesis", "stall"])
 def test_fast_in_chunks_continues_and_hands_over_to_step(case5, monkeypatch, method):
     """Calls chunk after chunk (internal blocks smaller than a window or the stall lag, too)

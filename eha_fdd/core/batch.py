@@ -228,14 +228,7 @@ def run_fast(det, cols: list[np.ndarray], stamps_ns, fields: tuple[str, ...]) ->
     n = len(cols[0])
     out = {name: np.empty(n, dtype=bool if name in ("armed", "detect", "confirm", "jam") else float)
            for name in fields}
-    restart = np.zeros(n, dtype=bool)
-    if stamps_ns is not None and n:
-        stamps = np.asarray(stamps_ns, dtype=np.int64)
-        gaps = det.gaps
-        previous = np.concatenate([[stamps[0] if gaps.last is None else gaps.last], stamps[:-1]])
-        restart = stamps - previous > gaps.max_gap_ns
-        gaps.last = int(stamps[-1])
-        gaps.gaps += int(restart.sum())
+    restart = np.zeros(n, dtype=bool) if stamps_ns is None else det.gaps.restarts(stamps_ns)
     starts = sorted({0, *np.flatnonzero(restart).tolist()}) if restart.any() else [0]
     for a, b in zip(starts, starts[1:] + [n]):
         if a < n and restart[a]:

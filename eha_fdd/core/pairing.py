@@ -186,19 +186,85 @@ class StampPairer:
 
 
 class GapWatch:
-    """Tells when consecutive sample stamps are more than ``max_gap_ns`` apart: after such a gap
-    (a sensor or node restart, a stamp jump) the observer state is stale and the windows hold
-    data of another time, so both restart -- and no jam is raised until they have refilled."""
+    """Tells when consecutive sample stamps are more than ``max_gap_ns`` apart, either way:
+    after such a gap (a sensor or node restart, a stamp jump forward or back) the observer state
+    is stale and the windows hold data of another time, so both restart -- and no jam is raised
+    until they have refilled.
+
+    ``check`` takes one stamp (the live nodes, the exact ``Detector.run``), ``restarts`` an array
+    (the fast path); both apply ``jumped`` and leave ``last`` and ``gaps`` alike.
+
+    Parameters
+    ----------
+    max_gap_ns : int
+        Largest |stamp difference| [ns] between consecutive samples that is not a gap.
+
+    Attributes
+    ----------
+    last : int or None
+        Stamp [ns] of the last sample seen, None before the first.
+    gaps : int
+        Gaps seen so far.
+    """
 
     def __init__(self, max_gap_ns: int):
         self.max_gap_ns = max_gap_ns
         self.last: int | None = None
         self.gaps = 0
 
+    def jumped(self, stamp_ns, previous_ns):
+        """The gap rule: True where ``stamp_ns`` is more than ``max_gap_ns`` from ``previous_ns``.
+
+        A jump back counts as one too (a restarted rig or replay with a new time base).
+
+        Parameters
+        ----------
+        stamp_ns, previous_ns : int or ndarray of int64, shape (N,)
+            Stamps [ns] and the stamps of the samples before them.
+
+        Returns
+        -------
+        bool or ndarray of bool, shape (N,)
+        """
+        return abs(stamp_ns - previous_ns) > self.max_gap_ns
+
     def check(self, stamp: int) -> bool:
-        gap = self.last is not None and abs(stamp - self.last) > self.max_gap_ns   # a jump back too
+        """One sample: True if it follows a gap (never for the first sample).
+
+        Parameters
+        ----------
+        stamp : int
+            The sample's stamp [ns].
+
+        Returns
+        -------
+        bool
+        """
+        gap = self.last is not None and self.jumped(stamp, self.last)
         self.last = stamp
         self.gaps += gap
+        return gap
+
+    def restarts(self, stamps_ns) -> np.ndarray:
+        """``check`` over consecutive samples at once.
+
+        Parameters
+        ----------
+        stamps_ns : array_like of int, shape (N,)
+            The samples' stamps [ns], in arrival order.
+
+        Returns
+        -------
+        ndarray of bool, shape (N,)
+            True at each sample that follows a gap.
+        """
+        stamps = np.asarray(stamps_ns, dtype=np.int64)
+        if not len(stamps):
+            return np.zeros(0, dtype=bool)
+        previous = np.concatenate([[stamps[0] if self.last is None else self.last], stamps[:-1]])
+        gap = self.jumped(stamps, previous)
+        self.last = int(stamps[-1])
+        self.gaps += int(gap.sum())
         return gap
 
 
