@@ -20,6 +20,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.signal import lfilter
 
+from .decision import jam_index
 from .observers import _STATE_SCALE, ObserverDesign
 from .residuals import FlowMismatch, RateFilter, StallMonitor
 
@@ -181,23 +182,8 @@ def _evaluate(ev, rate: np.ndarray, abs_error: np.ndarray, flow: np.ndarray, tra
     err_count, err, _ = window_stats(ev.error, abs_error, squares=False)
     flow_count, flow_ms, _ = window_stats(ev.flow_sq, flow * flow, squares=False)
     flow_rms = np.sqrt(np.maximum(flow_ms, 0.0))
-    seen = ev._seen + np.arange(1, len(rate) + 1)
-    ev._seen += len(rate)
-    if ev.method == "stall":  # per-sample evidence, as Evaluator.step
-        armed = seen > ev._warmup
-        first, second = push, travel
-    else:
-        first, first_count, first_n = ((flow_rms, flow_count, ev.flow_sq.n) if ev.method == "flow"
-                                       else (var, count, ev.variance.n))
-        armed = (seen > ev._warmup) & (first_count >= first_n) & (err_count >= ev.error.n)
-        second = err
-    latch = ev.latch
-    with np.errstate(invalid="ignore"):
-        detect = armed & (first >= latch.detect_threshold)
-    confirm = armed & (second >= latch.error_threshold)
-    jam = np.logical_or.accumulate(detect & confirm) | latch.jam
-    if len(jam):
-        latch.jam = bool(jam[-1])
+    armed = ev.arm(ev.count(len(rate)), count, err_count, flow_count)
+    detect, confirm, jam = ev.latch.run(*ev.latch_inputs(var, err, flow_rms, travel, push), armed)
     for name, values in (("variance_n2_per_s2", var), ("error_mean_m", err), ("flow_rms_m_per_s", flow_rms),
                          ("armed", armed), ("detect", detect), ("confirm", confirm), ("jam", jam)):
         out[name][sl] = values
@@ -232,12 +218,10 @@ def run_fast(det, cols: list[np.ndarray], stamps_ns, fields: tuple[str, ...]) ->
     starts = sorted({0, *np.flatnonzero(restart).tolist()}) if restart.any() else [0]
     for a, b in zip(starts, starts[1:] + [n]):
         if a < n and restart[a]:
-            det.estimator.reset()
-            det.evaluator.restart()
+            det.restart()
         for lo in range(a, b, CHUNK):
             sl = slice(lo, min(lo + CHUNK, b))
             _block(det, [c[sl] for c in cols], out, sl)
     out["pressure_feedback"] = np.zeros(n, dtype=bool)   # the fast path is the sensorless observer
-    first = int(np.argmax(out["jam"])) if n else 0
-    out["jam_index"] = first if n and out["jam"][first] else -1
+    out["jam_index"] = jam_index(out["jam"])
     return out

@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .decision import Decision, JamLatch
+from .decision import Decision, JamLatch, jam_index
 from .observers import (FeedbackDesign, ObserverDesign, design_load_sim_observer, design_observer,
                         design_pressure_observer)
 from .pairing import GapWatch
@@ -187,6 +187,10 @@ LATCH_INPUTS = {
 }
 
 
+# the indicators ``Evaluator.latch_inputs`` picks from, in its argument order
+INDICATORS = ("variance_n2_per_s2", "error_mean_m", "flow_rms_m_per_s", "stall_travel_m", "stall_push_n")
+
+
 class Evaluator:
     """Windowed variance of the rate (Eq. 5.26-5.28), RMS flow mismatch, moving average of |e|,
     and the latch on (variance, or flow RMS with ``method: flow``) AND |e|; with ``method: stall``
@@ -199,9 +203,10 @@ class Evaluator:
     def configure(self, detection: DetectionParams) -> None:
         """Apply new thresholds at once; new windows, warm-up or method restart the windows."""
         self.method = detection.method
-        _, first, _, second = LATCH_INPUTS[self.method]
-        self.latch.detect_threshold = getattr(detection, first)
-        self.latch.error_threshold = getattr(detection, second)
+        first, first_tau, second, second_tau = LATCH_INPUTS[self.method]
+        self.latch.detect_threshold = getattr(detection, first_tau)
+        self.latch.error_threshold = getattr(detection, second_tau)
+        self._inputs = (INDICATORS.index(first), INDICATORS.index(second))
         warmup = int(round(detection.warmup_s / detection.sample_time_s))
         windows = (detection.variance_window, detection.error_window, detection.flow_window, warmup,
                    detection.method)
@@ -219,18 +224,35 @@ class Evaluator:
             window.reset()
         self._seen = 0
 
+    def count(self, n: int) -> np.ndarray:
+        """Count ``n`` more samples since the restart; their counts (1-based), as ``step`` counts one."""
+        seen = self._seen + np.arange(1, n + 1)
+        self._seen += n
+        return seen
+
+    def arm(self, seen, variance_count, error_count, flow_count):
+        """The arming rule: warm-up over and, except with ``method: stall`` (per-sample
+        evidence, no window to fill), the method's windows full. Ints or arrays."""
+        warm = seen > self._warmup
+        if self.method == "stall":
+            return warm
+        first = flow_count >= self.flow_sq.n if self.method == "flow" else variance_count >= self.variance.n
+        return warm & first & (error_count >= self.error.n)
+
+    def latch_inputs(self, variance, error_mean, flow_rms, stall_travel, stall_push):
+        """The two indicators the latch ANDs for the method (``LATCH_INPUTS``). Floats or arrays."""
+        values = (variance, error_mean, flow_rms, stall_travel, stall_push)
+        return values[self._inputs[0]], values[self._inputs[1]]
+
     def step(self, rate_n_per_s: float, abs_error_m: float, flow_mismatch_m_per_s: float = 0.0,
              stall_travel_m: float = 0.0, stall_push_n: float = 0.0) -> Evaluation:
         var = self.variance.step(rate_n_per_s)
         err = self.error.step(abs_error_m)
         flow = math.sqrt(self.flow_sq.step(flow_mismatch_m_per_s * flow_mismatch_m_per_s))
         self._seen += 1
-        warm = self._seen > self._warmup
-        if self.method == "stall":  # per-sample evidence: no window to fill
-            return Evaluation(var, err, flow, warm, self.latch.step(stall_push_n, stall_travel_m, warm))
-        first, window = (flow, self.flow_sq) if self.method == "flow" else (var, self.variance)
-        armed = warm and window.full and self.error.full
-        return Evaluation(var, err, flow, armed, self.latch.step(first, err, armed))
+        armed = self.arm(self._seen, self.variance.count, self.error.count, self.flow_sq.count)
+        first, second = self.latch_inputs(var, err, flow, stall_travel_m, stall_push_n)
+        return Evaluation(var, err, flow, armed, self.latch.step(first, second, armed))
 
 
 def jam_margin(out: dict[str, np.ndarray], detection: DetectionParams) -> float:
@@ -265,9 +287,13 @@ class Detector:
 
     def reset(self) -> None:
         """Back to the freshly built state, latch included."""
+        self.restart()
+        self.evaluator.latch.reset()
+
+    def restart(self) -> None:
+        """After a stamp gap: observer and windows start again; the latch holds."""
         self.estimator.reset()
         self.evaluator.restart()
-        self.evaluator.latch.reset()
 
     def step(self, torque_n_m: float, position_m: float, speed_rad_per_s: float,
              reference_m: float, pressure_a_pa: float | None = None, pressure_b_pa: float | None = None) -> Output:
@@ -299,8 +325,7 @@ class Detector:
         fed = [False] * n
         for k, (u, y, w, r, pa, pb) in enumerate(zip(*(c.tolist() for c in cols), *pressures)):
             if stamps is not None and self.gaps.check(stamps[k]):
-                self.estimator.reset()
-                self.evaluator.restart()
+                self.restart()
             e = est_step(u, y, w, r, pa, pb)
             fed[k] = self.estimator.pressure_feedback
             v = eval_step(e.rate_n_per_s, e.abs_error_m, e.flow_mismatch_m_per_s, e.stall_travel_m, e.stall_push_n)
@@ -310,6 +335,5 @@ class Detector:
         for name in ("armed", "detect", "confirm", "jam"):
             out[name] = out[name].astype(bool)
         out["pressure_feedback"] = np.array(fed, dtype=bool)
-        hits = np.flatnonzero(out["jam"])
-        out["jam_index"] = int(hits[0]) if hits.size else -1
+        out["jam_index"] = jam_index(out["jam"])
         return out

@@ -160,6 +160,11 @@ class _RingWindow:
         self._pos = 0
 
     @property
+    def count(self) -> int:
+        """Values in the window: n once full."""
+        return self._count
+
+    @property
     def full(self) -> bool:
         return self._count >= self.n
 
