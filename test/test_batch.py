@@ -102,6 +102,22 @@ def test_fast_in_chunks_continues_and_hands_over_to_step(case5, monkeypatch, met
     assert cuts[k] + (parts + [tail])[k]["jam_index"] == exact["jam_index"]
 
 
+def test_fast_takes_over_from_the_pressure_feedback_observer_as_step():
+    """A fast run after samples with chamber pressures starts the sensorless observer where
+    step() does (from the pressure-feedback estimate), not at equilibrium."""
+    sig = simulate(with_(table_case(5), start_s=19.0, end_s=20.5))
+    cols = [sig[k] for k in KEYS]
+    p = DetectorParams(observer=ObserverParams(pressure_feedback="auto"), detection=DetectionParams(method="stall"))
+    det_exact, det_fast = Detector(p), Detector(p)
+    for det in (det_exact, det_fast):
+        det.run(*(c[:700] for c in cols), pressure_a_pa=sig["pressure_a_pa"][:700],
+                pressure_b_pa=sig["pressure_b_pa"][:700])
+    exact = det_exact.run(*(c[700:] for c in cols))
+    fast = det_fast.run(*(c[700:] for c in cols), fast=True)
+    assert_close(exact, fast)
+    assert det_fast.estimator.last_state == pytest.approx(det_exact.estimator.last_state, rel=1e-9)
+
+
 def test_fast_on_empty_input():
     out = Detector(params()).run([], [], [], [], fast=True)
     assert out["jam_index"] == -1 and all(len(out[name]) == 0 for name in BATCH_FIELDS)

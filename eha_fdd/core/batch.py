@@ -21,8 +21,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from scipy.signal import lfilter
 
 from .decision import jam_index
-from .observers import _STATE_SCALE, ObserverDesign
-from .residuals import FlowMismatch, RateFilter, StallMonitor
+from .observers import STATE_SCALE, ObserverDesign
 
 FAST_RTOL = 1e-9
 # samples per internal block: bounds the temporaries (5 complex modes) at a few MB
@@ -37,7 +36,7 @@ class _Modal:
     real, so the other is its conjugate); real modes run in real arithmetic."""
 
     def __init__(self, design: ObserverDesign):
-        s = _STATE_SCALE
+        s = STATE_SCALE
         lam, v = np.linalg.eig(design.phi / s[:, None] * s[None, :])
         keep = lam.imag >= 0                          # one of each conjugate pair
         self.real = lam.imag[keep] == 0
@@ -51,9 +50,9 @@ class _Modal:
         c = np.vstack([design.h, np.eye(5)[1], np.eye(5)[2]]) @ self.v
         self.c = np.hstack([c.real, -c[:, ~self.real].imag])
 
-    def run(self, z0: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def run(self, z0: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``w`` 3 x N inputs; returns the states before each sample's update, read out (3 x N),
-        and the state after the last."""
+        the state before the last sample's update, and the state after it."""
         u_re, u_im = self.b_re @ w, self.b_im @ w
         q0 = self.vinv @ z0
         parts = np.empty((self.c.shape[1], w.shape[1]))
@@ -68,76 +67,9 @@ class _Modal:
                 parts[i], parts[extra] = q.real, q.imag
                 extra += 1
             q_end[i] = zf[0]
-        return self.c @ parts, (self.v @ q_end).real
-
-
-def _low_pass(alpha: float, x: np.ndarray, previous: float) -> np.ndarray:
-    """y_k = alpha y_{k-1} + (1 - alpha) x_k from y_{-1} = previous."""
-    return lfilter([1.0 - alpha], [1.0, -alpha], x, zi=[alpha * previous])[0]
-
-
-def _rate(f: RateFilter, d: np.ndarray) -> np.ndarray:
-    """RateFilter.step over ``d``, leaving ``f`` in its final state."""
-    rate = np.empty_like(d)
-    start = 0
-    if f._y is None:                   # first sample: settled, rate 0
-        f._y, rate[0], start = float(d[0]), 0.0, 1
-    y = _low_pass(f.alpha, d[start:], f._y)
-    rate[start:] = np.diff(y, prepend=f._y) * f.inv_t
-    if len(y):
-        f._y = float(y[-1])
-    return rate
-
-
-def _flow(f: FlowMismatch, speed: np.ndarray, position: np.ndarray, pressure: np.ndarray) -> np.ndarray:
-    """FlowMismatch.step over the arrays, leaving ``f`` in its final state."""
-    area = np.where(pressure >= 0.0, f.area_a, f.area_b)
-    out = np.empty_like(speed)
-    start = 0
-    if f._y is None:                   # start assuming the pump just feeds leakage
-        f._y, f._p = float(position[0]), float(pressure[0])
-        f._u = f._slow = f.dp * float(speed[0]) / float(area[0])
-        out[0], start = 0.0, 1
-    p, y = pressure[start:], position[start:]
-    pump = f.dp * speed[start:] - f.c * np.diff(p, prepend=f._p) * f.inv_t
-    raw = pump / area[start:] - np.diff(y, prepend=f._y) * f.inv_t
-    u = _low_pass(f.alpha, raw, f._u)
-    slow = _low_pass(f.beta, u, f._slow)
-    out[start:] = u - slow
-    if len(u):
-        f._y, f._p, f._u, f._slow = float(y[-1]), float(p[-1]), float(u[-1]), float(slow[-1])
-    return out
-
-
-def _ring_history(ring: list[float], k: int, count: int) -> np.ndarray:
-    """The last ``count`` values a ring buffer received up to sample ``k``, oldest first."""
-    return np.array([ring[(k - count + 1 + t) % len(ring)] for t in range(count)])
-
-
-def _ring_store(ring: list[float], k: int, values: np.ndarray) -> None:
-    """Leave ``ring`` as per-sample stores of ``values`` ending at sample ``k`` would have."""
-    n = len(ring)   # values holds at least n: the ring's own history plus the new samples
-    for t, v in enumerate(values[-n:].tolist()):
-        ring[(k - n + 1 + t) % n] = v
-
-
-def _stall(m: StallMonitor, reference: np.ndarray, position: np.ndarray, d: np.ndarray):
-    """``StallMonitor.step`` over arrays: the push is a lagged difference; the anchor is a
-    sequential decision, made by the monitor's own ``travel`` sample by sample (bit-identical)."""
-    lag, window = len(m._refs) - 1, len(m._forces) - 1
-    if m._k < 0:  # as step(): at rest before the first sample
-        past_r, past_f = np.full(lag, reference[0]), np.full(window, d[0])
-    else:
-        past_r, past_f = _ring_history(m._refs, m._k, lag), _ring_history(m._forces, m._k, window)
-    refs, forces = np.concatenate([past_r, reference]), np.concatenate([past_f, d])
-    lagged = refs[:len(reference)]
-    push = d - forces[:len(d)]
-    np.negative(push, out=push, where=lagged < position)
-    travel = np.fromiter(map(m.travel, position.tolist(), lagged.tolist()), dtype=float, count=len(reference))
-    m._k += len(reference)
-    _ring_store(m._refs, m._k, refs)
-    _ring_store(m._forces, m._k, forces)
-    return travel, push
+        q_last = parts[:len(self.lam), -1].astype(complex)
+        q_last[~self.real] += 1j * parts[len(self.lam):, -1]
+        return self.c @ parts, (self.v @ q_last).real, (self.v @ q_end).real
 
 
 def window_stats(window, x: np.ndarray, squares: bool = True):
@@ -193,15 +125,14 @@ def _block(det, cols: list[np.ndarray], out: dict, sl: slice) -> None:
     """One stretch without gaps, continuing from the detector's state."""
     est = det.estimator
     torque, position, speed, reference = cols
-    w = np.vstack([torque, position, speed])
-    z0 = est._z if est._z is not None else est.design.initial_state(torque[0], position[0], speed[0])
-    read, z_end = _Modal(est.design).run(np.asarray(z0, dtype=float), w)
-    est._z = z_end.tolist()
+    z0 = est.sensorless_state(float(torque[0]), float(position[0]), float(speed[0]))
+    read, z_last, z_end = _Modal(est.design).run(np.asarray(z0, dtype=float), np.vstack([torque, position, speed]))
+    est.sensorless_advance(z_last.tolist(), z_end.tolist())
     d, velocity, pressure = read[0], read[1], read[2]
-    rate = _rate(est.rate, d)
+    rate = est.rate.run(d)
     abs_error = np.abs(reference - position, out=out["abs_error_m"][sl])
-    flow = _flow(est.flow, speed, position, pressure)
-    travel, push = _stall(est.stall, reference, position, d)
+    flow = est.flow.run(speed, position, pressure)
+    travel, push = est.stall.run(reference, position, d)
     for name, values in (("disturbance_n", d), ("rate_n_per_s", rate),
                          ("velocity_m_per_s", velocity), ("load_pressure_pa", pressure),
                          ("flow_mismatch_m_per_s", flow), ("stall_travel_m", travel), ("stall_push_n", push)):

@@ -32,8 +32,8 @@ from .params import EhaParams, LoadSimObserverParams, LoadSimParams, ObserverPar
 
 # Typical magnitudes of [position m, velocity m/s, pressure Pa, speed rad/s, force N]:
 # pole placement and expm run on states scaled by these, since the raw entries span 1e-3..1e10.
-_STATE_SCALE = np.array([1e-3, 1e-2, 1e7, 1e2, 1e4])
-_INPUT_SCALE = np.array([1.0, 1e-3, 1e2])  # torque N*m, position m, speed rad/s
+STATE_SCALE = np.array([1e-3, 1e-2, 1e7, 1e2, 1e4])
+INPUT_SCALE = np.array([1.0, 1e-3, 1e2])  # torque N*m, position m, speed rad/s
 
 
 @dataclass(frozen=True)
@@ -103,8 +103,8 @@ def _poles(re: list, im: list, n: int, name: str) -> np.ndarray:
     return poles
 
 
-def _discretise(F: np.ndarray, G: np.ndarray, T: float, state_scale: np.ndarray = _STATE_SCALE,
-                input_scale: np.ndarray = _INPUT_SCALE) -> tuple[np.ndarray, np.ndarray]:
+def _discretise(F: np.ndarray, G: np.ndarray, T: float, state_scale: np.ndarray = STATE_SCALE,
+                input_scale: np.ndarray = INPUT_SCALE) -> tuple[np.ndarray, np.ndarray]:
     """Exact ZOH in scaled coordinates, then unscaled."""
     n, m = len(state_scale), len(input_scale)
     s, si = np.diag(state_scale), np.diag(1 / state_scale)
@@ -122,8 +122,8 @@ def design_observer(eha: EhaParams, p: ObserverParams, sample_time_s: float) -> 
     model = eha_model(eha)
     A, B, C = model.A, model.B, model.C
     bu, bd = B[:, :1], B[:, 1:]
-    s4, s5 = np.diag(_STATE_SCALE[:4]), np.diag(_STATE_SCALE)
-    s4i, syi = np.linalg.inv(s4), np.diag(1 / _STATE_SCALE[[0, 3]])
+    s4, s5 = np.diag(STATE_SCALE[:4]), np.diag(STATE_SCALE)
+    s4i, syi = np.linalg.inv(s4), np.diag(1 / STATE_SCALE[[0, 3]])
     if p.structure == "augmented":
         poles = _poles(p.augmented_poles_re, p.augmented_poles_im, 5, "observer.augmented_poles")
         Aa = np.block([[A, bd], [np.zeros((1, 5))]])

@@ -83,6 +83,22 @@ class Estimator:
         if (self.pressure is not None and pressure_a_pa is not None and pressure_b_pa is not None
                 and math.isfinite(pressure_a_pa) and math.isfinite(pressure_b_pa)):
             return self._step_pressure(position_m, speed_rad_per_s, reference_m, pressure_a_pa, pressure_b_pa)
+        z = self.sensorless_state(torque_n_m, position_m, speed_rad_per_s)
+        # estimate at this sample's instant (from data up to the previous one) ...
+        d = sum(hi * zi for hi, zi in zip(self._h, z))
+        # z[2] follows the pump's torque balance, i.e. p_a - p_b: its sign says which chamber is loaded
+        out = Estimate(d, self.rate.step(d), abs(reference_m - position_m), z[1], z[2],
+                       self.flow.step(speed_rad_per_s, position_m, z[2]),
+                       *self.stall.step(reference_m, position_m, d))
+        # ... then the exact-ZOH update with this sample's inputs held over the step
+        self.sensorless_advance(z, [p0 * z[0] + p1 * z[1] + p2 * z[2] + p3 * z[3] + p4 * z[4]
+                                    + g0 * torque_n_m + g1 * position_m + g2 * speed_rad_per_s
+                                    for (p0, p1, p2, p3, p4), (g0, g1, g2) in zip(self._phi, self._gamma)])
+        return out
+
+    def sensorless_state(self, torque_n_m: float, position_m: float, speed_rad_per_s: float) -> list[float]:
+        """The sensorless observer's state at this sample, before its update; at its first sample
+        (after ``reset``, or when it takes over from the pressure-feedback observer) its start."""
         z = self._z
         if z is None:
             zp = self._zp
@@ -92,20 +108,15 @@ class Estimator:
                 z = [zp[0], zp[1], self._p_l, speed_rad_per_s, 0.0]
                 h = self._h
                 z[4] = (zp[2] - sum(hi * zi for hi, zi in zip(h[:4], z[:4]))) / h[4]
-            self._zp = None
+            self._z, self._zp = z, None
+        return z
+
+    def sensorless_advance(self, z_last: list[float], z_next: list[float]) -> None:
+        """The sensorless observer has estimated up to a sample whose state was ``z_last``
+        and holds ``z_next`` after its update."""
         self.pressure_feedback = False
-        self.last_state = z
-        # estimate at this sample's instant (from data up to the previous one) ...
-        d = sum(hi * zi for hi, zi in zip(self._h, z))
-        # z[2] follows the pump's torque balance, i.e. p_a - p_b: its sign says which chamber is loaded
-        out = Estimate(d, self.rate.step(d), abs(reference_m - position_m), z[1], z[2],
-                       self.flow.step(speed_rad_per_s, position_m, z[2]),
-                       *self.stall.step(reference_m, position_m, d))
-        # ... then the exact-ZOH update with this sample's inputs held over the step
-        self._z = [p0 * z[0] + p1 * z[1] + p2 * z[2] + p3 * z[3] + p4 * z[4]
-                   + g0 * torque_n_m + g1 * position_m + g2 * speed_rad_per_s
-                   for (p0, p1, p2, p3, p4), (g0, g1, g2) in zip(self._phi, self._gamma)]
-        return out
+        self.last_state = z_last
+        self._z = z_next
 
     def _step_pressure(self, position_m: float, speed_rad_per_s: float, reference_m: float,
                        pressure_a_pa: float, pressure_b_pa: float) -> Estimate:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.signal import lfilter
 
 
 class RateFilter:
@@ -27,13 +28,31 @@ class RateFilter:
     def reset(self) -> None:
         self._y = None
 
+    def _start(self, u: float) -> float:
+        """First sample after a reset: start settled, rate 0."""
+        self._y = u
+        return 0.0
+
     def step(self, u: float) -> float:
-        if self._y is None:  # first sample: start settled, rate 0
-            self._y = u
-            return 0.0
+        if self._y is None:
+            return self._start(u)
         y = self.alpha * self._y + (1.0 - self.alpha) * u
         rate = (y - self._y) * self.inv_t
         self._y = y
+        return rate
+
+    def run(self, u: np.ndarray) -> np.ndarray:
+        """``step`` over an array, vectorised (equal within rounding), leaving the same state."""
+        rate = np.empty_like(u)
+        if not len(u):
+            return rate
+        start = 0
+        if self._y is None:
+            rate[0], start = self._start(float(u[0])), 1
+        y = _low_pass(self.alpha, u[start:], self._y)
+        rate[start:] = np.diff(y, prepend=self._y) * self.inv_t
+        if len(y):
+            self._y = float(y[-1])
         return rate
 
 
@@ -71,18 +90,41 @@ class FlowMismatch:
         self._u = 0.0
         self._slow = 0.0
 
+    def _start(self, speed_rad_per_s: float, position_m: float, pressure_pa: float, area: float) -> float:
+        """First sample after a reset: start assuming the pump just feeds leakage, mismatch 0."""
+        self._y, self._p = position_m, pressure_pa
+        self._u = self._slow = self.dp * speed_rad_per_s / area
+        return 0.0
+
     def step(self, speed_rad_per_s: float, position_m: float, pressure_pa: float) -> float:
         area = self.area_a if pressure_pa >= 0.0 else self.area_b
-        if self._y is None:  # start assuming the pump just feeds leakage
-            self._y, self._p = position_m, pressure_pa
-            self._u = self._slow = self.dp * speed_rad_per_s / area
-            return 0.0
+        if self._y is None:
+            return self._start(speed_rad_per_s, position_m, pressure_pa, area)
         pump = self.dp * speed_rad_per_s - self.c * (pressure_pa - self._p) * self.inv_t
         raw = pump / area - (position_m - self._y) * self.inv_t
         self._y, self._p = position_m, pressure_pa
         self._u = self.alpha * self._u + (1.0 - self.alpha) * raw
         self._slow = self.beta * self._slow + (1.0 - self.beta) * self._u
         return self._u - self._slow
+
+    def run(self, speed: np.ndarray, position: np.ndarray, pressure: np.ndarray) -> np.ndarray:
+        """``step`` over arrays, vectorised (equal within rounding), leaving the same state."""
+        area = np.where(pressure >= 0.0, self.area_a, self.area_b)
+        out = np.empty_like(speed)
+        if not len(speed):
+            return out
+        start = 0
+        if self._y is None:
+            out[0], start = self._start(float(speed[0]), float(position[0]), float(pressure[0]), float(area[0])), 1
+        p, y = pressure[start:], position[start:]
+        pump = self.dp * speed[start:] - self.c * np.diff(p, prepend=self._p) * self.inv_t
+        raw = pump / area[start:] - np.diff(y, prepend=self._y) * self.inv_t
+        u = _low_pass(self.alpha, raw, self._u)
+        slow = _low_pass(self.beta, u, self._slow)
+        out[start:] = u - slow
+        if len(u):
+            self._y, self._p, self._u, self._slow = float(y[-1]), float(p[-1]), float(u[-1]), float(slow[-1])
+        return out
 
 
 class StallMonitor:
@@ -116,12 +158,16 @@ class StallMonitor:
         self._k = -1
         self._anchor: list[float] | None = None   # rod, lagged reference, their closest gap since
 
+    def _start(self, reference_m: float, disturbance_n: float) -> None:
+        """First sample after a reset: as if at rest for the whole lag and force window."""
+        self._refs[:] = [reference_m] * len(self._refs)
+        self._forces[:] = [disturbance_n] * len(self._forces)
+
     def step(self, reference_m: float, position_m: float, disturbance_n: float) -> tuple[float, float]:
         self._k += 1
         refs, forces = self._refs, self._forces
-        if self._k == 0:  # start as if at rest for the whole lag and force window
-            refs[:] = [reference_m] * len(refs)
-            forces[:] = [disturbance_n] * len(forces)
+        if self._k == 0:
+            self._start(reference_m, disturbance_n)
         i, j = self._k % len(refs), self._k % len(forces)
         refs[i], forces[j] = reference_m, disturbance_n
         lagged = refs[(i + 1) % len(refs)]
@@ -141,6 +187,42 @@ class StallMonitor:
         if gap < anchor[2]:
             anchor[2] = gap
         return gap - anchor[2]
+
+    def run(self, reference: np.ndarray, position: np.ndarray, disturbance: np.ndarray):
+        """``step`` over arrays, leaving the same state: the push is a lagged difference; the
+        anchor is a sequential decision, made by ``travel`` sample by sample (bit-identical)."""
+        n = len(reference)
+        if n and self._k < 0:
+            self._start(float(reference[0]), float(disturbance[0]))
+        lag, window = len(self._refs) - 1, len(self._forces) - 1
+        refs = np.concatenate([_ring_history(self._refs, self._k, lag), reference])
+        forces = np.concatenate([_ring_history(self._forces, self._k, window), disturbance])
+        lagged = refs[:n]
+        push = disturbance - forces[:n]
+        np.negative(push, out=push, where=lagged < position)
+        travel = np.fromiter(map(self.travel, position.tolist(), lagged.tolist()), dtype=float, count=n)
+        if n:
+            self._k += n
+            _ring_store(self._refs, self._k, refs)
+            _ring_store(self._forces, self._k, forces)
+        return travel, push
+
+
+def _low_pass(alpha: float, x: np.ndarray, previous: float) -> np.ndarray:
+    """y_k = alpha y_{k-1} + (1 - alpha) x_k from y_{-1} = previous."""
+    return lfilter([1.0 - alpha], [1.0, -alpha], x, zi=[alpha * previous])[0]
+
+
+def _ring_history(ring: list[float], k: int, count: int) -> np.ndarray:
+    """The last ``count`` values a ring buffer received up to sample ``k``, oldest first."""
+    return np.array([ring[(k - count + 1 + t) % len(ring)] for t in range(count)], dtype=float)
+
+
+def _ring_store(ring: list[float], k: int, values: np.ndarray) -> None:
+    """Leave ``ring`` as per-sample stores of ``values`` ending at sample ``k`` would have."""
+    n = len(ring)   # values holds at least n: the ring's own history plus the new samples
+    for t, v in enumerate(values[-n:].tolist()):
+        ring[(k - n + 1 + t) % n] = v
 
 
 class _RingWindow:
