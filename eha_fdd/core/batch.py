@@ -3,7 +3,7 @@
 ``Detector.run(..., fast=True)`` lands here. It is not bit-identical to ``step()``: the observer
 is run in its modal coordinates (one first-order ``lfilter`` per eigenvalue of the scaled
 discrete matrix), the low-passes by ``lfilter``, and the windows by cumulative sums; rounding
-differs. Tolerance (tested over the Table 5.1 cases, both structures and both methods): every
+differs. Tolerance (tested over the Table 5.1 cases, both structures and all three methods): every
 output within ``FAST_RTOL`` of that output's peak magnitude over the run (nan where
 ``step()`` has nan), and the same decisions sample by sample, hence the same jam stamp, on
 every tested run; only an indicator within that tolerance of its threshold could decide
@@ -13,6 +13,11 @@ State lives in the streaming objects: each call starts from the detector's curre
 (observer, filters, window contents, warm-up count, latch, last stamp) and leaves it where
 ``step()`` would have, so fast calls may follow each other chunk after chunk, and may be mixed
 with ``step()`` and the exact ``run()``.
+
+No rule is re-implemented here: gap restarts (``GapWatch.restarts``), first-sample start-ups
+(``Estimator.sensorless_state`` and the filters' ``run``), arming (``Evaluator.arm``), the
+latch (``JamLatch.run``) and the jam index (``decision.jam_index``) are the methods ``step()``
+and the exact ``run()`` use, so the paths cannot decide by different rules.
 """
 from __future__ import annotations
 
@@ -29,7 +34,8 @@ CHUNK = 1 << 16
 
 
 class _Modal:
-    """The observer z[k+1] = phi z[k] + gamma w[k] in the eigenbasis of the scaled phi, where it
+    """The observer z[k+1] = phi z[k] + gamma w[k] (the exact-ZOH Sec. 5.1.2 observer with
+    Eq. 5.18-5.19, or the augmented one) in the eigenbasis of the scaled phi, where it
     is five independent first-order recursions. Scaling first keeps the eigenvector matrix
     well conditioned (cond ~ 500 for the default designs), so the modal round trip costs
     about 1e-13 relative. Of a complex-conjugate pair only one mode is run (the state is
@@ -51,15 +57,32 @@ class _Modal:
         self.c = np.hstack([c.real, -c[:, ~self.real].imag])
 
     def run(self, z0: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``w`` 3 x N inputs; returns the states before each sample's update, read out (3 x N),
-        the state before the last sample's update, and the state after it."""
+        """The observer over a block from state ``z0``.
+
+        Parameters
+        ----------
+        z0 : ndarray, shape (5,)
+            State before the first sample's update.
+        w : ndarray, shape (3, N)
+            Inputs: torque [N*m], position [m], speed [rad/s].
+
+        Returns
+        -------
+        read : ndarray, shape (3, N)
+            Before each sample's update: disturbance [N] (Eq. 5.18 for the thesis structure),
+            velocity [m/s], load pressure [Pa].
+        z_last : ndarray, shape (5,)
+            State before the last sample's update.
+        z_end : ndarray, shape (5,)
+            State after it.
+        """
         u_re, u_im = self.b_re @ w, self.b_im @ w
         q0 = self.vinv @ z0
         parts = np.empty((self.c.shape[1], w.shape[1]))
         q_end = np.empty(len(self.lam), dtype=complex)
         extra = len(self.lam)
         for i, lam in enumerate(self.lam):
-            # b = [0, 1]: y_k = lam y_{k-1} + u_{k-1}, so y is the state before sample k's update
+            # q_k = lam q_{k-1} + u_{k-1} (b = [0, 1]): q is the mode before sample k's update
             if self.real[i]:
                 parts[i], zf = lfilter([0.0, 1.0], [1.0, -lam.real], u_re[i], zi=[q0[i].real])
             else:
@@ -73,13 +96,31 @@ class _Modal:
 
 
 def window_stats(window, x: np.ndarray, squares: bool = True):
-    """Count, mean and (with ``squares``) sum of squared deviations of ``window``'s last ``n``
-    values after each value of ``x`` (the window's current contents come first); ``window``
-    then holds the end.
+    """``window.step`` over ``x``, vectorised: each window's count, mean and squared deviations.
 
-    Blocks of n outputs share a reference (their own mean): sums of deviations from it are
-    accumulated over the block's 2n - 1 inputs, so a large offset cancels before squaring
-    (Welford's point) and rounding cannot build up over the run."""
+    The window's current contents come first; ``window`` then holds the end. Blocks of n
+    outputs share a reference (their own mean): sums of deviations from it are accumulated
+    over the block's 2n - 1 inputs, so a large offset cancels before squaring (the point of
+    Welford's Eq. 5.26-5.28) and rounding cannot build up over the run.
+
+    Parameters
+    ----------
+    window : WindowedVariance or MovingAverage
+        Length n; continued from, and left holding the last n values.
+    x : ndarray, shape (N,)
+        The values, in any unit U.
+    squares : bool
+        Also compute the squared deviations.
+
+    Returns
+    -------
+    count : ndarray, shape (N,)
+        Values in the window after each value of ``x`` (at most n).
+    mean : ndarray, shape (N,)
+        Their mean [U] (Eq. 5.22; the moving average of Eq. 5.25).
+    m2 : ndarray, shape (N,), or None
+        Their sum of squared deviations from the mean [U^2] (s_n of Eq. 5.28), None without ``squares``.
+    """
     n = window.n
     hist = np.asarray(window.history()[-(n - 1):] if n > 1 else [], dtype=float)
     full = np.concatenate([hist, x])
@@ -96,25 +137,28 @@ def window_stats(window, x: np.ndarray, squares: bool = True):
     s1 = (c1[:, n:] - c1[:, :n]).ravel()[h:m]
     count = np.minimum(np.arange(h + 1, m + 1), n).astype(float)
     mean_dev = s1 / count
-    mean = np.repeat(ref, n)[h:m] + mean_dev
+    mean = np.repeat(ref, n)[h:m] + mean_dev                     # Eq. 5.22 / the x_bar of Eq. 5.25
     window.load(full[-n:])
     if not squares:
         return count, mean, None
     np.square(dev, out=dev)
     np.cumsum(dev, axis=1, out=c1[:, 1:])
     s2 = (c1[:, n:] - c1[:, :n]).ravel()[h:m]
+    # sum (u - m)^2 = sum (u - ref)^2 - (sum (u - ref))^2 / count: the sum of Eq. 5.23, s_n of Eq. 5.28
     return count, mean, s2 - s1 * mean_dev
 
 
 def _evaluate(ev, rate: np.ndarray, abs_error: np.ndarray, flow: np.ndarray, travel: np.ndarray, push: np.ndarray,
               out: dict, sl: slice) -> None:
+    """``Evaluator.step`` over a block, by its own rules (``arm``, ``latch_inputs``, ``JamLatch.run``)."""
     count, _, m2 = window_stats(ev.variance, rate)
     with np.errstate(invalid="ignore", divide="ignore"):
-        var = np.where(count >= 2, np.maximum(m2, 0.0) / (count - 1), np.nan)
-    err_count, err, _ = window_stats(ev.error, abs_error, squares=False)
+        var = np.where(count >= 2, np.maximum(m2, 0.0) / (count - 1), np.nan)   # sigma = s_n / (n - 1), Eq. 5.28
+    err_count, err, _ = window_stats(ev.error, abs_error, squares=False)        # x_bar|e|, Eq. 5.25
     flow_count, flow_ms, _ = window_stats(ev.flow_sq, flow * flow, squares=False)
     flow_rms = np.sqrt(np.maximum(flow_ms, 0.0))
     armed = ev.arm(ev.count(len(rate)), count, err_count, flow_count)
+    # i(t) (Eq. 5.20) AND mu(t) (Eq. 5.25), latched
     detect, confirm, jam = ev.latch.run(*ev.latch_inputs(var, err, flow_rms, travel, push), armed)
     for name, values in (("variance_n2_per_s2", var), ("error_mean_m", err), ("flow_rms_m_per_s", flow_rms),
                          ("armed", armed), ("detect", detect), ("confirm", confirm), ("jam", jam)):
@@ -130,7 +174,7 @@ def _block(det, cols: list[np.ndarray], out: dict, sl: slice) -> None:
     est.sensorless_advance(z_last.tolist(), z_end.tolist())
     d, velocity, pressure = read[0], read[1], read[2]
     rate = est.rate.run(d)
-    abs_error = np.abs(reference - position, out=out["abs_error_m"][sl])
+    abs_error = np.abs(reference - position, out=out["abs_error_m"][sl])    # |e|, Eq. 5.24
     flow = est.flow.run(speed, position, pressure)
     travel, push = est.stall.run(reference, position, d)
     for name, values in (("disturbance_n", d), ("rate_n_per_s", rate),
@@ -141,7 +185,24 @@ def _block(det, cols: list[np.ndarray], out: dict, sl: slice) -> None:
 
 
 def run_fast(det, cols: list[np.ndarray], stamps_ns, fields: tuple[str, ...]) -> dict[str, np.ndarray]:
-    """``Detector.run`` vectorised; gaps in ``stamps_ns`` restart observer and windows as there."""
+    """``Detector.run(..., fast=True)``: gaps in ``stamps_ns`` restart observer and windows as there.
+
+    Parameters
+    ----------
+    det : Detector
+        Continued from, and left where ``step()`` would leave it.
+    cols : list of 4 ndarray, each shape (N,)
+        Torque [N*m], position [m], speed [rad/s], reference [m].
+    stamps_ns : array_like of int, shape (N,), or None
+        Sample stamps [ns].
+    fields : tuple of str
+        The outputs to fill (``pipeline.BATCH_FIELDS``).
+
+    Returns
+    -------
+    dict
+        As ``Detector.run``.
+    """
     n = len(cols[0])
     out = {name: np.empty(n, dtype=bool if name in ("armed", "detect", "confirm", "jam") else float)
            for name in fields}

@@ -38,7 +38,11 @@ INPUT_SCALE = np.array([1.0, 1e-3, 1e2])  # torque N*m, position m, speed rad/s
 
 @dataclass(frozen=True)
 class ObserverDesign:
-    """A discrete 5-state observer z[k+1] = phi z[k] + gamma w[k] and how to read it."""
+    """A discrete 5-state observer z[k+1] = phi z[k] + gamma w[k] and how to read it.
+
+    w = [torque command u_M N*m, measured position m, measured motor speed rad/s]; z[:4] the
+    model's states (``model.states``), z[4] zeta (Eq. 5.18, thesis) or d_hat (augmented).
+    """
 
     structure: str
     F: np.ndarray            # continuous 5x5
@@ -51,9 +55,11 @@ class ObserverDesign:
     model: LinearModel
 
     def continuous_poles(self) -> np.ndarray:
+        """Eigenvalues of F [rad/s], sorted; shape (5,)."""
         return np.sort_complex(np.linalg.eigvals(self.F))
 
     def discrete_poles(self) -> np.ndarray:
+        """Eigenvalues of phi, sorted; shape (5,)."""
         return np.sort_complex(np.linalg.eigvals(self.phi))
 
     def dc_gain_to_disturbance(self) -> np.ndarray:
@@ -63,7 +69,18 @@ class ObserverDesign:
     def initial_state(self, torque_n_m: float, position_m: float, speed_rad_per_s: float) -> np.ndarray:
         """Equilibrium start: at rest the torque balance (Eq. 3.56) gives the load pressure and
         the force balance (Eq. 3.57) the disturbance, so a recording that starts under load
-        does not start with a 10 kN observer transient."""
+        does not start with a 10 kN observer transient.
+
+        Parameters
+        ----------
+        torque_n_m, position_m, speed_rad_per_s : float
+            The first sample's inputs [N*m, m, rad/s].
+
+        Returns
+        -------
+        ndarray, shape (5,)
+            z at rest.
+        """
         A, B = self.model.A, self.model.B
         p_l = (torque_n_m * B[3, 0] + A[3, 3] * speed_rad_per_s) / -A[3, 2]
         d = A[1, 2] * p_l / -B[1, 1]
@@ -72,7 +89,26 @@ class ObserverDesign:
 
 
 def place_checked(A: np.ndarray, C: np.ndarray, poles: np.ndarray, what: str) -> np.ndarray:
-    """Observer gain L with eig(A - L C) = poles, verified; ParameterError if not placeable."""
+    """Observer gain L with eig(A - L C) = poles (``control.place`` on the dual), verified.
+
+    Parameters
+    ----------
+    A : ndarray, shape (n, n)
+    C : ndarray, shape (p, n)
+    poles : array_like of complex, shape (n,)
+        [rad/s]; complex ones in conjugate pairs.
+    what : str
+        The parameter the poles come from, for the error message.
+
+    Returns
+    -------
+    ndarray, shape (n, p)
+
+    Raises
+    ------
+    ParameterError
+        If the poles cannot be placed, or placement missed them.
+    """
     def listed(values) -> str:
         return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
 
@@ -118,7 +154,26 @@ def _discretise(F: np.ndarray, G: np.ndarray, T: float, state_scale: np.ndarray 
 
 
 def design_observer(eha: EhaParams, p: ObserverParams, sample_time_s: float) -> ObserverDesign:
-    """Build the configured observer; ParameterError (naming the parameter) if it cannot be."""
+    """Build the configured sensorless observer (``p.structure``, see the module docstring).
+
+    Parameters
+    ----------
+    eha : EhaParams
+        The model (``model.eha_model``).
+    p : ObserverParams
+        Structure, poles [rad/s], L_1 [1/s].
+    sample_time_s : float
+        Discretisation step [s] (exact ZOH).
+
+    Returns
+    -------
+    ObserverDesign
+
+    Raises
+    ------
+    ParameterError
+        Naming the parameter, if the poles cannot be placed or the discrete observer is unstable.
+    """
     model = eha_model(eha)
     A, B, C = model.A, model.B, model.C
     bu, bd = B[:, :1], B[:, 1:]
@@ -139,8 +194,9 @@ def design_observer(eha: EhaParams, p: ObserverParams, sample_time_s: float) -> 
         L = s4 @ Ls @ syi
         l1 = p.disturbance_gain_per_s
         m, b, ap = eha.mass_kg, eha.viscous_friction_n_s_per_m, eha.piston_area_m2
-        h = np.array([0.0, -l1 * m, 0.0, 0.0, -1.0])                          # Eq. 5.18
+        h = np.array([0.0, -l1 * m, 0.0, 0.0, -1.0])                          # Eq. 5.18: d_hat = -zeta - L_1 m x_2
         zeta_row = np.array([0.0, -l1 * l1 * m + l1 * b, -l1 * ap, 0.0, -l1])  # Eq. 5.19
+        # x_hat' = (A - L C) x_hat + B_d d_hat + B_u u + L y: the state observer fed d_hat (Fig. 5.3)
         F = np.vstack([np.hstack([A - L @ C, np.zeros((4, 1))]) + bd @ h[None, :], zeta_row])
         G = np.vstack([np.hstack([bu, L]), np.zeros((1, 3))])
     phi, gamma = _discretise(F, G, sample_time_s)
@@ -167,9 +223,11 @@ class FeedbackDesign:
     inputs: tuple[str, ...]
 
     def continuous_poles(self) -> np.ndarray:
+        """Eigenvalues of F [rad/s], sorted."""
         return np.sort_complex(np.linalg.eigvals(self.F))
 
     def discrete_poles(self) -> np.ndarray:
+        """Eigenvalues of phi, sorted."""
         return np.sort_complex(np.linalg.eigvals(self.phi))
 
 
@@ -189,7 +247,26 @@ def design_pressure_observer(eha: EhaParams, p: ObserverParams, sample_time_s: f
 
     It needs neither the pump nor the motor model, so neither the single-chamber pressure
     dynamics that the shuttle valve breaks at low load (Section 5.1.3) nor the torque-balance
-    bias (README, Known model bias) enter the estimate."""
+    bias (README, Known model bias) enter the estimate.
+
+    Parameters
+    ----------
+    eha : EhaParams
+        Mass, friction, piston area.
+    p : ObserverParams
+        ``pressure_poles_re/_im`` [rad/s].
+    sample_time_s : float
+        [s]
+
+    Returns
+    -------
+    FeedbackDesign
+        4 states, inputs [load pressure Pa, position m].
+
+    Raises
+    ------
+    ParameterError
+    """
     poles = _poles(p.pressure_poles_re, p.pressure_poles_im, 4, "observer.pressure_poles")
     m, b, ap = eha.mass_kg, eha.viscous_friction_n_s_per_m, eha.piston_area_m2
     A = np.array([[0.0, 1.0, 0.0, 0.0], [0.0, -b / m, -1.0 / m, 0.0], [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
@@ -221,7 +298,24 @@ def design_load_sim_observer(ls: LoadSimParams, p: LoadSimObserverParams, sample
     printed A (Eq. 5.3) and any two-state C it leaves the open-loop poles nearly where they are
     (-500, +0.019, -1.08 +- 136.5j), so it is no design for Eq. 5.6 either.
 
-    z = [x_hat (4), d_hat], w = [valve command V, measured extension m, measured p_L Pa]."""
+    z = [x_hat (4), d_hat], w = [valve command V, measured extension m, measured p_L Pa].
+
+    Parameters
+    ----------
+    ls : LoadSimParams
+    p : LoadSimObserverParams
+        Eq. 5.6 poles and the disturbance pole [rad/s].
+    sample_time_s : float
+        [s]
+
+    Returns
+    -------
+    FeedbackDesign
+
+    Raises
+    ------
+    ParameterError
+    """
     poles = _poles(p.state_poles_re + [p.disturbance_pole_rad_per_s], p.state_poles_im + [0.0], 5,
                    "load_sim_observer.state_poles")
     model = load_sim_model(ls)

@@ -20,6 +20,30 @@ import numpy as np
 
 
 class StampPairer:
+    """Pairs parts of samples by stamp, by the rules of the module docstring.
+
+    Parameters
+    ----------
+    n_parts : int
+        Parts per sample (topics).
+    reorder_window_ns : int
+        An incomplete sample is given up once a complete one this much newer [ns] exists.
+    limit : int
+        Most samples pending at once.
+    bounds : tuple of float, optional
+        One absolute plausibility limit per part, in its unit; none by default.
+    restart_ns : int, optional
+        A part this much older [ns] than the last released sample restarts pairing
+        (new time base); without it such parts are late.
+
+    Attributes
+    ----------
+    released, dropped, implausible, restarts : int
+        Samples released, dropped (implausible ones among them), and time-base restarts.
+    last : int or None
+        Stamp [ns] of the last sample released or given up.
+    """
+
     def __init__(self, n_parts: int, reorder_window_ns: int, limit: int,
                  bounds: tuple[float, ...] | None = None, restart_ns: int | None = None):
         self.n = n_parts
@@ -37,7 +61,21 @@ class StampPairer:
         self._rejected: set[int] = set()   # stamps already counted as dropped
 
     def add(self, stamp: int, index: int, value: float) -> list[tuple[int, list]]:
-        """Record one part; return the samples (stamp, values) released by it, in stamp order."""
+        """Record one part.
+
+        Parameters
+        ----------
+        stamp : int
+            Its sample's stamp [ns].
+        index : int
+            Which part (0 .. n_parts - 1).
+        value : float
+
+        Returns
+        -------
+        list of (int, list of float)
+            The samples (stamp, n_parts values) it releases, in stamp order.
+        """
         if self.last is not None and stamp <= self.last:
             if self.restart_ns is None or self.last - stamp <= self.restart_ns:
                 self._drop(stamp)
@@ -61,11 +99,26 @@ class StampPairer:
         return self._release()
 
     def add_many(self, stamps, indices, values) -> tuple[np.ndarray, np.ndarray]:
-        """``add`` for many parts in arrival order: the released samples as (stamps (k,), values (k, n)).
+        """``add`` for many parts in arrival order.
 
         Where the batch is regular -- no part late or repeated, no sample given up (by the reorder
         window or the pending limit) -- the result is simply the completed samples in stamp order,
-        computed on arrays; anything else goes part by part through ``add``. Both give the same samples, counts and state (tested)."""
+        computed on arrays; anything else goes part by part through ``add``. Both give the same
+        samples, counts and state (tested).
+
+        Parameters
+        ----------
+        stamps : array_like of int, shape (M,)
+            [ns]
+        indices : array_like of int, shape (M,)
+        values : array_like of float, shape (M,)
+
+        Returns
+        -------
+        stamps : ndarray of int64, shape (K,)
+            The released samples' stamps [ns].
+        values : ndarray, shape (K, n_parts)
+        """
         stamps = np.asarray(stamps, dtype=np.int64)
         indices = np.asarray(indices, dtype=np.int64)
         values = np.asarray(values, dtype=float)
@@ -172,7 +225,13 @@ class StampPairer:
         return out
 
     def finish(self) -> list[tuple[int, list]]:
-        """End of input: release what is complete, drop what never completed."""
+        """End of input: release what is complete, drop what never completed.
+
+        Returns
+        -------
+        list of (int, list of float)
+            As ``add``.
+        """
         out = []
         while self.pending:
             oldest = min(self.pending)
@@ -273,7 +332,17 @@ class OptionalJoin:
     released, without ever blocking them: a sample waits for its optional parts only while
     those streams are live (a part arrived within ``timeout_ns`` of the caller's clock), and
     at most until a sample ``window_ns`` newer has been released -- then it goes on without
-    them. Released in order as (stamp, values, optional values or None)."""
+    them. Released in order as (stamp, values, optional values or None).
+
+    Parameters
+    ----------
+    n_parts : int
+        Optional parts per sample.
+    window_ns : int
+        Longest wait [ns, in stamp time] for a sample's optional parts.
+    timeout_ns : int
+        A stream is live while a part arrived within this long [ns, caller's clock].
+    """
 
     def __init__(self, n_parts: int, window_ns: int, timeout_ns: int):
         self.parts: list[dict[int, float]] = [{} for _ in range(n_parts)]
@@ -285,9 +354,27 @@ class OptionalJoin:
         self.without = 0       # samples released without
 
     def live(self, now_ns: int) -> bool:
+        """Whether an optional part arrived within ``timeout_ns`` of ``now_ns`` [ns]."""
         return self.last_part_ns is not None and now_ns - self.last_part_ns <= self.timeout
 
     def add_part(self, stamp: int, index: int, value: float, now_ns: int) -> list[tuple[int, list, list | None]]:
+        """Record an optional part.
+
+        Parameters
+        ----------
+        stamp : int
+            [ns]
+        index : int
+            Which optional part.
+        value : float
+        now_ns : int
+            The caller's clock [ns].
+
+        Returns
+        -------
+        list of (int, list, list or None)
+            Samples released now (see ``flush``).
+        """
         part = self.parts[index]
         if len(part) > 10_000:   # stamps that never match a sample (another clock): do not grow
             part.clear()
@@ -296,11 +383,23 @@ class OptionalJoin:
         return self.flush(now_ns)
 
     def add_sample(self, stamp: int, values: list, now_ns: int) -> list[tuple[int, list, list | None]]:
+        """Queue a sample the ``StampPairer`` released; see ``add_part`` for the arguments and result."""
         self.waiting.append((stamp, values))
         return self.flush(now_ns)
 
     def flush(self, now_ns: int) -> list[tuple[int, list, list | None]]:
-        """Release what may go now (also call it periodically: streams time out without a message)."""
+        """Release what may go now (also call it periodically: streams time out without a message).
+
+        Parameters
+        ----------
+        now_ns : int
+            The caller's clock [ns].
+
+        Returns
+        -------
+        list of (int, list, list or None)
+            (stamp [ns], values, optional values or None), in stamp order.
+        """
         out = []
         live = self.live(now_ns)
         while self.waiting:

@@ -4,7 +4,10 @@
 tracking error); ``Evaluator`` is what the evaluator node runs (windows,
 thresholds, latch); ``Detector`` chains them. ``step`` processes one sample;
 ``run`` processes arrays by the very same ``step`` code, so both modes give
-identical numbers (tested bit for bit).
+identical numbers (tested bit for bit). ``run(fast=True)`` solves the same
+recursions array-wise (``core.batch``), but takes each rule -- gap restarts, first-sample
+start-ups, arming, the latch, the jam index -- from the very methods ``step`` calls, so
+the two paths cannot decide by different rules.
 """
 from __future__ import annotations
 
@@ -22,6 +25,8 @@ from .residuals import FlowMismatch, MovingAverage, RateFilter, StallMonitor, Wi
 
 
 class Estimate(NamedTuple):
+    """One sample's estimates (``Estimator.step``); the same names are ``Detector.run`` fields."""
+
     disturbance_n: float
     rate_n_per_s: float
     abs_error_m: float
@@ -44,8 +49,25 @@ class Estimator:
     with the sensorless ``design``. Only one observer runs at a time; the one taking over
     starts from the other's estimate (position, velocity, disturbance, and the last measured
     load pressure), so a switch moves the disturbance estimate by no step.
-    ``pressure_feedback`` tells which one made the last estimate; ``last_state`` is its state
-    at that sample (``design.model.states`` + disturbance variable, or ``pressure.states``).
+
+    Parameters
+    ----------
+    design : ObserverDesign
+        The sensorless observer (``observers.design_observer``).
+    detection : DetectionParams
+        Sample time, rate and flow filters, stall monitor settings.
+    eha : EhaParams
+        Areas, pump displacement and capacitance of the flow mismatch.
+    pressure : FeedbackDesign, optional
+        The pressure-feedback observer; without it pressures are ignored.
+
+    Attributes
+    ----------
+    pressure_feedback : bool
+        Whether the pressure-feedback observer made the last estimate.
+    last_state : list of float or None
+        Its state at that sample, before the update: ``design.model.states`` + the
+        disturbance variable, or ``pressure.states``.
     """
 
     def __init__(self, design: ObserverDesign, detection: DetectionParams, eha: EhaParams,
@@ -80,25 +102,62 @@ class Estimator:
 
     def step(self, torque_n_m: float, position_m: float, speed_rad_per_s: float,
              reference_m: float, pressure_a_pa: float | None = None, pressure_b_pa: float | None = None) -> Estimate:
+        """Estimate at one sample, then advance the observer over the sample time.
+
+        Parameters
+        ----------
+        torque_n_m : float
+            Motor torque command u_M [N*m], held over the sample.
+        position_m : float
+            Measured rod position [m].
+        speed_rad_per_s : float
+            Measured motor speed [rad/s].
+        reference_m : float
+            Position reference [m].
+        pressure_a_pa, pressure_b_pa : float, optional
+            Chamber pressures [Pa]; with both finite and a ``pressure`` design, that observer runs.
+
+        Returns
+        -------
+        Estimate
+            Disturbance [N] (positive opposing extension), its rate [N/s], |e| [m], velocity [m/s],
+            load pressure [Pa], flow mismatch [m/s], stall travel [m] and push [N].
+        """
         if (self.pressure is not None and pressure_a_pa is not None and pressure_b_pa is not None
                 and math.isfinite(pressure_a_pa) and math.isfinite(pressure_b_pa)):
             return self._step_pressure(position_m, speed_rad_per_s, reference_m, pressure_a_pa, pressure_b_pa)
         z = self.sensorless_state(torque_n_m, position_m, speed_rad_per_s)
         # estimate at this sample's instant (from data up to the previous one) ...
-        d = sum(hi * zi for hi, zi in zip(self._h, z))
+        d = sum(hi * zi for hi, zi in zip(self._h, z))     # d_hat = h . z; thesis structure: Eq. 5.18 solved for d_hat
         # z[2] follows the pump's torque balance, i.e. p_a - p_b: its sign says which chamber is loaded
-        out = Estimate(d, self.rate.step(d), abs(reference_m - position_m), z[1], z[2],
+        out = Estimate(d, self.rate.step(d), abs(reference_m - position_m), z[1], z[2],   # |e|, Eq. 5.24
                        self.flow.step(speed_rad_per_s, position_m, z[2]),
                        *self.stall.step(reference_m, position_m, d))
-        # ... then the exact-ZOH update with this sample's inputs held over the step
+        # ... then the exact-ZOH update with this sample's inputs held over the step:
+        # z[k+1] = phi z[k] + gamma w[k], the Sec. 5.1.2 observer with Eq. 5.19 (or the augmented one)
         self.sensorless_advance(z, [p0 * z[0] + p1 * z[1] + p2 * z[2] + p3 * z[3] + p4 * z[4]
                                     + g0 * torque_n_m + g1 * position_m + g2 * speed_rad_per_s
                                     for (p0, p1, p2, p3, p4), (g0, g1, g2) in zip(self._phi, self._gamma)])
         return out
 
     def sensorless_state(self, torque_n_m: float, position_m: float, speed_rad_per_s: float) -> list[float]:
-        """The sensorless observer's state at this sample, before its update; at its first sample
-        (after ``reset``, or when it takes over from the pressure-feedback observer) its start."""
+        """The sensorless observer's state at this sample, before its update.
+
+        The observer's one start-up rule, for ``step`` and the fast path alike: at its first
+        sample (after ``reset``) it starts at equilibrium (``ObserverDesign.initial_state``), so
+        a recording that starts under load has no 10 kN transient; taking over from the
+        pressure-feedback observer it starts from that one's estimate, so the switch is smooth.
+
+        Parameters
+        ----------
+        torque_n_m, position_m, speed_rad_per_s : float
+            This sample's inputs [N*m, m, rad/s] (used only when starting).
+
+        Returns
+        -------
+        list of float, length 5
+            z, in ``design``'s state order.
+        """
         z = self._z
         if z is None:
             zp = self._zp
@@ -112,8 +171,15 @@ class Estimator:
         return z
 
     def sensorless_advance(self, z_last: list[float], z_next: list[float]) -> None:
-        """The sensorless observer has estimated up to a sample whose state was ``z_last``
-        and holds ``z_next`` after its update."""
+        """Record that the sensorless observer estimated up to a sample, as ``step`` leaves it.
+
+        Parameters
+        ----------
+        z_last : list of float, length 5
+            Its state at that sample, before the update (becomes ``last_state``).
+        z_next : list of float, length 5
+            Its state after the update: where the next sample continues.
+        """
         self.pressure_feedback = False
         self.last_state = z_last
         self._z = z_next
@@ -140,7 +206,18 @@ class Estimator:
 
 
 def make_estimator(eha: EhaParams, observer: ObserverParams, detection: DetectionParams) -> Estimator:
-    """The configured Estimator: with the pressure-feedback observer unless ``pressure_feedback: off``."""
+    """The configured Estimator: with the pressure-feedback observer unless ``pressure_feedback: off``.
+
+    Parameters
+    ----------
+    eha : EhaParams
+    observer : ObserverParams
+    detection : DetectionParams
+
+    Returns
+    -------
+    Estimator
+    """
     t = detection.sample_time_s
     pressure = None if observer.pressure_feedback == "off" else design_pressure_observer(eha, observer, t)
     return Estimator(design_observer(eha, observer, t), detection, eha, pressure)
@@ -149,7 +226,17 @@ def make_estimator(eha: EhaParams, observer: ObserverParams, detection: Detectio
 class LoadSimEstimator:
     """The load simulator's observer (``observers.design_load_sim_observer``) on its measured
     signals: estimated force on its rod, positive opposing its extension -- on the bench the
-    spring force the load cell measures."""
+    spring force the load cell measures.
+
+    Parameters
+    ----------
+    design : FeedbackDesign
+        ``observers.design_load_sim_observer``'s design.
+    load_sim : LoadSimParams
+        Its areas.
+    p : LoadSimObserverParams
+        Its valve's full-scale voltage.
+    """
 
     def __init__(self, design: FeedbackDesign, load_sim: LoadSimParams, p: LoadSimObserverParams):
         self.design = design
@@ -168,8 +255,22 @@ class LoadSimEstimator:
         self.last_state: list[float] | None = None
 
     def step(self, valve_command: float, position_m: float, pressure_a_pa: float, pressure_b_pa: float) -> float:
-        """``valve_command`` normalised -1..1, ``position_m`` along the EHA's axis (the contract's
-        load_sim/position; its extension is the opposite), chamber pressures in Pa; -> force [N]."""
+        """Estimate the force at one sample, then advance the observer.
+
+        Parameters
+        ----------
+        valve_command : float
+            Normalised -1..1.
+        position_m : float
+            Along the EHA's axis [m] (the contract's load_sim/position; its extension is the opposite).
+        pressure_a_pa, pressure_b_pa : float
+            Chamber pressures [Pa].
+
+        Returns
+        -------
+        float
+            Force on the rod [N], positive opposing its extension.
+        """
         u, ext = valve_command * self._volts, -position_m
         p_l = pressure_a_pa - self._ratio * pressure_b_pa
         z = self._z
@@ -182,6 +283,8 @@ class LoadSimEstimator:
 
 
 class Evaluation(NamedTuple):
+    """One sample's indicators and decision (``Evaluator.step``)."""
+
     variance_n2_per_s2: float
     error_mean_m: float
     flow_rms_m_per_s: float
@@ -205,14 +308,31 @@ INDICATORS = ("variance_n2_per_s2", "error_mean_m", "flow_rms_m_per_s", "stall_t
 class Evaluator:
     """Windowed variance of the rate (Eq. 5.26-5.28), RMS flow mismatch, moving average of |e|,
     and the latch on (variance, or flow RMS with ``method: flow``) AND |e|; with ``method: stall``
-    on the stall push AND the stall travel (``LATCH_INPUTS``)."""
+    on the stall push AND the stall travel (``LATCH_INPUTS``).
+
+    Parameters
+    ----------
+    detection : DetectionParams
+        Windows, warm-up, method and thresholds.
+
+    Attributes
+    ----------
+    variance, error, flow_sq : WindowedVariance, MovingAverage, MovingAverage
+        The windows of the rate, of |e| and of the squared flow mismatch.
+    latch : JamLatch
+    """
 
     def __init__(self, detection: DetectionParams):
         self.latch = JamLatch(0.0, 0.0)
         self.configure(detection)
 
     def configure(self, detection: DetectionParams) -> None:
-        """Apply new thresholds at once; new windows, warm-up or method restart the windows."""
+        """Apply new thresholds at once; new windows, warm-up or method restart the windows.
+
+        Parameters
+        ----------
+        detection : DetectionParams
+        """
         self.method = detection.method
         first, first_tau, second, second_tau = LATCH_INPUTS[self.method]
         self.latch.detect_threshold = getattr(detection, first_tau)
@@ -236,14 +356,39 @@ class Evaluator:
         self._seen = 0
 
     def count(self, n: int) -> np.ndarray:
-        """Count ``n`` more samples since the restart; their counts (1-based), as ``step`` counts one."""
+        """Count ``n`` more samples since the restart, as ``step`` counts one (the fast path).
+
+        Parameters
+        ----------
+        n : int
+
+        Returns
+        -------
+        ndarray of int, shape (n,)
+            Each sample's count since the restart, 1-based: what ``arm`` takes as ``seen``.
+        """
         seen = self._seen + np.arange(1, n + 1)
         self._seen += n
         return seen
 
     def arm(self, seen, variance_count, error_count, flow_count):
-        """The arming rule: warm-up over and, except with ``method: stall`` (per-sample
-        evidence, no window to fill), the method's windows full. Ints or arrays."""
+        """The arming rule: may the decision raise the flag at these samples?
+
+        Not before the warm-up is over (the observer's start-up transient) and, except with
+        ``method: stall`` (per-sample evidence, no window to fill), not before the method's two
+        windows are full: no jam on a partial window, whatever it says.
+
+        Parameters
+        ----------
+        seen : int or ndarray of int, shape (N,)
+            Samples since the restart, this one included.
+        variance_count, error_count, flow_count : int or ndarray, shape (N,)
+            Values in each window after this sample (``count``).
+
+        Returns
+        -------
+        bool or ndarray of bool, shape (N,)
+        """
         warm = seen > self._warmup
         if self.method == "stall":
             return warm
@@ -251,14 +396,40 @@ class Evaluator:
         return warm & first & (error_count >= self.error.n)
 
     def latch_inputs(self, variance, error_mean, flow_rms, stall_travel, stall_push):
-        """The two indicators the latch ANDs for the method (``LATCH_INPUTS``). Floats or arrays."""
+        """The two indicators the latch ANDs for the method, as ``LATCH_INPUTS`` names them.
+
+        Parameters
+        ----------
+        variance, error_mean, flow_rms, stall_travel, stall_push : float or ndarray, shape (N,)
+            [(N/s)^2, m, m/s, m, N].
+
+        Returns
+        -------
+        first, second : float or ndarray, shape (N,)
+            ``JamLatch``'s ``indicator`` and ``error_mean``.
+        """
         values = (variance, error_mean, flow_rms, stall_travel, stall_push)
         return values[self._inputs[0]], values[self._inputs[1]]
 
     def step(self, rate_n_per_s: float, abs_error_m: float, flow_mismatch_m_per_s: float = 0.0,
              stall_travel_m: float = 0.0, stall_push_n: float = 0.0) -> Evaluation:
-        var = self.variance.step(rate_n_per_s)
-        err = self.error.step(abs_error_m)
+        """Add one sample's residuals to the windows and decide.
+
+        Parameters
+        ----------
+        rate_n_per_s : float
+            Disturbance rate [N/s].
+        abs_error_m : float
+            |e| [m].
+        flow_mismatch_m_per_s, stall_travel_m, stall_push_n : float, optional
+            The ``flow`` and ``stall`` methods' residuals [m/s, m, N].
+
+        Returns
+        -------
+        Evaluation
+        """
+        var = self.variance.step(rate_n_per_s)   # sigma over the last n rates, Eq. 5.21-5.23 by Eq. 5.26-5.28
+        err = self.error.step(abs_error_m)       # x_bar|e|, the moving average of Eq. 5.25
         flow = math.sqrt(self.flow_sq.step(flow_mismatch_m_per_s * flow_mismatch_m_per_s))
         self._seen += 1
         armed = self.arm(self._seen, self.variance.count, self.error.count, self.flow_sq.count)
@@ -267,16 +438,32 @@ class Evaluator:
 
 
 def jam_margin(out: dict[str, np.ndarray], detection: DetectionParams) -> float:
-    """How close a batch run (``Detector.run`` output) came to the jam flag: the maximum over
-    armed samples of the smaller of the two indicator/threshold ratios the latch ANDs. The latch
-    needs both at once, so the margin is >= 1 exactly when the flag rises (nan never counts);
-    -inf if never armed."""
+    """How close a batch run came to the jam flag.
+
+    The maximum over armed samples of the smaller of the two indicator/threshold ratios the
+    latch ANDs. The latch needs both at once, so the margin is >= 1 exactly when the flag
+    rises (nan never counts).
+
+    Parameters
+    ----------
+    out : dict of ndarray, each shape (N,)
+        ``Detector.run``'s output.
+    detection : DetectionParams
+        The method and thresholds it ran with.
+
+    Returns
+    -------
+    float
+        The margin (1: at threshold), -inf if never armed.
+    """
     first, first_tau, second, second_tau = LATCH_INPUTS[detection.method]
     ratio = np.minimum(out[first] / getattr(detection, first_tau), out[second] / getattr(detection, second_tau))
     return float(np.max(ratio[out["armed"] & ~np.isnan(ratio)], initial=-np.inf))
 
 
 class Output(NamedTuple):
+    """``Detector.step``'s result."""
+
     estimate: Estimate
     evaluation: Evaluation
 
@@ -288,7 +475,19 @@ BATCH_FIELDS = ("disturbance_n", "rate_n_per_s", "abs_error_m", "velocity_m_per_
 
 
 class Detector:
-    """The whole method of Chapter 5 for one actuator."""
+    """The whole method of Chapter 5 for one actuator.
+
+    Parameters
+    ----------
+    params : DetectorParams
+
+    Attributes
+    ----------
+    estimator : Estimator
+    evaluator : Evaluator
+    gaps : GapWatch
+        Watches the stamps ``run`` is given (``service.max_gap_s``).
+    """
 
     def __init__(self, params: DetectorParams):
         self.params = params
@@ -308,19 +507,51 @@ class Detector:
 
     def step(self, torque_n_m: float, position_m: float, speed_rad_per_s: float,
              reference_m: float, pressure_a_pa: float | None = None, pressure_b_pa: float | None = None) -> Output:
+        """One sample through estimator and evaluator (stamps and gaps are the caller's).
+
+        Parameters
+        ----------
+        torque_n_m, position_m, speed_rad_per_s, reference_m : float
+            [N*m, m, rad/s, m], as ``Estimator.step``.
+        pressure_a_pa, pressure_b_pa : float, optional
+            Chamber pressures [Pa].
+
+        Returns
+        -------
+        Output
+        """
         est = self.estimator.step(torque_n_m, position_m, speed_rad_per_s, reference_m, pressure_a_pa, pressure_b_pa)
         return Output(est, self.evaluator.step(est.rate_n_per_s, est.abs_error_m, est.flow_mismatch_m_per_s,
                                                est.stall_travel_m, est.stall_push_n))
 
     def run(self, torque_n_m, position_m, speed_rad_per_s, reference_m, stamps_ns=None,
             pressure_a_pa=None, pressure_b_pa=None, fast: bool = False) -> dict[str, np.ndarray]:
-        """Batch form: arrays in, a dict of arrays (``BATCH_FIELDS``) out, continuing from the
-        current state. ``jam_index`` is the first sample with the flag raised, or -1. With
-        ``stamps_ns``, a gap longer than ``service.max_gap_s`` restarts observer and windows
-        (``pairing.GapWatch``), as the live nodes do. Chamber pressures (NaN where absent) are
-        used as ``step`` uses them; ``pressure_feedback`` in the output marks those samples.
-        ``fast``: the vectorised path (``core.batch``, ~30x faster, equal to ``step()`` within
-        ``batch.FAST_RTOL``, not bit for bit) -- sensorless only: with pressures the exact loop runs."""
+        """Batch form: ``step`` over arrays, continuing from the current state.
+
+        With ``stamps_ns``, consecutive stamps more than ``service.max_gap_s`` apart, either
+        way, restart observer and windows (``GapWatch``), as the live nodes do. Chamber
+        pressures (NaN where absent) are used as ``step`` uses them.
+
+        Parameters
+        ----------
+        torque_n_m, position_m, speed_rad_per_s, reference_m : array_like, shape (N,)
+            [N*m, m, rad/s, m].
+        stamps_ns : array_like of int, shape (N,), optional
+            Sample stamps [ns].
+        pressure_a_pa, pressure_b_pa : array_like, shape (N,), optional
+            Chamber pressures [Pa].
+        fast : bool
+            The vectorised path (``core.batch``, ~13x faster, equal to ``step()`` within
+            ``batch.FAST_RTOL`` of each output's peak, same decisions, not bit for bit);
+            sensorless only: with pressures the exact loop runs.
+
+        Returns
+        -------
+        dict
+            ``BATCH_FIELDS`` as ndarrays of shape (N,) (float, or bool for armed, detect,
+            confirm, jam), ``pressure_feedback`` (bool, shape (N,)), and ``jam_index`` (int:
+            the first sample with the flag raised, or -1).
+        """
         cols = [np.asarray(a, dtype=float) for a in (torque_n_m, position_m, speed_rad_per_s, reference_m)]
         n = len(cols[0])
         pressures = [np.asarray(a, dtype=float).tolist() if a is not None else [None] * n

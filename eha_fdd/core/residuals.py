@@ -1,8 +1,10 @@
 """Residual signals of Section 5.1.4, one sample at a time.
 
-Each class has ``step(x)`` for one sample and keeps O(window) state; ``run``
-helpers apply the same ``step`` over an array, so streaming and batch agree
-bit for bit.
+Each class has ``step(x)`` for one sample and keeps O(window) state; the module's
+``run(stat, values)`` applies the same ``step`` over an array, so streaming and batch agree
+bit for bit. The filters' own ``run`` methods are the fast path's (``core.batch``):
+vectorised, equal to ``step`` within rounding, leaving the same state, and starting from
+the very same first-sample start-up (``_start``) as ``step``.
 """
 from __future__ import annotations
 
@@ -18,6 +20,13 @@ class RateFilter:
     The thesis differentiates the raw estimate (its Fig. 5.25 is 'quite noisy');
     the low-pass is exact for a piecewise-constant input: y_k = a y_{k-1} + (1-a) u_k,
     a = exp(-2 pi f_c T). The rate is (y_k - y_{k-1}) / T, in N/s.
+
+    Parameters
+    ----------
+    cutoff_hz : float
+        Low-pass cut-off [Hz].
+    sample_time_s : float
+        T [s].
     """
 
     def __init__(self, cutoff_hz: float, sample_time_s: float):
@@ -34,15 +43,38 @@ class RateFilter:
         return 0.0
 
     def step(self, u: float) -> float:
+        """One sample.
+
+        Parameters
+        ----------
+        u : float
+            Disturbance estimate [N].
+
+        Returns
+        -------
+        float
+            Its rate [N/s] (0 at the first sample).
+        """
         if self._y is None:
             return self._start(u)
-        y = self.alpha * self._y + (1.0 - self.alpha) * u
-        rate = (y - self._y) * self.inv_t
+        y = self.alpha * self._y + (1.0 - self.alpha) * u    # y_k = a y_{k-1} + (1-a) u_k
+        rate = (y - self._y) * self.inv_t                       # (y_k - y_{k-1}) / T
         self._y = y
         return rate
 
     def run(self, u: np.ndarray) -> np.ndarray:
-        """``step`` over an array, vectorised (equal within rounding), leaving the same state."""
+        """``step`` over consecutive samples, vectorised (equal within rounding), leaving the same state.
+
+        Parameters
+        ----------
+        u : ndarray, shape (N,)
+            Disturbance estimates [N].
+
+        Returns
+        -------
+        ndarray, shape (N,)
+            Rates [N/s].
+        """
         rate = np.empty_like(u)
         if not len(u):
             return rate
@@ -70,6 +102,23 @@ class FlowMismatch:
     (``cutoff_hz``), so position quantization is not differentiated raw; a slow first-order
     high-pass (``leak_time_constant_s``) then removes the leakage flow, which grows with load
     (at 14 kN a few rad/s) and varies only as slowly as the load does. Returns m/s.
+
+    Parameters
+    ----------
+    displacement_m3_per_rad : float
+        Pump displacement D_p [m^3/rad].
+    piston_area_m2 : float
+        A_p [m^2].
+    area_ratio : float
+        Rod-side area over A_p.
+    capacitance_m3_per_pa : float
+        Hydraulic capacitance C [m^3/Pa].
+    cutoff_hz : float
+        Low-pass cut-off [Hz].
+    leak_time_constant_s : float
+        High-pass time constant [s].
+    sample_time_s : float
+        T [s].
     """
 
     def __init__(self, displacement_m3_per_rad: float, piston_area_m2: float, area_ratio: float,
@@ -97,6 +146,22 @@ class FlowMismatch:
         return 0.0
 
     def step(self, speed_rad_per_s: float, position_m: float, pressure_pa: float) -> float:
+        """One sample.
+
+        Parameters
+        ----------
+        speed_rad_per_s : float
+            Measured motor speed [rad/s].
+        position_m : float
+            Measured rod position [m].
+        pressure_pa : float
+            Load pressure p_a - p_b, estimated or measured [Pa].
+
+        Returns
+        -------
+        float
+            Delivered minus measured rod velocity, filtered [m/s] (0 at the first sample).
+        """
         area = self.area_a if pressure_pa >= 0.0 else self.area_b
         if self._y is None:
             return self._start(speed_rad_per_s, position_m, pressure_pa, area)
@@ -108,7 +173,18 @@ class FlowMismatch:
         return self._u - self._slow
 
     def run(self, speed: np.ndarray, position: np.ndarray, pressure: np.ndarray) -> np.ndarray:
-        """``step`` over arrays, vectorised (equal within rounding), leaving the same state."""
+        """``step`` over consecutive samples, vectorised (equal within rounding), leaving the same state.
+
+        Parameters
+        ----------
+        speed, position, pressure : ndarray, shape (N,)
+            [rad/s, m, Pa], as ``step``.
+
+        Returns
+        -------
+        ndarray, shape (N,)
+            [m/s].
+        """
         area = np.where(pressure >= 0.0, self.area_a, self.area_b)
         out = np.empty_like(speed)
         if not len(speed):
@@ -145,6 +221,17 @@ class StallMonitor:
       that it is positive when the drive pushes towards the reference (positive force opposes
       positive motion) -- a lock turns the controller's effort into force within ~0.1 s, a
       load's own variation is not aligned with the tracking error.
+
+    Parameters
+    ----------
+    lag_samples : int
+        Delay of the reference [samples].
+    band_m : float
+        Rod motion that always re-anchors [m].
+    follow_ratio : float
+        Fraction of the reference's travel the rod must follow to re-anchor.
+    force_samples : int
+        Span of the push's force difference [samples].
     """
 
     def __init__(self, lag_samples: int, band_m: float, follow_ratio: float, force_samples: int):
@@ -164,6 +251,22 @@ class StallMonitor:
         self._forces[:] = [disturbance_n] * len(self._forces)
 
     def step(self, reference_m: float, position_m: float, disturbance_n: float) -> tuple[float, float]:
+        """One sample.
+
+        Parameters
+        ----------
+        reference_m, position_m : float
+            Position reference and measured rod position [m].
+        disturbance_n : float
+            Disturbance estimate [N].
+
+        Returns
+        -------
+        travel : float
+            [m]
+        push : float
+            [N]
+        """
         self._k += 1
         refs, forces = self._refs, self._forces
         if self._k == 0:
@@ -177,8 +280,20 @@ class StallMonitor:
         return self.travel(position_m, lagged), push
 
     def travel(self, position_m: float, lagged_reference_m: float) -> float:
-        """The anchor decision for one sample (re-anchor, or keep and update the closest gap);
-        the travel it leaves. The batch path calls it too: it is sequential."""
+        """The anchor decision for one sample (re-anchor, or keep and update the closest gap).
+
+        ``run`` calls it too, sample by sample: it is sequential.
+
+        Parameters
+        ----------
+        position_m, lagged_reference_m : float
+            Rod position and the lagged reference [m].
+
+        Returns
+        -------
+        float
+            The travel it leaves [m].
+        """
         anchor = self._anchor
         if anchor is None or abs(position_m - anchor[0]) > self.band + self.ratio * abs(lagged_reference_m - anchor[1]):
             self._anchor = [position_m, lagged_reference_m, abs(lagged_reference_m - position_m)]
@@ -189,8 +304,25 @@ class StallMonitor:
         return gap - anchor[2]
 
     def run(self, reference: np.ndarray, position: np.ndarray, disturbance: np.ndarray):
-        """``step`` over arrays, leaving the same state: the push is a lagged difference; the
-        anchor is a sequential decision, made by ``travel`` sample by sample (bit-identical)."""
+        """``step`` over consecutive samples, bit for bit, leaving the same state.
+
+        The push is a lagged difference, on arrays; the anchor is a sequential decision, made
+        by ``travel`` sample by sample.
+
+        Parameters
+        ----------
+        reference, position : ndarray, shape (N,)
+            [m].
+        disturbance : ndarray, shape (N,)
+            [N].
+
+        Returns
+        -------
+        travel : ndarray, shape (N,)
+            [m]
+        push : ndarray, shape (N,)
+            [N]
+        """
         n = len(reference)
         if n and self._k < 0:
             self._start(float(reference[0]), float(disturbance[0]))
@@ -226,7 +358,13 @@ def _ring_store(ring: list[float], k: int, values: np.ndarray) -> None:
 
 
 class _RingWindow:
-    """The last ``n`` values in a ring buffer; subclasses keep their running statistics."""
+    """The last ``n`` values in a ring buffer; subclasses keep their running statistics.
+
+    Parameters
+    ----------
+    n : int
+        Window length [samples].
+    """
 
     min_n = 1
 
@@ -251,13 +389,24 @@ class _RingWindow:
         return self._count >= self.n
 
     def history(self) -> list[float]:
-        """The values in the window, oldest first (the batch path continues from them)."""
+        """The values in the window, oldest first (the fast path continues from them).
+
+        Returns
+        -------
+        list of float, length ``count``
+        """
         if self._count < self.n:
             return self._buf[:self._count]
         return self._buf[self._pos:] + self._buf[:self._pos]
 
     def load(self, values) -> None:
-        """Restart holding the last ``n`` of ``values`` (oldest first), as if they had been stepped."""
+        """Restart holding the last ``n`` of ``values``, as if they had been stepped.
+
+        Parameters
+        ----------
+        values : sequence of float
+            Oldest first.
+        """
         self.reset()
         for u in [float(v) for v in values[-self.n:]]:
             self.step(u)
@@ -281,7 +430,18 @@ class WindowedVariance(_RingWindow):
         self._s = 0.0
 
     def step(self, u: float) -> float:
-        """Add one value; return the variance of the window so far (nan below 2 values)."""
+        """Add one value.
+
+        Parameters
+        ----------
+        u : float
+            The value (the disturbance rate [N/s] for the detection of Eq. 5.20).
+
+        Returns
+        -------
+        float
+            Sample variance of the window so far, in u's unit squared; nan below 2 values.
+        """
         buf, n, pos = self._buf, self.n, self._pos
         if self._count < n:
             self._count += 1
@@ -291,8 +451,8 @@ class WindowedVariance(_RingWindow):
         else:
             old = buf[pos]
             m_old = self._mean
-            self._mean = m_old + (u - old) / n
-            self._s += (u - old) * (u - self._mean + old - m_old)
+            self._mean = m_old + (u - old) / n                       # Eq. 5.26 with u_old leaving
+            self._s += (u - old) * (u - self._mean + old - m_old)    # Eq. 5.27 with u_old leaving
         buf[pos] = u
         pos += 1
         if pos == n:
@@ -316,7 +476,7 @@ class WindowedVariance(_RingWindow):
 
 
 class MovingAverage(_RingWindow):
-    """Mean of the last ``n`` values (Eq. 5.25's moving average of |e|).
+    """Mean of the last ``n`` values: x_bar|e| of Eq. 5.25, e of Eq. 5.24.
 
     Running sum over a ring buffer, re-summed exactly at every wrap so that the
     add-then-subtract rounding cannot accumulate.
@@ -327,6 +487,18 @@ class MovingAverage(_RingWindow):
         self._sum = 0.0
 
     def step(self, u: float) -> float:
+        """Add one value.
+
+        Parameters
+        ----------
+        u : float
+            The value (|e| [m] for the confirmation of Eq. 5.25).
+
+        Returns
+        -------
+        float
+            Mean of the window so far, in u's unit.
+        """
         pos = self._pos
         if self._count < self.n:
             self._count += 1
@@ -340,9 +512,19 @@ class MovingAverage(_RingWindow):
             if self._count == self.n:
                 self._sum = math.fsum(self._buf)
         self._pos = pos
-        return self._sum / self._count
+        return self._sum / self._count                               # x_bar, Eq. 5.25
 
 
 def run(stat, values) -> np.ndarray:
-    """Apply ``stat.step`` to every value: the batch form of any class above."""
+    """Apply ``stat.step`` to every value: the bit-for-bit batch form of any one-input class above.
+
+    Parameters
+    ----------
+    stat : RateFilter, WindowedVariance or MovingAverage
+    values : array_like, shape (N,)
+
+    Returns
+    -------
+    ndarray, shape (N,)
+    """
     return np.array([stat.step(float(v)) for v in values])
