@@ -10,6 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from eha_fdd.core.batch import FAST_RTOL
+from eha_fdd.core.decision import JamLatch, jam_index
+from eha_fdd.core.pairing import GapWatch
 from eha_fdd.core.params import DetectionParams, DetectorParams, ObserverParams, ServiceParams
 from eha_fdd.core.pipeline import BATCH_FIELDS, Detector
 
@@ -78,3 +80,35 @@ def test_fast_and_exact_agree_on_any_stamp_sequence(locked, structure, method, s
     assert det_exact.gaps.gaps == det_fast.gaps.gaps == np.count_nonzero(np.abs(step[1:]) > MAX_GAP_NS)
     assert det_exact.gaps.last == det_fast.gaps.last == int(stamps[-1])
     assert det_exact.evaluator.latch.jam == det_fast.evaluator.latch.jam
+
+
+@PROPERTY
+@given(stamps=st.lists(st.integers(-10**12, 10**12) | st.integers(0, 3 * MAX_GAP_NS), max_size=60),
+       cut=st.integers(0, 60))
+def test_gap_restarts_equal_check_sample_by_sample(stamps, cut):
+    """The array form of the gap rule gives check()'s answers and leaves the same last and gaps."""
+    one, many = GapWatch(MAX_GAP_NS), GapWatch(MAX_GAP_NS)
+    expected = [one.check(s) for s in stamps]
+    got = np.concatenate([many.restarts(stamps[:cut]), many.restarts(stamps[cut:])])
+    assert got.tolist() == expected
+    assert (many.last, many.gaps) == (one.last, one.gaps)
+
+
+INDICATOR = st.one_of(st.floats(0.0, 2.0), st.just(float("nan")), st.just(float("inf")))
+
+
+@PROPERTY
+@given(rows=st.lists(st.tuples(INDICATOR, INDICATOR, st.booleans()), max_size=60), cut=st.integers(0, 60),
+       held=st.booleans())
+def test_latch_run_equals_step_sample_by_sample(rows, cut, held):
+    """JamLatch.run decides and latches as step() does, from a raised flag too, in any cut."""
+    one, many = JamLatch(1.0, 1.0), JamLatch(1.0, 1.0)
+    one.jam = many.jam = held
+    expected = [tuple(one.step(*r)) for r in rows]
+    cols = [np.array([r[i] for r in rows], dtype=float if i < 2 else bool) for i in range(3)]
+    parts = [many.run(*(c[a:b] for c in cols)) for a, b in ((0, cut), (cut, len(rows)))]
+    got = list(zip(*(np.concatenate([p[i] for p in parts]).tolist() for i in range(3))))
+    assert got == expected
+    assert many.jam == one.jam
+    jam = np.array([e[2] for e in expected], dtype=bool)
+    assert jam_index(jam) == next((k for k, e in enumerate(expected) if e[2]), -1)

@@ -386,6 +386,7 @@ class _RingWindow:
 
     @property
     def full(self) -> bool:
+        """Whether the window holds n values."""
         return self._count >= self.n
 
     def history(self) -> list[float]:
@@ -420,6 +421,11 @@ class WindowedVariance(_RingWindow):
     oldest value removed, s += (u_new - u_old)(u_new - m_new + u_old - m_old).
     Each time the ring buffer wraps, m and s are recomputed from the buffer by the
     filling recursion, so rounding cannot drift over hours of samples.
+
+    Parameters
+    ----------
+    n : int
+        Window length [samples], >= 2: the n of Eq. 5.21.
     """
 
     min_n = 2
@@ -480,6 +486,11 @@ class MovingAverage(_RingWindow):
 
     Running sum over a ring buffer, re-summed exactly at every wrap so that the
     add-then-subtract rounding cannot accumulate.
+
+    Parameters
+    ----------
+    n : int
+        Window length [samples], >= 1.
     """
 
     def reset(self) -> None:
