@@ -3,7 +3,7 @@
 ``Detector.run(..., fast=True)`` lands here. It is not bit-identical to ``step()``: the observer
 is run in its modal coordinates (one first-order ``lfilter`` per eigenvalue of the scaled
 discrete matrix), the low-passes by ``lfilter``, and the windows by cumulative sums; rounding
-differs. Tolerance (tested over the Table 5.1 cases, both structures and both methods): every
+differs. Tolerance (tested over the Table 5.1 cases, both structures and all three methods): every
 output within ``FAST_RTOL`` of that output's peak magnitude over the run (nan where
 ``step()`` has nan), and the same decisions sample by sample, hence the same jam stamp, on
 every tested run; only an indicator within that tolerance of its threshold could decide
@@ -13,6 +13,11 @@ State lives in the streaming objects: each call starts from the detector's curre
 (observer, filters, window contents, warm-up count, latch, last stamp) and leaves it where
 ``step()`` would have, so fast calls may follow each other chunk after chunk, and may be mixed
 with ``step()`` and the exact ``run()``.
+
+No rule is re-implemented here: gap restarts (``GapWatch.restarts``), first-sample start-ups
+(``Estimator.sensorless_state`` and the filters' ``run``), arming (``Evaluator.arm``), the
+latch (``JamLatch.run``) and the jam index (``decision.jam_index``) are the methods ``step()``
+and the exact ``run()`` use, so the paths cannot decide by different rules.
 """
 from __future__ import annotations
 
@@ -20,8 +25,8 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.signal import lfilter
 
-from .observers import _STATE_SCALE, ObserverDesign
-from .residuals import FlowMismatch, RateFilter, StallMonitor
+from .decision import jam_index
+from .observers import STATE_SCALE, ObserverDesign
 
 FAST_RTOL = 1e-9
 # samples per internal block: bounds the temporaries (5 complex modes) at a few MB
@@ -29,14 +34,15 @@ CHUNK = 1 << 16
 
 
 class _Modal:
-    """The observer z[k+1] = phi z[k] + gamma w[k] in the eigenbasis of the scaled phi, where it
+    """The observer z[k+1] = phi z[k] + gamma w[k] (the exact-ZOH Sec. 5.1.2 observer with
+    Eq. 5.18-5.19, or the augmented one) in the eigenbasis of the scaled phi, where it
     is five independent first-order recursions. Scaling first keeps the eigenvector matrix
     well conditioned (cond ~ 500 for the default designs), so the modal round trip costs
     about 1e-13 relative. Of a complex-conjugate pair only one mode is run (the state is
     real, so the other is its conjugate); real modes run in real arithmetic."""
 
     def __init__(self, design: ObserverDesign):
-        s = _STATE_SCALE
+        s = STATE_SCALE
         lam, v = np.linalg.eig(design.phi / s[:, None] * s[None, :])
         keep = lam.imag >= 0                          # one of each conjugate pair
         self.real = lam.imag[keep] == 0
@@ -50,16 +56,33 @@ class _Modal:
         c = np.vstack([design.h, np.eye(5)[1], np.eye(5)[2]]) @ self.v
         self.c = np.hstack([c.real, -c[:, ~self.real].imag])
 
-    def run(self, z0: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``w`` 3 x N inputs; returns the states before each sample's update, read out (3 x N),
-        and the state after the last."""
+    def run(self, z0: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The observer over a block from state ``z0``.
+
+        Parameters
+        ----------
+        z0 : ndarray, shape (5,)
+            State before the first sample's update.
+        w : ndarray, shape (3, N)
+            Inputs: torque [N*m], position [m], speed [rad/s].
+
+        Returns
+        -------
+        read : ndarray, shape (3, N)
+            Before each sample's update: disturbance [N] (Eq. 5.18 for the thesis structure),
+            velocity [m/s], load pressure [Pa].
+        z_last : ndarray, shape (5,)
+            State before the last sample's update.
+        z_end : ndarray, shape (5,)
+            State after it.
+        """
         u_re, u_im = self.b_re @ w, self.b_im @ w
         q0 = self.vinv @ z0
         parts = np.empty((self.c.shape[1], w.shape[1]))
         q_end = np.empty(len(self.lam), dtype=complex)
         extra = len(self.lam)
         for i, lam in enumerate(self.lam):
-            # b = [0, 1]: y_k = lam y_{k-1} + u_{k-1}, so y is the state before sample k's update
+            # q_k = lam q_{k-1} + u_{k-1} (b = [0, 1]): q is the mode before sample k's update
             if self.real[i]:
                 parts[i], zf = lfilter([0.0, 1.0], [1.0, -lam.real], u_re[i], zi=[q0[i].real])
             else:
@@ -67,86 +90,37 @@ class _Modal:
                 parts[i], parts[extra] = q.real, q.imag
                 extra += 1
             q_end[i] = zf[0]
-        return self.c @ parts, (self.v @ q_end).real
-
-
-def _low_pass(alpha: float, x: np.ndarray, previous: float) -> np.ndarray:
-    """y_k = alpha y_{k-1} + (1 - alpha) x_k from y_{-1} = previous."""
-    return lfilter([1.0 - alpha], [1.0, -alpha], x, zi=[alpha * previous])[0]
-
-
-def _rate(f: RateFilter, d: np.ndarray) -> np.ndarray:
-    """RateFilter.step over ``d``, leaving ``f`` in its final state."""
-    rate = np.empty_like(d)
-    start = 0
-    if f._y is None:                   # first sample: settled, rate 0
-        f._y, rate[0], start = float(d[0]), 0.0, 1
-    y = _low_pass(f.alpha, d[start:], f._y)
-    rate[start:] = np.diff(y, prepend=f._y) * f.inv_t
-    if len(y):
-        f._y = float(y[-1])
-    return rate
-
-
-def _flow(f: FlowMismatch, speed: np.ndarray, position: np.ndarray, pressure: np.ndarray) -> np.ndarray:
-    """FlowMismatch.step over the arrays, leaving ``f`` in its final state."""
-    area = np.where(pressure >= 0.0, f.area_a, f.area_b)
-    out = np.empty_like(speed)
-    start = 0
-    if f._y is None:                   # start assuming the pump just feeds leakage
-        f._y, f._p = float(position[0]), float(pressure[0])
-        f._u = f._slow = f.dp * float(speed[0]) / float(area[0])
-        out[0], start = 0.0, 1
-    p, y = pressure[start:], position[start:]
-    pump = f.dp * speed[start:] - f.c * np.diff(p, prepend=f._p) * f.inv_t
-    raw = pump / area[start:] - np.diff(y, prepend=f._y) * f.inv_t
-    u = _low_pass(f.alpha, raw, f._u)
-    slow = _low_pass(f.beta, u, f._slow)
-    out[start:] = u - slow
-    if len(u):
-        f._y, f._p, f._u, f._slow = float(y[-1]), float(p[-1]), float(u[-1]), float(slow[-1])
-    return out
-
-
-def _ring_history(ring: list[float], k: int, count: int) -> np.ndarray:
-    """The last ``count`` values a ring buffer received up to sample ``k``, oldest first."""
-    return np.array([ring[(k - count + 1 + t) % len(ring)] for t in range(count)])
-
-
-def _ring_store(ring: list[float], k: int, values: np.ndarray) -> None:
-    """Leave ``ring`` as per-sample stores of ``values`` ending at sample ``k`` would have."""
-    n = len(ring)   # values holds at least n: the ring's own history plus the new samples
-    for t, v in enumerate(values[-n:].tolist()):
-        ring[(k - n + 1 + t) % n] = v
-
-
-def _stall(m: StallMonitor, reference: np.ndarray, position: np.ndarray, d: np.ndarray):
-    """``StallMonitor.step`` over arrays: the push is a lagged difference; the anchor is a
-    sequential decision, made by the monitor's own ``travel`` sample by sample (bit-identical)."""
-    lag, window = len(m._refs) - 1, len(m._forces) - 1
-    if m._k < 0:  # as step(): at rest before the first sample
-        past_r, past_f = np.full(lag, reference[0]), np.full(window, d[0])
-    else:
-        past_r, past_f = _ring_history(m._refs, m._k, lag), _ring_history(m._forces, m._k, window)
-    refs, forces = np.concatenate([past_r, reference]), np.concatenate([past_f, d])
-    lagged = refs[:len(reference)]
-    push = d - forces[:len(d)]
-    np.negative(push, out=push, where=lagged < position)
-    travel = np.fromiter(map(m.travel, position.tolist(), lagged.tolist()), dtype=float, count=len(reference))
-    m._k += len(reference)
-    _ring_store(m._refs, m._k, refs)
-    _ring_store(m._forces, m._k, forces)
-    return travel, push
+        q_last = parts[:len(self.lam), -1].astype(complex)
+        q_last[~self.real] += 1j * parts[len(self.lam):, -1]
+        return self.c @ parts, (self.v @ q_last).real, (self.v @ q_end).real
 
 
 def window_stats(window, x: np.ndarray, squares: bool = True):
-    """Count, mean and (with ``squares``) sum of squared deviations of ``window``'s last ``n``
-    values after each value of ``x`` (the window's current contents come first); ``window``
-    then holds the end.
+    """``window.step`` over ``x``, vectorised: each window's count, mean and squared deviations.
 
-    Blocks of n outputs share a reference (their own mean): sums of deviations from it are
-    accumulated over the block's 2n - 1 inputs, so a large offset cancels before squaring
-    (Welford's point) and rounding cannot build up over the run."""
+    The window's current contents come first; ``window`` then holds the end. Blocks of n
+    outputs share a reference (their own mean): sums of deviations from it are accumulated
+    over the block's 2n - 1 inputs, so a large offset cancels before squaring (the point of
+    Welford's Eq. 5.26-5.28) and rounding cannot build up over the run.
+
+    Parameters
+    ----------
+    window : WindowedVariance or MovingAverage
+        Length n; continued from, and left holding the last n values.
+    x : ndarray, shape (N,)
+        The values, in any unit U.
+    squares : bool
+        Also compute the squared deviations.
+
+    Returns
+    -------
+    count : ndarray, shape (N,)
+        Values in the window after each value of ``x`` (at most n).
+    mean : ndarray, shape (N,)
+        Their mean [U] (Eq. 5.22; the moving average of Eq. 5.25).
+    m2 : ndarray, shape (N,), or None
+        Their sum of squared deviations from the mean [U^2] (s_n of Eq. 5.28), None without ``squares``.
+    """
     n = window.n
     hist = np.asarray(window.history()[-(n - 1):] if n > 1 else [], dtype=float)
     full = np.concatenate([hist, x])
@@ -163,41 +137,29 @@ def window_stats(window, x: np.ndarray, squares: bool = True):
     s1 = (c1[:, n:] - c1[:, :n]).ravel()[h:m]
     count = np.minimum(np.arange(h + 1, m + 1), n).astype(float)
     mean_dev = s1 / count
-    mean = np.repeat(ref, n)[h:m] + mean_dev
+    mean = np.repeat(ref, n)[h:m] + mean_dev                     # Eq. 5.22 / the x_bar of Eq. 5.25
     window.load(full[-n:])
     if not squares:
         return count, mean, None
     np.square(dev, out=dev)
     np.cumsum(dev, axis=1, out=c1[:, 1:])
     s2 = (c1[:, n:] - c1[:, :n]).ravel()[h:m]
+    # sum (u - m)^2 = sum (u - ref)^2 - (sum (u - ref))^2 / count: the sum of Eq. 5.23, s_n of Eq. 5.28
     return count, mean, s2 - s1 * mean_dev
 
 
 def _evaluate(ev, rate: np.ndarray, abs_error: np.ndarray, flow: np.ndarray, travel: np.ndarray, push: np.ndarray,
               out: dict, sl: slice) -> None:
+    """``Evaluator.step`` over a block, by its own rules (``arm``, ``latch_inputs``, ``JamLatch.run``)."""
     count, _, m2 = window_stats(ev.variance, rate)
     with np.errstate(invalid="ignore", divide="ignore"):
-        var = np.where(count >= 2, np.maximum(m2, 0.0) / (count - 1), np.nan)
-    err_count, err, _ = window_stats(ev.error, abs_error, squares=False)
+        var = np.where(count >= 2, np.maximum(m2, 0.0) / (count - 1), np.nan)   # sigma = s_n / (n - 1), Eq. 5.28
+    err_count, err, _ = window_stats(ev.error, abs_error, squares=False)        # x_bar|e|, Eq. 5.25
     flow_count, flow_ms, _ = window_stats(ev.flow_sq, flow * flow, squares=False)
     flow_rms = np.sqrt(np.maximum(flow_ms, 0.0))
-    seen = ev._seen + np.arange(1, len(rate) + 1)
-    ev._seen += len(rate)
-    if ev.method == "stall":  # per-sample evidence, as Evaluator.step
-        armed = seen > ev._warmup
-        first, second = push, travel
-    else:
-        first, first_count, first_n = ((flow_rms, flow_count, ev.flow_sq.n) if ev.method == "flow"
-                                       else (var, count, ev.variance.n))
-        armed = (seen > ev._warmup) & (first_count >= first_n) & (err_count >= ev.error.n)
-        second = err
-    latch = ev.latch
-    with np.errstate(invalid="ignore"):
-        detect = armed & (first >= latch.detect_threshold)
-    confirm = armed & (second >= latch.error_threshold)
-    jam = np.logical_or.accumulate(detect & confirm) | latch.jam
-    if len(jam):
-        latch.jam = bool(jam[-1])
+    armed = ev.arm(ev.count(len(rate)), count, err_count, flow_count)
+    # i(t) (Eq. 5.20) AND mu(t) (Eq. 5.25), latched
+    detect, confirm, jam = ev.latch.run(*ev.latch_inputs(var, err, flow_rms, travel, push), armed)
     for name, values in (("variance_n2_per_s2", var), ("error_mean_m", err), ("flow_rms_m_per_s", flow_rms),
                          ("armed", armed), ("detect", detect), ("confirm", confirm), ("jam", jam)):
         out[name][sl] = values
@@ -207,15 +169,14 @@ def _block(det, cols: list[np.ndarray], out: dict, sl: slice) -> None:
     """One stretch without gaps, continuing from the detector's state."""
     est = det.estimator
     torque, position, speed, reference = cols
-    w = np.vstack([torque, position, speed])
-    z0 = est._z if est._z is not None else est.design.initial_state(torque[0], position[0], speed[0])
-    read, z_end = _Modal(est.design).run(np.asarray(z0, dtype=float), w)
-    est._z = z_end.tolist()
+    z0 = est.sensorless_state(float(torque[0]), float(position[0]), float(speed[0]))
+    read, z_last, z_end = _Modal(est.design).run(np.asarray(z0, dtype=float), np.vstack([torque, position, speed]))
+    est.sensorless_advance(z_last.tolist(), z_end.tolist())
     d, velocity, pressure = read[0], read[1], read[2]
-    rate = _rate(est.rate, d)
-    abs_error = np.abs(reference - position, out=out["abs_error_m"][sl])
-    flow = _flow(est.flow, speed, position, pressure)
-    travel, push = _stall(est.stall, reference, position, d)
+    rate = est.rate.run(d)
+    abs_error = np.abs(reference - position, out=out["abs_error_m"][sl])    # |e|, Eq. 5.24
+    flow = est.flow.run(speed, position, pressure)
+    travel, push = est.stall.run(reference, position, d)
     for name, values in (("disturbance_n", d), ("rate_n_per_s", rate),
                          ("velocity_m_per_s", velocity), ("load_pressure_pa", pressure),
                          ("flow_mismatch_m_per_s", flow), ("stall_travel_m", travel), ("stall_push_n", push)):
@@ -224,27 +185,35 @@ def _block(det, cols: list[np.ndarray], out: dict, sl: slice) -> None:
 
 
 def run_fast(det, cols: list[np.ndarray], stamps_ns, fields: tuple[str, ...]) -> dict[str, np.ndarray]:
-    """``Detector.run`` vectorised; gaps in ``stamps_ns`` restart observer and windows as there."""
+    """``Detector.run(..., fast=True)``: gaps in ``stamps_ns`` restart observer and windows as there.
+
+    Parameters
+    ----------
+    det : Detector
+        Continued from, and left where ``step()`` would leave it.
+    cols : list of 4 ndarray, each shape (N,)
+        Torque [N*m], position [m], speed [rad/s], reference [m].
+    stamps_ns : array_like of int, shape (N,), or None
+        Sample stamps [ns].
+    fields : tuple of str
+        The outputs to fill (``pipeline.BATCH_FIELDS``).
+
+    Returns
+    -------
+    dict
+        As ``Detector.run``.
+    """
     n = len(cols[0])
     out = {name: np.empty(n, dtype=bool if name in ("armed", "detect", "confirm", "jam") else float)
            for name in fields}
-    restart = np.zeros(n, dtype=bool)
-    if stamps_ns is not None and n:
-        stamps = np.asarray(stamps_ns, dtype=np.int64)
-        gaps = det.gaps
-        previous = np.concatenate([[stamps[0] if gaps.last is None else gaps.last], stamps[:-1]])
-        restart = stamps - previous > gaps.max_gap_ns
-        gaps.last = int(stamps[-1])
-        gaps.gaps += int(restart.sum())
+    restart = np.zeros(n, dtype=bool) if stamps_ns is None else det.gaps.restarts(stamps_ns)
     starts = sorted({0, *np.flatnonzero(restart).tolist()}) if restart.any() else [0]
     for a, b in zip(starts, starts[1:] + [n]):
         if a < n and restart[a]:
-            det.estimator.reset()
-            det.evaluator.restart()
+            det.restart()
         for lo in range(a, b, CHUNK):
             sl = slice(lo, min(lo + CHUNK, b))
             _block(det, [c[sl] for c in cols], out, sl)
     out["pressure_feedback"] = np.zeros(n, dtype=bool)   # the fast path is the sensorless observer
-    first = int(np.argmax(out["jam"])) if n else 0
-    out["jam_index"] = first if n and out["jam"][first] else -1
+    out["jam_index"] = jam_index(out["jam"])
     return out

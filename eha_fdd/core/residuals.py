@@ -1,14 +1,17 @@
 """Residual signals of Section 5.1.4, one sample at a time.
 
-Each class has ``step(x)`` for one sample and keeps O(window) state; ``run``
-helpers apply the same ``step`` over an array, so streaming and batch agree
-bit for bit.
+Each class has ``step(x)`` for one sample and keeps O(window) state; the module's
+``run(stat, values)`` applies the same ``step`` over an array, so streaming and batch agree
+bit for bit. The filters' own ``run`` methods are the fast path's (``core.batch``):
+vectorised, equal to ``step`` within rounding, leaving the same state, and starting from
+the very same first-sample start-up (``_start``) as ``step``.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
+from scipy.signal import lfilter
 
 
 class RateFilter:
@@ -17,6 +20,13 @@ class RateFilter:
     The thesis differentiates the raw estimate (its Fig. 5.25 is 'quite noisy');
     the low-pass is exact for a piecewise-constant input: y_k = a y_{k-1} + (1-a) u_k,
     a = exp(-2 pi f_c T). The rate is (y_k - y_{k-1}) / T, in N/s.
+
+    Parameters
+    ----------
+    cutoff_hz : float
+        Low-pass cut-off [Hz].
+    sample_time_s : float
+        T [s].
     """
 
     def __init__(self, cutoff_hz: float, sample_time_s: float):
@@ -27,13 +37,54 @@ class RateFilter:
     def reset(self) -> None:
         self._y = None
 
+    def _start(self, u: float) -> float:
+        """First sample after a reset: start settled, rate 0."""
+        self._y = u
+        return 0.0
+
     def step(self, u: float) -> float:
-        if self._y is None:  # first sample: start settled, rate 0
-            self._y = u
-            return 0.0
-        y = self.alpha * self._y + (1.0 - self.alpha) * u
-        rate = (y - self._y) * self.inv_t
+        """One sample.
+
+        Parameters
+        ----------
+        u : float
+            Disturbance estimate [N].
+
+        Returns
+        -------
+        float
+            Its rate [N/s] (0 at the first sample).
+        """
+        if self._y is None:
+            return self._start(u)
+        y = self.alpha * self._y + (1.0 - self.alpha) * u    # y_k = a y_{k-1} + (1-a) u_k
+        rate = (y - self._y) * self.inv_t                       # (y_k - y_{k-1}) / T
         self._y = y
+        return rate
+
+    def run(self, u: np.ndarray) -> np.ndarray:
+        """``step`` over consecutive samples, vectorised (equal within rounding), leaving the same state.
+
+        Parameters
+        ----------
+        u : ndarray, shape (N,)
+            Disturbance estimates [N].
+
+        Returns
+        -------
+        ndarray, shape (N,)
+            Rates [N/s].
+        """
+        rate = np.empty_like(u)
+        if not len(u):
+            return rate
+        start = 0
+        if self._y is None:
+            rate[0], start = self._start(float(u[0])), 1
+        y = _low_pass(self.alpha, u[start:], self._y)
+        rate[start:] = np.diff(y, prepend=self._y) * self.inv_t
+        if len(y):
+            self._y = float(y[-1])
         return rate
 
 
@@ -51,6 +102,23 @@ class FlowMismatch:
     (``cutoff_hz``), so position quantization is not differentiated raw; a slow first-order
     high-pass (``leak_time_constant_s``) then removes the leakage flow, which grows with load
     (at 14 kN a few rad/s) and varies only as slowly as the load does. Returns m/s.
+
+    Parameters
+    ----------
+    displacement_m3_per_rad : float
+        Pump displacement D_p [m^3/rad].
+    piston_area_m2 : float
+        A_p [m^2].
+    area_ratio : float
+        Rod-side area over A_p.
+    capacitance_m3_per_pa : float
+        Hydraulic capacitance C [m^3/Pa].
+    cutoff_hz : float
+        Low-pass cut-off [Hz].
+    leak_time_constant_s : float
+        High-pass time constant [s].
+    sample_time_s : float
+        T [s].
     """
 
     def __init__(self, displacement_m3_per_rad: float, piston_area_m2: float, area_ratio: float,
@@ -71,18 +139,68 @@ class FlowMismatch:
         self._u = 0.0
         self._slow = 0.0
 
+    def _start(self, speed_rad_per_s: float, position_m: float, pressure_pa: float, area: float) -> float:
+        """First sample after a reset: start assuming the pump just feeds leakage, mismatch 0."""
+        self._y, self._p = position_m, pressure_pa
+        self._u = self._slow = self.dp * speed_rad_per_s / area
+        return 0.0
+
     def step(self, speed_rad_per_s: float, position_m: float, pressure_pa: float) -> float:
+        """One sample.
+
+        Parameters
+        ----------
+        speed_rad_per_s : float
+            Measured motor speed [rad/s].
+        position_m : float
+            Measured rod position [m].
+        pressure_pa : float
+            Load pressure p_a - p_b, estimated or measured [Pa].
+
+        Returns
+        -------
+        float
+            Delivered minus measured rod velocity, filtered [m/s] (0 at the first sample).
+        """
         area = self.area_a if pressure_pa >= 0.0 else self.area_b
-        if self._y is None:  # start assuming the pump just feeds leakage
-            self._y, self._p = position_m, pressure_pa
-            self._u = self._slow = self.dp * speed_rad_per_s / area
-            return 0.0
+        if self._y is None:
+            return self._start(speed_rad_per_s, position_m, pressure_pa, area)
         pump = self.dp * speed_rad_per_s - self.c * (pressure_pa - self._p) * self.inv_t
         raw = pump / area - (position_m - self._y) * self.inv_t
         self._y, self._p = position_m, pressure_pa
         self._u = self.alpha * self._u + (1.0 - self.alpha) * raw
         self._slow = self.beta * self._slow + (1.0 - self.beta) * self._u
         return self._u - self._slow
+
+    def run(self, speed: np.ndarray, position: np.ndarray, pressure: np.ndarray) -> np.ndarray:
+        """``step`` over consecutive samples, vectorised (equal within rounding), leaving the same state.
+
+        Parameters
+        ----------
+        speed, position, pressure : ndarray, shape (N,)
+            [rad/s, m, Pa], as ``step``.
+
+        Returns
+        -------
+        ndarray, shape (N,)
+            [m/s].
+        """
+        area = np.where(pressure >= 0.0, self.area_a, self.area_b)
+        out = np.empty_like(speed)
+        if not len(speed):
+            return out
+        start = 0
+        if self._y is None:
+            out[0], start = self._start(float(speed[0]), float(position[0]), float(pressure[0]), float(area[0])), 1
+        p, y = pressure[start:], position[start:]
+        pump = self.dp * speed[start:] - self.c * np.diff(p, prepend=self._p) * self.inv_t
+        raw = pump / area[start:] - np.diff(y, prepend=self._y) * self.inv_t
+        u = _low_pass(self.alpha, raw, self._u)
+        slow = _low_pass(self.beta, u, self._slow)
+        out[start:] = u - slow
+        if len(u):
+            self._y, self._p, self._u, self._slow = float(y[-1]), float(p[-1]), float(u[-1]), float(slow[-1])
+        return out
 
 
 class StallMonitor:
@@ -103,6 +221,17 @@ class StallMonitor:
       that it is positive when the drive pushes towards the reference (positive force opposes
       positive motion) -- a lock turns the controller's effort into force within ~0.1 s, a
       load's own variation is not aligned with the tracking error.
+
+    Parameters
+    ----------
+    lag_samples : int
+        Delay of the reference [samples].
+    band_m : float
+        Rod motion that always re-anchors [m].
+    follow_ratio : float
+        Fraction of the reference's travel the rod must follow to re-anchor.
+    force_samples : int
+        Span of the push's force difference [samples].
     """
 
     def __init__(self, lag_samples: int, band_m: float, follow_ratio: float, force_samples: int):
@@ -116,12 +245,32 @@ class StallMonitor:
         self._k = -1
         self._anchor: list[float] | None = None   # rod, lagged reference, their closest gap since
 
+    def _start(self, reference_m: float, disturbance_n: float) -> None:
+        """First sample after a reset: as if at rest for the whole lag and force window."""
+        self._refs[:] = [reference_m] * len(self._refs)
+        self._forces[:] = [disturbance_n] * len(self._forces)
+
     def step(self, reference_m: float, position_m: float, disturbance_n: float) -> tuple[float, float]:
+        """One sample.
+
+        Parameters
+        ----------
+        reference_m, position_m : float
+            Position reference and measured rod position [m].
+        disturbance_n : float
+            Disturbance estimate [N].
+
+        Returns
+        -------
+        travel : float
+            [m]
+        push : float
+            [N]
+        """
         self._k += 1
         refs, forces = self._refs, self._forces
-        if self._k == 0:  # start as if at rest for the whole lag and force window
-            refs[:] = [reference_m] * len(refs)
-            forces[:] = [disturbance_n] * len(forces)
+        if self._k == 0:
+            self._start(reference_m, disturbance_n)
         i, j = self._k % len(refs), self._k % len(forces)
         refs[i], forces[j] = reference_m, disturbance_n
         lagged = refs[(i + 1) % len(refs)]
@@ -131,8 +280,20 @@ class StallMonitor:
         return self.travel(position_m, lagged), push
 
     def travel(self, position_m: float, lagged_reference_m: float) -> float:
-        """The anchor decision for one sample (re-anchor, or keep and update the closest gap);
-        the travel it leaves. The batch path calls it too: it is sequential."""
+        """The anchor decision for one sample (re-anchor, or keep and update the closest gap).
+
+        ``run`` calls it too, sample by sample: it is sequential.
+
+        Parameters
+        ----------
+        position_m, lagged_reference_m : float
+            Rod position and the lagged reference [m].
+
+        Returns
+        -------
+        float
+            The travel it leaves [m].
+        """
         anchor = self._anchor
         if anchor is None or abs(position_m - anchor[0]) > self.band + self.ratio * abs(lagged_reference_m - anchor[1]):
             self._anchor = [position_m, lagged_reference_m, abs(lagged_reference_m - position_m)]
@@ -142,9 +303,68 @@ class StallMonitor:
             anchor[2] = gap
         return gap - anchor[2]
 
+    def run(self, reference: np.ndarray, position: np.ndarray, disturbance: np.ndarray):
+        """``step`` over consecutive samples, bit for bit, leaving the same state.
+
+        The push is a lagged difference, on arrays; the anchor is a sequential decision, made
+        by ``travel`` sample by sample.
+
+        Parameters
+        ----------
+        reference, position : ndarray, shape (N,)
+            [m].
+        disturbance : ndarray, shape (N,)
+            [N].
+
+        Returns
+        -------
+        travel : ndarray, shape (N,)
+            [m]
+        push : ndarray, shape (N,)
+            [N]
+        """
+        n = len(reference)
+        if n and self._k < 0:
+            self._start(float(reference[0]), float(disturbance[0]))
+        lag, window = len(self._refs) - 1, len(self._forces) - 1
+        refs = np.concatenate([_ring_history(self._refs, self._k, lag), reference])
+        forces = np.concatenate([_ring_history(self._forces, self._k, window), disturbance])
+        lagged = refs[:n]
+        push = disturbance - forces[:n]
+        np.negative(push, out=push, where=lagged < position)
+        travel = np.fromiter(map(self.travel, position.tolist(), lagged.tolist()), dtype=float, count=n)
+        if n:
+            self._k += n
+            _ring_store(self._refs, self._k, refs)
+            _ring_store(self._forces, self._k, forces)
+        return travel, push
+
+
+def _low_pass(alpha: float, x: np.ndarray, previous: float) -> np.ndarray:
+    """y_k = alpha y_{k-1} + (1 - alpha) x_k from y_{-1} = previous."""
+    return lfilter([1.0 - alpha], [1.0, -alpha], x, zi=[alpha * previous])[0]
+
+
+def _ring_history(ring: list[float], k: int, count: int) -> np.ndarray:
+    """The last ``count`` values a ring buffer received up to sample ``k``, oldest first."""
+    return np.array([ring[(k - count + 1 + t) % len(ring)] for t in range(count)], dtype=float)
+
+
+def _ring_store(ring: list[float], k: int, values: np.ndarray) -> None:
+    """Leave ``ring`` as per-sample stores of ``values`` ending at sample ``k`` would have."""
+    n = len(ring)   # values holds at least n: the ring's own history plus the new samples
+    for t, v in enumerate(values[-n:].tolist()):
+        ring[(k - n + 1 + t) % n] = v
+
 
 class _RingWindow:
-    """The last ``n`` values in a ring buffer; subclasses keep their running statistics."""
+    """The last ``n`` values in a ring buffer; subclasses keep their running statistics.
+
+    Parameters
+    ----------
+    n : int
+        Window length [samples].
+    """
 
     min_n = 1
 
@@ -160,17 +380,34 @@ class _RingWindow:
         self._pos = 0
 
     @property
+    def count(self) -> int:
+        """Values in the window: n once full."""
+        return self._count
+
+    @property
     def full(self) -> bool:
+        """Whether the window holds n values."""
         return self._count >= self.n
 
     def history(self) -> list[float]:
-        """The values in the window, oldest first (the batch path continues from them)."""
+        """The values in the window, oldest first (the fast path continues from them).
+
+        Returns
+        -------
+        list of float, length ``count``
+        """
         if self._count < self.n:
             return self._buf[:self._count]
         return self._buf[self._pos:] + self._buf[:self._pos]
 
     def load(self, values) -> None:
-        """Restart holding the last ``n`` of ``values`` (oldest first), as if they had been stepped."""
+        """Restart holding the last ``n`` of ``values``, as if they had been stepped.
+
+        Parameters
+        ----------
+        values : sequence of float
+            Oldest first.
+        """
         self.reset()
         for u in [float(v) for v in values[-self.n:]]:
             self.step(u)
@@ -184,6 +421,11 @@ class WindowedVariance(_RingWindow):
     oldest value removed, s += (u_new - u_old)(u_new - m_new + u_old - m_old).
     Each time the ring buffer wraps, m and s are recomputed from the buffer by the
     filling recursion, so rounding cannot drift over hours of samples.
+
+    Parameters
+    ----------
+    n : int
+        Window length [samples], >= 2: the n of Eq. 5.21.
     """
 
     min_n = 2
@@ -194,7 +436,18 @@ class WindowedVariance(_RingWindow):
         self._s = 0.0
 
     def step(self, u: float) -> float:
-        """Add one value; return the variance of the window so far (nan below 2 values)."""
+        """Add one value.
+
+        Parameters
+        ----------
+        u : float
+            The value (the disturbance rate [N/s] for the detection of Eq. 5.20).
+
+        Returns
+        -------
+        float
+            Sample variance of the window so far, in u's unit squared; nan below 2 values.
+        """
         buf, n, pos = self._buf, self.n, self._pos
         if self._count < n:
             self._count += 1
@@ -204,8 +457,8 @@ class WindowedVariance(_RingWindow):
         else:
             old = buf[pos]
             m_old = self._mean
-            self._mean = m_old + (u - old) / n
-            self._s += (u - old) * (u - self._mean + old - m_old)
+            self._mean = m_old + (u - old) / n                       # Eq. 5.26 with u_old leaving
+            self._s += (u - old) * (u - self._mean + old - m_old)    # Eq. 5.27 with u_old leaving
         buf[pos] = u
         pos += 1
         if pos == n:
@@ -229,10 +482,15 @@ class WindowedVariance(_RingWindow):
 
 
 class MovingAverage(_RingWindow):
-    """Mean of the last ``n`` values (Eq. 5.25's moving average of |e|).
+    """Mean of the last ``n`` values: x_bar|e| of Eq. 5.25, e of Eq. 5.24.
 
     Running sum over a ring buffer, re-summed exactly at every wrap so that the
     add-then-subtract rounding cannot accumulate.
+
+    Parameters
+    ----------
+    n : int
+        Window length [samples], >= 1.
     """
 
     def reset(self) -> None:
@@ -240,6 +498,18 @@ class MovingAverage(_RingWindow):
         self._sum = 0.0
 
     def step(self, u: float) -> float:
+        """Add one value.
+
+        Parameters
+        ----------
+        u : float
+            The value (|e| [m] for the confirmation of Eq. 5.25).
+
+        Returns
+        -------
+        float
+            Mean of the window so far, in u's unit.
+        """
         pos = self._pos
         if self._count < self.n:
             self._count += 1
@@ -253,9 +523,19 @@ class MovingAverage(_RingWindow):
             if self._count == self.n:
                 self._sum = math.fsum(self._buf)
         self._pos = pos
-        return self._sum / self._count
+        return self._sum / self._count                               # x_bar, Eq. 5.25
 
 
 def run(stat, values) -> np.ndarray:
-    """Apply ``stat.step`` to every value: the batch form of any class above."""
+    """Apply ``stat.step`` to every value: the bit-for-bit batch form of any one-input class above.
+
+    Parameters
+    ----------
+    stat : RateFilter, WindowedVariance or MovingAverage
+    values : array_like, shape (N,)
+
+    Returns
+    -------
+    ndarray, shape (N,)
+    """
     return np.array([stat.step(float(v)) for v in values])
