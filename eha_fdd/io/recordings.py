@@ -35,12 +35,23 @@ class RecordingError(ValueError):
     """A recording cannot be read or written; the message names the file or topic."""
 
 
+STORAGE_IDS = {".mcap": "mcap", ".db3": "sqlite3"}   # storage file suffix -> rosbag2 storage id
+
+
+def storage_files(path: Path) -> list[Path]:
+    """The rosbag2 storage files (MCAP, SQLite3) at the top of a directory."""
+    return sorted(p for p in path.iterdir() if p.is_file() and p.suffix in STORAGE_IDS)
+
+
 def check_bag_dir(path: str | Path) -> Path:
     """The path, if it is a rosbag2 directory; RecordingError naming it otherwise."""
     path = Path(path)
     if not path.is_dir():
         raise RecordingError(f"recording '{path}': no such directory")
     if not (path / "metadata.yaml").is_file():
+        if stored := [p.name for p in storage_files(path)]:   # never closed: the recorder was killed
+            raise RecordingError(f"recording '{path}': no metadata.yaml beside {', '.join(stored)} (a recording "
+                                 f"that was not closed): `eha-fdd reindex {path}` can recover it")
         raise RecordingError(f"recording '{path}': no metadata.yaml (not a rosbag2 directory)")
     return path
 

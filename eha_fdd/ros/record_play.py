@@ -3,7 +3,10 @@
 ``record``: one rclpy node subscribes to the contract topics with ``raw=True`` (serialized CDR,
 never deserialized) and writes every message as it arrives with the ``rosbags`` Writer (log time
 = receive time, ns since the epoch; rosbag2 version 9, MCAP or SQLite3). It never overwrites, and
-closes the bag (``metadata.yaml``) on ``--duration`` expiry, SIGINT and SIGTERM.
+closes the bag (``metadata.yaml``) on ``--duration`` expiry, SIGINT and SIGTERM. Every
+``flush_interval_s`` what it has written is made durable (``io.reindex.make_durable``: a SQLite3
+commit in WAL mode, an MCAP chunk closed and fsynced), so a SIGKILL or a power cut loses at most
+that much; ``eha-fdd reindex`` then rebuilds the bag from its storage file.
 
 ``play``: publishes a recording's serialized messages onto their topics at the recorded pace
 (log times) times ``rate`` (0 = as fast as possible), as ``ros2 bag play`` does. ``/eha_fdd/jam``
@@ -23,6 +26,7 @@ import time
 from pathlib import Path
 
 from .. import contract
+from ..io import reindex
 from ..io.recordings import RecordingError, check_bag_dir, unreadable
 
 # absolute topic -> type: every topic of the contract (inputs, optional inputs, outputs)
@@ -150,7 +154,7 @@ class _RawTopic:
 
 
 def record(out_dir: str | Path, duration_s: float | None = None, topics: list[str] | None = None,
-           storage: str = "mcap", stream=None) -> int:
+           storage: str = "mcap", stream=None, flush_interval_s: float = 1.0) -> int:
     """Record the contract topics into the new rosbag2 directory ``out_dir``; see the module."""
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.rosbag2.errors import WriterError
@@ -166,6 +170,8 @@ def record(out_dir: str | Path, duration_s: float | None = None, topics: list[st
         raise LiveError(f"recording '{out}': unknown storage '{storage}' (mcap or sqlite3)")
     if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
         raise LiveError(f"--duration {duration_s:g}: must be a positive number of seconds")
+    if not (math.isfinite(flush_interval_s) and flush_interval_s > 0):
+        raise LiveError(f"--flush-interval {flush_interval_s:g}: must be a positive number of seconds")
     selected = _select_topics(topics)
     classes = {t: message_class(mt) for t, mt in selected.items()}   # fail before creating anything
     store = get_typestore(Stores.ROS2_JAZZY)
@@ -173,6 +179,7 @@ def record(out_dir: str | Path, duration_s: float | None = None, topics: list[st
     writer = Writer(out, version=9, storage_plugin=plugin)
     try:
         writer.open()
+        reindex.resilient(writer)
     except WriterError:   # created between the check and here
         raise RecordingError(f"recording '{out}': already exists, not overwritten") from None
     except OSError as exc:
@@ -187,6 +194,7 @@ def record(out_dir: str | Path, duration_s: float | None = None, topics: list[st
         with StopFlag() as stop:
             conns = {t: writer.add_connection(t, mt, typestore=store, offered_qos_profiles=_bag_qos(t))
                      for t, mt in selected.items()}
+            reindex.make_durable(writer)   # the topics are on disk before the first message
             from rclpy.executors import SingleThreadedExecutor
             from rclpy.node import Node
 
@@ -207,12 +215,18 @@ def record(out_dir: str | Path, duration_s: float | None = None, topics: list[st
                   file=stream, flush=True)
             started = time.monotonic()
             deadline = started + duration_s if duration_s else math.inf
+            next_flush = started + flush_interval_s
             while not stop:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
+                now = time.monotonic()
+                if now >= deadline:
                     reason = f"duration {duration_s:g} s reached"
                     break
-                executor.spin_once(timeout_sec=min(_POLL_S, remaining))
+                if now >= next_flush:
+                    reindex.make_durable(writer)
+                    # what arrives from `now` on is durable once the next flush ends: it starts
+                    # early by what this one took past its due time (a batch of writes, the flush)
+                    next_flush = now + flush_interval_s - (time.monotonic() - next_flush)
+                executor.spin_once(timeout_sec=max(0.0, min(_POLL_S, deadline - now, next_flush - now)))
             if stop:
                 reason = f"stopped by {signal.Signals(stop.signal).name}"
             # what has already arrived goes into the bag too: spin without waiting until quiet
@@ -227,7 +241,7 @@ def record(out_dir: str | Path, duration_s: float | None = None, topics: list[st
             if context is not None:
                 _shutdown(context, node, executor)
                 context = None
-            writer.close()
+            reindex.close(writer)
     except OSError as exc:   # the disk, not the code: one line
         raise RecordingError(f"recording '{out}': write failed ({exc.strerror or exc})") from None
     finally:
