@@ -268,3 +268,84 @@ def test_sigterm_closes_a_readable_bag(bag_a, samples_a, tmp_path):
     index_a = {s: k for k, s in enumerate(ns(samples_a.stamp_s))}
     rows = np.array([index_a[s] for s in ns(b.stamp_s)])
     np.testing.assert_array_equal(b.position_m, samples_a.position_m[rows])
+
+
+KILL_FLUSH_S = 0.5        # the recorder's --flush-interval in the SIGKILL test
+KILL_SLACK_S = 0.5        # delivery to the recorder on a loaded machine, on top of the flush interval
+
+
+def _publish_until_killed(recorder: Background, deadline: Deadline, domain: int, publish_s: float,
+                          kill_after_s: float) -> tuple[int, list[tuple[int, int]]]:
+    """Publish the four inputs at 1 kHz stamps (in 10 ms bursts) from this process, SIGKILL the
+    recorder ``kill_after_s`` into it and go on until ``publish_s``. (kill time, ns since the
+    epoch; [(wall ns when a burst was out, samples published by then)])."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    os.environ["ROS_DOMAIN_ID"] = str(DOMAIN_BASE + domain)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    context = Context()
+    rclpy.init(args=[], context=context)
+    node = rclpy.create_node("kill_test_publisher", context=context)
+    try:
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        pubs = [(node.create_publisher(JointState, t.path, qos), t.field) for t in contract.INPUTS]
+        while not all(p.get_subscription_count() for p, _ in pubs):
+            assert deadline.left() > 20, "the recorder never subscribed"
+            time.sleep(0.05)
+        time.sleep(0.5)   # discovery of the reverse direction
+        sent, done, killed_ns = 0, [], None
+        t0 = time.monotonic()
+        while (elapsed := time.monotonic() - t0) < publish_s:
+            if killed_ns is None and elapsed >= kill_after_s:
+                killed_ns = time.time_ns()
+                recorder.signal(signal.SIGKILL)
+            for k in range(sent, int(elapsed * 1000) + 1):
+                stamp = 100_000_000_000 + k * 1_000_000
+                for pub, fld in pubs:
+                    msg = JointState(name=["eha"], **{fld: [0.0]})
+                    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+                    pub.publish(msg)
+                sent = k + 1
+            done.append((time.time_ns(), sent))
+            time.sleep(0.01)
+        return killed_ns, done
+    finally:
+        node.destroy_node()
+        context.shutdown()
+
+
+@pytest.mark.parametrize("storage, domain", [("mcap", 4), ("sqlite3", 5)])
+def test_sigkill_loses_at_most_the_flush_interval_and_reindex_recovers_the_rest(storage, domain, tmp_path):
+    deadline = Deadline()
+    out = tmp_path / "B"
+    recorder = Background([*EHA_FDD, "record", out, "--storage", storage, "--flush-interval", str(KILL_FLUSH_S),
+                           "--topics", *(t.path for t in contract.INPUTS)], domain, tmp_path)
+    try:
+        recorder.wait_for_line(r"^eha-fdd record: recording", deadline.left(15))
+        killed_ns, done = _publish_until_killed(recorder, deadline, domain, publish_s=3.0, kill_after_s=2.4)
+        assert recorder.proc.wait(timeout=deadline.left(10)) == -signal.SIGKILL
+    finally:
+        recorder.kill()
+    assert not (out / "metadata.yaml").exists()
+    refused = one_line_error(run(["replay", out, "--json"], domain, tmp_path, deadline.left(20)))
+    assert f"`eha-fdd reindex {out}` can recover it" in refused
+
+    rebuilt = run(["reindex", out], domain, tmp_path, deadline.left(30))
+    assert rebuilt.returncode == 0 and rebuilt.stdout == "" and "Traceback" not in rebuilt.stderr, rebuilt.stderr
+    assert len(rebuilt.stderr.strip().splitlines()) == 1, rebuilt.stderr
+    assert re.match(rf"eha-fdd reindex: rebuilt {out} \({storage}, B\.(mcap|db3)\)", rebuilt.stderr)
+    assert (out / "before-reindex").is_dir()
+    got = verdict(run(["replay", out, "--json"], domain, tmp_path, deadline.left(25)))
+    kept = read_recording(out)
+    assert got["samples"] == len(kept.stamp_ns) > 0
+    # what it holds is every sample from the first on, none missing, ...
+    np.testing.assert_array_equal(kept.stamp_ns, 100_000_000_000 + np.arange(len(kept.stamp_ns)) * 1_000_000)
+    # ... and at least what was published a flush interval (plus delivery) before the kill
+    published = max(n for t, n in done if t <= killed_ns)
+    due = max((n for t, n in done if t <= killed_ns - (KILL_FLUSH_S + KILL_SLACK_S) * 1e9), default=0)
+    print(f"{storage}: kept {len(kept.stamp_ns)} of {published} samples published before the SIGKILL "
+          f"(lost {(published - len(kept.stamp_ns)) / 1000:.3f} s; flush interval {KILL_FLUSH_S} s)")
+    assert len(kept.stamp_ns) >= due > 0, rebuilt.stderr
