@@ -236,6 +236,8 @@ def _mcap_salvage(path: Path) -> _Salvage:
             data = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) if size >= len(_MAGIC) else b""
     except OSError as exc:
         raise RecordingError(f"recording '{path}': cannot be read ({exc.strerror or exc})") from None
+    if not size:
+        raise RecordingError(f"recording '{path}': empty (written to before its first flush): nothing to recover")
     if data[:len(_MAGIC)] != _MAGIC:
         raise RecordingError(f"recording '{path}': not an MCAP file (no MCAP magic)")
     salvage = _Salvage(iter(()))
