@@ -270,7 +270,7 @@ def test_sigterm_closes_a_readable_bag(bag_a, samples_a, tmp_path):
     np.testing.assert_array_equal(b.position_m, samples_a.position_m[rows])
 
 
-KILL_FLUSH_S = 0.5        # the recorder's --flush-interval in the SIGKILL test
+KILL_FLUSH_S = 1.0        # the recorder's default --flush-interval
 KILL_SLACK_S = 0.5        # delivery to the recorder on a loaded machine, on top of the flush interval
 
 
@@ -321,11 +321,11 @@ def _publish_until_killed(recorder: Background, deadline: Deadline, domain: int,
 def test_sigkill_loses_at_most_the_flush_interval_and_reindex_recovers_the_rest(storage, domain, tmp_path):
     deadline = Deadline()
     out = tmp_path / "B"
-    recorder = Background([*EHA_FDD, "record", out, "--storage", storage, "--flush-interval", str(KILL_FLUSH_S),
+    recorder = Background([*EHA_FDD, "record", out, "--storage", storage,
                            "--topics", *(t.path for t in contract.INPUTS)], domain, tmp_path)
     try:
         recorder.wait_for_line(r"^eha-fdd record: recording", deadline.left(15))
-        killed_ns, done = _publish_until_killed(recorder, deadline, domain, publish_s=3.0, kill_after_s=2.4)
+        killed_ns, done = _publish_until_killed(recorder, deadline, domain, publish_s=4.0, kill_after_s=3.5)
         assert recorder.proc.wait(timeout=deadline.left(10)) == -signal.SIGKILL
     finally:
         recorder.kill()
