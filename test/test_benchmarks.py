@@ -26,6 +26,13 @@ def test_core_speed_runs_with_tiny_sizes():
     assert "decisions identical" in out and re.search(r"run\(fast=True\): [\d,]+ samples/s", out)
 
 
+def test_record_flush_runs_with_tiny_sizes():
+    out = _run([BENCHMARKS / "record_flush.py", 1])
+    for storage in ("mcap", "sqlite3"):
+        assert re.search(rf"{storage}: 11000 messages \(1 s of 11 topics\): as before [\d,]+ msg/s, flushed every "
+                         r"1 s [\d,]+ msg/s", out), out
+
+
 def test_live_pipeline_runs_briefly():
     pytest.importorskip("rclpy")
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(dds_domain(62)))

@@ -146,6 +146,28 @@ def test_a_truncated_last_chunk_is_dropped_and_counted(tmp_path, capsys):
     assert (bag / "before-reindex" / "B.mcap").stat().st_size == cut
 
 
+def test_a_damaged_chunk_is_dropped_and_counted_and_the_next_kept(tmp_path, capsys):
+    rec = Recording(tmp_path / "live" / "B", "mcap")
+    ends = []
+    for _ in range(3):
+        rec.write(500)
+        rx.make_durable(rec.writer)
+        ends.append(rec.writer.storage.bio.tell())
+    bag = rec.killed(tmp_path / "B")
+    data = bytearray((bag / "B.mcap").read_bytes())
+    # the second chunk's records length one short: its data no longer has the size it declares
+    at = ends[0] + 9 + 32
+    data[at:at + 8] = (int.from_bytes(data[at:at + 8], "little") - 1).to_bytes(8, "little")
+    (bag / "B.mcap").write_bytes(bytes(data))
+
+    code, line = reindex_cli(bag, capsys)
+    assert code == 0
+    assert f"4000 messages on 4 topics over 1.499 s; dropped 1 chunk (" in line
+    assert f"damaged chunk at byte {ends[0]} (ReaderError: Chunk size mismatch" in line
+    s = read_recording(bag)
+    np.testing.assert_array_equal(s.stamp_ns, T0_NS + np.r_[0:500, 1000:1500] * 1_000_000)
+
+
 def test_a_hot_journal_is_rolled_back_to_what_was_committed(tmp_path, capsys):
     rec = Recording(tmp_path / "live" / "B", "sqlite3", resilient=False)
     rec.write(700)
