@@ -9,8 +9,9 @@ read into memory first, then written as the recorder writes what it receives: ``
 per message, plus, in the flushed variant, ``io.reindex.resilient`` at the start and
 ``make_durable`` each time the log time passes a whole second (MCAP: chunk closed and fsynced;
 SQLite3: WAL commit, synchronous=FULL). The files go to the temporary directory (here ext4,
-so the fsyncs reach the disk; on a tmpfs they would cost nothing). Each variant runs ``REPEATS`` times, interleaved; the fastest run counts
-(the machine is shared). Figures: messages per second of wall time, and the ratio.
+so the fsyncs reach the disk; on a tmpfs they would cost nothing). Each variant runs ``REPEATS``
+times, interleaved; the fastest run counts (the machine is shared). Figures: messages per second
+of wall time, and the ratio.
 """
 import os
 import sys

@@ -162,7 +162,7 @@ def test_a_damaged_chunk_is_dropped_and_counted_and_the_next_kept(tmp_path, caps
 
     code, line = reindex_cli(bag, capsys)
     assert code == 0
-    assert f"4000 messages on 4 topics over 1.499 s; dropped 1 chunk (" in line
+    assert "4000 messages on 4 topics over 1.499 s; dropped 1 chunk (" in line
     assert f"damaged chunk at byte {ends[0]} (ReaderError: Chunk size mismatch" in line
     s = read_recording(bag)
     np.testing.assert_array_equal(s.stamp_ns, T0_NS + np.r_[0:500, 1000:1500] * 1_000_000)

@@ -20,7 +20,7 @@ def main(args) -> int:
     r = reindex(args.bag_dir, force=args.force)
     notes = [f"dropped {len(r.dropped)} chunk{'s' * (len(r.dropped) != 1)} ({r.dropped_bytes} bytes: "
              f"{'; '.join(r.dropped)})"] if r.dropped else []
+    notes += [*r.sidecars, f"originals in {r.originals}"]
     print(f"eha-fdd reindex: rebuilt {r.path} ({r.storage_id}, {r.file}): {r.messages} messages on {r.topics} "
-          f"topics over {r.duration_ns / 1e9:.3f} s; " + "; ".join([*notes, *r.sidecars, f"originals in {r.originals}"]),
-          file=sys.stderr)
+          f"topics over {r.duration_ns / 1e9:.3f} s; " + "; ".join(notes), file=sys.stderr)
     return 0
