@@ -25,6 +25,9 @@ class Qos:
 
 # the 1 kHz signals: 1 s of history lets a stream survive a busy CPU (issue 4: depth 100 lost samples)
 SIGNAL_QOS = Qos(depth=1000)
+# what the detector subscribes the rig's topics with: best effort matches reliable publishers and the
+# best-effort ones of REP 2003 sensor drivers (qos_profile_sensor_data), which a reliable one never hears
+INPUT_QOS = Qos(depth=1000, reliable=False)
 # the jam decision and the bench's lock: late joiners see the last value (contract: depth 1)
 LATCHED_QOS = Qos(depth=1, transient_local=True)
 STATUS_QOS = Qos(depth=10)
@@ -85,18 +88,28 @@ LOAD_SIM = (Topic("load_sim/valve_command", JOINT_STATE, "effort", "1", "load-si
                   "rig / bench"))
 
 # --- outputs ---
+FRAME_ID = "eha"   # header.frame_id of the detector's and evaluator's per-sample outputs
+# One message per sample carries what the evaluator needs (issue 18: three per sample cost the
+# detector most of its CPU): the contract's force.x, then the residuals in the fields the contract
+# leaves unused. (field, core.pipeline.Estimate field, unit, meaning), in the order of the message.
+DISTURBANCE_FIELDS = (
+    ("wrench.force.x", "disturbance_n", "N", "estimated disturbance force"),
+    ("wrench.force.y", "rate_n_per_s", "N/s", "disturbance rate"),
+    ("wrench.force.z", "abs_error_m", "m", "abs(reference - position)"),
+    ("wrench.torque.x", "flow_mismatch_m_per_s", "m/s", "pump/rod flow mismatch"),
+    ("wrench.torque.y", "stall_travel_m", "m", "reference travel since the rod last moved (method stall)"),
+    ("wrench.torque.z", "stall_push_n", "N", "push: disturbance change over the force window towards the reference"),
+)
 DISTURBANCE = Topic("eha_fdd/disturbance", WRENCH_STAMPED, "wrench.force.x", "N",
-                    "estimated disturbance force, stamped with the input sample", "detector")
-RESIDUALS = Topic("eha_fdd/residuals", VECTOR3_STAMPED, "vector", "N/s, m, m/s",
-                  "x = disturbance rate, y = abs(reference - position), z = pump/rod flow mismatch", "detector")
-STALL = Topic("eha_fdd/stall", VECTOR3_STAMPED, "vector", "m, N",
-              "x = reference travel since the rod last moved, y = push: disturbance change over the force "
-              "window towards the reference (method stall)", "detector")
+                    "estimated disturbance force, stamped with the input sample; also the evaluator's inputs: "
+                    + ", ".join(f"{f.split('.', 1)[1]} = {m} [{u}]" for f, _, u, m in DISTURBANCE_FIELDS[1:]),
+                    "detector")
 LOAD_SIM_FORCE = Topic("eha_fdd/load_sim_force", WRENCH_STAMPED, "wrench.force.x", "N",
                        "the load simulator's estimated force (Section 5.1.1 observer; load_sim_observer.enabled)",
                        "detector")
 INDICATORS = Topic("eha_fdd/indicators", VECTOR3_STAMPED, "vector", "(N/s)^2, m, m/s",
-                   "x = variance of the rate, y = moving average abs(e), z = RMS flow mismatch", "evaluator")
+                   "x = variance of the rate, y = moving average abs(e), z = RMS flow mismatch; for viewing: "
+                   "every service.indicator_decimation-th sample", "evaluator")
 JAM = Topic("eha_fdd/jam", BOOL, "data", "-", "the jam decision, on every change and every second", "evaluator",
             LATCHED_QOS)
 JAM_STAMP = Topic("eha_fdd/jam_stamp", HEADER, "stamp", "s",
@@ -107,7 +120,7 @@ DIAGNOSTICS = Topic("/diagnostics", DIAGNOSTIC_ARRAY, "status", "-",
 LOCKED = Topic("bench/locked", BOOL, "data", "-", "ground truth of the bench's lock", "bench", LATCHED_QOS)
 
 # what the detector publishes per sample, and what the annotated recordings and the live view carry
-DETECTOR_OUTPUTS = (DISTURBANCE, RESIDUALS, STALL)
+DETECTOR_OUTPUTS = (DISTURBANCE,)
 REPLAY_OUTPUTS = (*DETECTOR_OUTPUTS, INDICATORS, JAM)
 # every topic of the contract and the project, in the README's order
 ALL = (*INPUTS, LOAD_FORCE, *PRESSURES, *LOAD_SIM, *DETECTOR_OUTPUTS, LOAD_SIM_FORCE, INDICATORS, JAM, JAM_STAMP,

@@ -44,7 +44,8 @@ def main(args) -> int:
             from .report import write_report
             print(f"wrote {write_report(args.report, args.bag, s, out, verdict, det_params)}", file=sys.stderr)
         if args.annotate:
-            prefix = write_annotated(args.bag, args.annotate, s, out, det_params.service.status_period_s)
+            prefix = write_annotated(args.bag, args.annotate, s, out, det_params.service.status_period_s,
+                                     det_params.service.indicator_decimation)
             print(f"wrote {args.annotate} (outputs on {prefix}/eha_fdd/*)", file=sys.stderr)
     else:
         verdict = replay_verdict(args.bag, det_params)

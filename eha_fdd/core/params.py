@@ -219,8 +219,12 @@ class ServiceParams:
                          "(MultiThreadedExecutor), events (rclpy.experimental.EventsExecutor)",
                          choices=("single", "multi", "events"))
     qos_depth: int = spec(1000, "messages", "chosen: 1 s of 1 kHz input survives a busy CPU",
-                          "history depth of the 1 kHz signal topics the node subscribes and publishes",
-                          1, 100_000)
+                          "history depth of the 1 kHz signal topics the node subscribes and publishes "
+                          "(qos_overrides set it per topic)", 1, 100_000)
+    indicator_decimation: int = spec(10, "samples", "chosen: 100 Hz is enough to watch; 1 kHz cost the "
+                                     "evaluator a publish per sample (issue 18)",
+                                     "eha_fdd/indicators carries every this-many-th sample (viewing only)",
+                                     1, 1_000_000)
 
 
 @dataclass

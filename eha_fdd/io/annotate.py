@@ -34,10 +34,12 @@ def check_target(path: str | Path) -> Path:
     return path
 
 
-def write_annotated(bag: str | Path, out_bag: str | Path, s: Samples, out: dict, status_period_s: float) -> str:
+def write_annotated(bag: str | Path, out_bag: str | Path, s: Samples, out: dict, status_period_s: float,
+                    indicator_decimation: int = 1) -> str:
     """Copy ``bag`` to ``out_bag`` (MCAP, which Foxglove opens) with the replay ``out``
     (``Detector.run`` over ``s``) added; ``/eha_fdd/jam`` on its first sample, on every change
-    and every ``status_period_s`` of stamps, as the evaluator does. Returns the output prefix."""
+    and every ``status_period_s`` of stamps, ``/eha_fdd/indicators`` on every
+    ``indicator_decimation``-th sample, as the evaluator does. Returns the output prefix."""
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
     src, dst = check_bag_dir(bag), check_target(out_bag)
@@ -46,27 +48,23 @@ def write_annotated(bag: str | Path, out_bag: str | Path, s: Samples, out: dict,
     Header, Time, Vector3 = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"], T["geometry_msgs/msg/Vector3"]
     Wrench, WrenchStamped = T["geometry_msgs/msg/Wrench"], T["geometry_msgs/msg/WrenchStamped"]
     Vector3Stamped, Bool = T["geometry_msgs/msg/Vector3Stamped"], T["std_msgs/msg/Bool"]
-    zero = Vector3(x=0.0, y=0.0, z=0.0)
     row = {int(ns): k for k, ns in enumerate(s.stamp_ns.tolist())}
-    cols = {name: out[name].tolist() for name in ("disturbance_n", "rate_n_per_s", "abs_error_m",
-                                                   "flow_mismatch_m_per_s", "stall_travel_m", "stall_push_n",
-                                                   "variance_n2_per_s2",
-                                                   "error_mean_m", "flow_rms_m_per_s", "jam")}
+    carried = [name for _, name, _, _ in contract.DISTURBANCE_FIELDS]   # the disturbance message's fields
+    cols = {name: out[name].tolist() for name in (*carried, "variance_n2_per_s2", "error_mean_m", "flow_rms_m_per_s",
+                                                   "jam")}
     period_ns = int(round(status_period_s * 1e9))
     bit = {topic: 1 << i for i, topic in enumerate(REQUIRED)}
     parts: dict[int, int] = {}   # stamp -> topics seen (bit mask)
     last_jam = [None, None]      # value, stamp of the last /eha_fdd/jam
 
     def outputs(k: int, stamp: int):
-        header = Header(stamp=Time(sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000), frame_id="eha")
-        yield "disturbance", WrenchStamped(header=header, wrench=Wrench(
-            force=Vector3(x=cols["disturbance_n"][k], y=0.0, z=0.0), torque=zero))
-        yield "residuals", Vector3Stamped(header=header, vector=Vector3(
-            x=cols["rate_n_per_s"][k], y=cols["abs_error_m"][k], z=cols["flow_mismatch_m_per_s"][k]))
-        yield "stall", Vector3Stamped(header=header, vector=Vector3(
-            x=cols["stall_travel_m"][k], y=cols["stall_push_n"][k], z=0.0))
-        yield "indicators", Vector3Stamped(header=header, vector=Vector3(
-            x=cols["variance_n2_per_s2"][k], y=cols["error_mean_m"][k], z=cols["flow_rms_m_per_s"][k]))
+        header = Header(stamp=Time(sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000), frame_id=contract.FRAME_ID)
+        v = [cols[name][k] for name in carried]
+        yield "disturbance", WrenchStamped(header=header, wrench=Wrench(force=Vector3(x=v[0], y=v[1], z=v[2]),
+                                                                        torque=Vector3(x=v[3], y=v[4], z=v[5])))
+        if k % indicator_decimation == 0:
+            yield "indicators", Vector3Stamped(header=header, vector=Vector3(
+                x=cols["variance_n2_per_s2"][k], y=cols["error_mean_m"][k], z=cols["flow_rms_m_per_s"][k]))
         jam = bool(cols["jam"][k])
         if last_jam[0] is None or jam != last_jam[0] or stamp - last_jam[1] >= period_ns:
             last_jam[:] = jam, stamp
@@ -114,20 +112,24 @@ def foxglove_layout(detection: DetectionParams | None = None) -> dict:
     panel each for position/reference, disturbance/load cell, rate, both methods' indicators, jam flag.
     Time axis: receive (log) time, which an annotated bench recording keeps equal to the stamps."""
     d = detection or DetectionParams()
+
+    def carries(name: str) -> str:   # the message path of an estimate in the disturbance message
+        return contract.DISTURBANCE.path + "." + next(f for f, n, _, _ in contract.DISTURBANCE_FIELDS if n == name)
+
     plots = [
         ("EHA position and reference [m]", [("/eha/position_reference.position[0]", "reference"),
                                             ("/eha/position.position[0]", "position")]),
         ("disturbance estimate and load cell [N]", [("/eha_fdd/disturbance.wrench.force.x", "estimate"),
                                                     (f"{LOAD_FORCE_TOPIC}.wrench.force.x", "load cell")]),
-        ("disturbance rate [N/s]", [("/eha_fdd/residuals.vector.x", "rate")]),
+        ("disturbance rate [N/s]", [(carries("rate_n_per_s"), "rate")]),
         (f"variance of the rate [(N/s)^2], threshold {d.variance_threshold_n2_per_s2:.3g} by default",
          [("/eha_fdd/indicators.vector.x", "variance")]),
         (f"moving average abs(reference - position) [m], threshold {d.error_threshold_m:.3g} by default",
-         [("/eha_fdd/indicators.vector.y", "mean abs(e)"), ("/eha_fdd/residuals.vector.y", "abs(e)")]),
+         [("/eha_fdd/indicators.vector.y", "mean abs(e)"), (carries("abs_error_m"), "abs(e)")]),
         (f"stall travel [m], threshold {d.stall_travel_threshold_m:.3g} by default",
-         [("/eha_fdd/stall.vector.x", "travel")]),
+         [(carries("stall_travel_m"), "travel")]),
         (f"stall push [N], threshold {d.stall_push_threshold_n:.3g} by default",
-         [("/eha_fdd/stall.vector.y", "push")]),
+         [(carries("stall_push_n"), "push")]),
         ("jam flag", [("/eha_fdd/jam.data", "jam")]),
     ]
     config = {f"Plot!eha{i}": {"foxglovePanelTitle": title, "paths": [{"value": v, "label": label, "enabled": True,

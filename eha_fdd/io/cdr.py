@@ -11,6 +11,7 @@ damaged bytes. Either way the values are those of ``rosbags``, bit for bit (test
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 
@@ -35,10 +36,11 @@ class _Shape:
     """Where one message's fields are: offsets of its length fields (with their values), of its
     string bytes (must be ASCII, or ``rosbags`` decides), of the stamp and of the wanted value."""
 
-    def __init__(self, row: bytes, msgtype: str, field: int):
+    def __init__(self, row: bytes, msgtype: str, field: int, fields: tuple[int, ...] = (), strict: bool = True):
         self.lengths: list[tuple[int, int]] = []
         self.text: list[int] = []
         self.value: int | None = None
+        self.values: list[int | None] = [None] * len(fields)   # offsets of ``fields`` (MessageDecoder)
         pos = 4
 
         def align(p: int, n: int) -> int:
@@ -74,14 +76,19 @@ class _Shape:
                 pos = align(pos + 4, 8) if count else pos + 4
                 if k == field and count:
                     self.value = pos
+                if k in fields and count:
+                    self.values[fields.index(k)] = pos
                 pos += 8 * count
             else:
                 pos = align(pos, 8)
                 if k == field:
                     self.value = pos
+                if k in fields:
+                    self.values[fields.index(k)] = pos
                 pos += 8
-        # rosbags accepts up to 3 bytes of padding after the last field, and no fewer bytes
-        if not len(row) - 3 <= pos <= len(row):
+        # rosbags accepts up to 3 bytes of padding after the last field, and no fewer bytes; rclpy's
+        # serializer (Fast-CDR) may leave more after an empty array, which ``strict=False`` allows
+        if not (len(row) - 3 if strict else 0) <= pos <= len(row):
             raise _Irregular
 
 
@@ -151,3 +158,79 @@ def column(rows: np.ndarray, offset: int, dtype: str) -> np.ndarray:
     """One little-endian field of every row, as a copy (read through a strided, unaligned view:
     rows need only have contiguous bytes)."""
     return rows[:, offset:offset + np.dtype(dtype).itemsize].view(dtype)[:, 0].copy()
+
+
+class MessageDecoder:
+    """``header.stamp`` [ns] and float fields of single serialized messages of one type, as the
+    live nodes take them (rclpy ``raw=True``): the layout is worked out once per byte length by
+    the rules of ``decode_rows`` (``_Shape``) and then read with ``struct``; a message whose
+    length fields differ from its layout's, a big-endian one or one the walk cannot follow goes
+    through ``deserialize(raw)`` (a message object: rclpy's ``deserialize_message`` live, raising
+    for damaged bytes). Bytes after the last field are allowed (rclpy leaves up to 8 after an empty
+    array). ``fields`` are indexes into ``LAYOUTS[msgtype]``; an empty array field reads NaN."""
+
+    def __init__(self, msgtype: str, fields: tuple[int, ...], deserialize):
+        self.msgtype, self.fields = msgtype, tuple(fields)
+        self._deserialize = deserialize
+        self._shapes: dict[int, tuple | None] = {}   # byte length -> (checks, stamp offset, value offsets)
+
+    def _shape(self, raw: bytes):
+        try:
+            shape = _Shape(raw, self.msgtype, -1, self.fields, strict=False)
+        except _Irregular:
+            return None
+        if any(raw[k] >= 0x80 for k in shape.text):
+            return None
+        checks = tuple(shape.lengths)
+        return checks, shape.stamp, tuple(shape.values)
+
+    def __call__(self, raw: bytes) -> tuple[int, tuple[float, ...]]:
+        n = len(raw)
+        shape = self._shapes.get(n, False)
+        if shape is False:
+            shape = self._shapes[n] = self._shape(raw) if raw[:2] == _LE else None
+        if shape is not None and raw[:2] == _LE:
+            checks, stamp, offsets = shape
+            if all(_U32.unpack_from(raw, p)[0] == length for p, length in checks):
+                sec, nanosec = _STAMP.unpack_from(raw, stamp)
+                return sec * 1_000_000_000 + nanosec, tuple(
+                    math.nan if p is None else _F8.unpack_from(raw, p)[0] for p in offsets)
+        return self._slow(raw)
+
+    def _slow(self, raw: bytes) -> tuple[int, tuple[float, ...]]:
+        msg = self._deserialize(raw)
+        return header_stamp_ns(msg.header), tuple(_field(msg, PATHS[self.msgtype][k]) for k in self.fields)
+
+
+# the message path of each entry of LAYOUTS (None: the header or a name list)
+PATHS = {
+    "sensor_msgs/msg/JointState": (None, None, "position", "velocity", "effort"),
+    "geometry_msgs/msg/WrenchStamped": (None, *(f"wrench.{part}.{axis}" for part in ("force", "torque")
+                                                for axis in "xyz")),
+    "sensor_msgs/msg/FluidPressure": (None, "fluid_pressure", "variance"),
+}
+
+
+def _field(msg, path: str) -> float:
+    value = msg
+    for name in path.split("."):
+        value = getattr(value, name)
+    if isinstance(value, float):
+        return value
+    return float(value[0]) if len(value) else math.nan
+
+
+_U32 = struct.Struct("<I")
+_F8 = struct.Struct("<d")
+_STAMP = struct.Struct("<iI")
+
+
+def encode_wrench_stamped(stamp_ns: int, frame_id: str, values) -> bytes:
+    """A ``geometry_msgs/msg/WrenchStamped`` as little-endian CDR (what rclpy's serializer
+    writes, tested equal): force x, y, z then torque x, y, z from ``values``, for
+    ``Publisher.publish`` of serialized bytes (no Python message object built)."""
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    text = frame_id.encode() + b"\0"
+    head = struct.pack(f"<4siII{len(text)}s", b"\x00\x01\x00\x00", sec, nanosec, len(text), text)
+    pad = -(len(head) - 4) % 8                 # doubles align to 8 from the end of the 4-byte encapsulation
+    return head + bytes(pad) + struct.pack("<6d", *values)

@@ -66,6 +66,49 @@ def _deep_merge(into: dict, new: dict) -> None:
             into[key] = value
 
 
+# rclpy's own parameters a file may set for the nodes: qos_overrides (QoSOverridingOptions, the
+# policies the nodes declare: ros.common.QOS_OVERRIDES) and use_sim_time
+QOS_POLICIES = {"reliability": ("reliable", "best_effort", "system_default"),
+                "history": ("keep_last", "keep_all", "system_default"),
+                "durability": ("volatile", "transient_local", "system_default"),
+                "depth": None}
+QOS_SIDES = ("publisher", "subscription")
+
+
+def check_ros_parameters(raw: dict) -> None:
+    """``qos_overrides: /topic: publisher|subscription: {policy: value}`` and ``use_sim_time``
+    checked in shape and value, then taken out of ``raw`` (rclpy applies them, not the dataclasses).
+    A topic is absolute and ends in a contract topic (any namespace before it)."""
+    if "use_sim_time" in raw:
+        if not isinstance(raw.pop("use_sim_time"), bool):
+            raise ParameterError("parameter 'use_sim_time': expected true or false")
+    overrides = raw.pop("qos_overrides", {})
+    if not isinstance(overrides, dict):
+        raise ParameterError("parameter 'qos_overrides': expected '/topic: publisher|subscription: {policy: value}'")
+    known = [t.path for t in contract.ALL]
+    for topic, sides in overrides.items():
+        where = f"qos_overrides.{topic}"
+        if not (isinstance(topic, str) and topic.startswith("/") and any(topic.endswith(k) for k in known)):
+            raise ParameterError(f"parameter '{where}': not a topic of the contract (absolute, e.g. "
+                                 f"/eha/position or /left/eha/position)")
+        if not isinstance(sides, dict) or not sides:
+            raise ParameterError(f"parameter '{where}': expected 'publisher:' or 'subscription:'")
+        for side, policies in sides.items():
+            if side not in QOS_SIDES:
+                raise ParameterError(f"parameter '{where}.{side}': expected publisher or subscription")
+            if not isinstance(policies, dict):
+                raise ParameterError(f"parameter '{where}.{side}': expected a mapping of QoS policies")
+            for policy, value in policies.items():
+                name = f"{where}.{side}.{policy}"
+                if policy not in QOS_POLICIES:
+                    raise ParameterError(f"parameter '{name}': unknown QoS policy (one of {', '.join(QOS_POLICIES)})")
+                choices = QOS_POLICIES[policy]
+                if choices is None and not (isinstance(value, int) and not isinstance(value, bool) and value >= 0):
+                    raise ParameterError(f"parameter '{name}': expected an integer >= 0, got {value!r}")
+                if choices is not None and value not in choices:
+                    raise ParameterError(f"parameter '{name}': expected one of {', '.join(choices)}, got {value!r}")
+
+
 def load_detector_params(path: str | Path | None = None, extra_sections: dict[str, type] | None = None):
     """DetectorParams from a parameter file (defaults when ``path`` is None).
 
@@ -74,6 +117,7 @@ def load_detector_params(path: str | Path | None = None, extra_sections: dict[st
     """
     own = {f.name: f.default_factory for f in dataclasses.fields(DetectorParams)}
     raw = read_parameter_file(path, contract.NODES) if path else {}
+    check_ros_parameters(raw)
     parts = split_sections(raw, {**own, **(extra_sections or {})})
     return DetectorParams(**{k: parts.pop(k) for k in own}), parts
 

@@ -9,7 +9,10 @@ from typing import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSPolicyKind, QoSProfile, ReliabilityPolicy, \
+    qos_policy_name_from_kind
+from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from .. import contract
 from ..core.spec import ParameterError, check_value, from_dict, iter_fields, unflatten
@@ -27,9 +30,68 @@ def sensor_qos(depth: int | None = None) -> QoSProfile:
     return qos_profile(contract.SIGNAL_QOS, depth)
 
 
+def input_qos(depth: int | None = None) -> QoSProfile:
+    """The subscriptions of the rig's topics (``contract.INPUT_QOS``, best effort)."""
+    return qos_profile(contract.INPUT_QOS, depth)
+
+
 SENSOR_QOS = sensor_qos()
 LATCHED_QOS = qos_profile(contract.LATCHED_QOS)
 STATUS_QOS = qos_profile(contract.STATUS_QOS)
+
+# what a parameter file may set per topic (qos_overrides./topic.publisher|subscription.<policy>)
+QOS_OVERRIDES = QoSOverridingOptions([QoSPolicyKind.RELIABILITY, QoSPolicyKind.DEPTH, QoSPolicyKind.HISTORY,
+                                      QoSPolicyKind.DURABILITY])
+
+
+class QosEndpoints:
+    """A node's topics with ``qos_overrides`` from its parameters (rclpy ``QoSOverridingOptions``) and
+    their incompatible-QoS events kept for its /diagnostics (``warnings``): a publisher or subscriber
+    the other side can never match (a reliable subscription to a best-effort publisher) would otherwise
+    only be silent."""
+
+    def __init__(self, node):
+        self.node = node
+        self.incompatible: dict[tuple[str, str], tuple[str, int]] = {}   # (topic, side) -> (policy, count)
+
+    def _event(self, topic: str, side: str):
+        def on_incompatible(info) -> None:
+            policy = qos_policy_name_from_kind(info.last_policy_kind)
+            self.incompatible[(topic, side)] = (policy, int(info.total_count))
+            self.node.get_logger().warning(f"incompatible QoS on {topic} ({side}): {policy}")
+        return on_incompatible
+
+    def subscription(self, msg_type, topic: str, callback, qos: QoSProfile, raw: bool = False):
+        name = self.node.resolve_topic_name(topic)
+        return self.node.create_subscription(
+            msg_type, topic, callback, qos, raw=raw, qos_overriding_options=QOS_OVERRIDES,
+            event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._event(name, "subscription")))
+
+    def publisher(self, msg_type, topic: str, qos: QoSProfile):
+        name = self.node.resolve_topic_name(topic)
+        return self.node.create_publisher(
+            msg_type, topic, qos, qos_overriding_options=QOS_OVERRIDES,
+            event_callbacks=PublisherEventCallbacks(incompatible_qos=self._event(name, "publisher")))
+
+    def warnings(self) -> list[str]:
+        """One text per topic and side that has had an incompatible-QoS event (kept: the other
+        endpoint stays unmatched until one of them is restarted with a compatible profile)."""
+        return [f"incompatible QoS on {topic} ({side}): {policy}"
+                for (topic, side), (policy, _) in sorted(self.incompatible.items())]
+
+
+def drain(subscription, limit: int):
+    """What has arrived on ``subscription`` beyond the message being handled, taken now (at most
+    ``limit``): processing a backlog as one block is cheaper than message by message. The events
+    executor then finds those messages gone and skips them."""
+    out = []
+    with subscription.handle:
+        while len(out) < limit:
+            taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+            if taken is None:
+                break
+            out.append(taken[0])
+    return out
 
 
 def set_stamp(header, ns: int) -> None:

@@ -5,36 +5,50 @@ Subscribes  eha/position, eha/motor_speed, eha/torque_command, eha/position_refe
             eha/pressure_a, eha/pressure_b (sensor_msgs/FluidPressure, optional: pressure feedback)
             with load_sim_observer.enabled: load_sim/position, load_sim/valve_command (JointState),
             load_sim/pressure_a, load_sim/pressure_b (FluidPressure)
-Publishes   eha_fdd/disturbance  geometry_msgs/WrenchStamped  force.x = estimated disturbance [N]
-            eha_fdd/residuals    geometry_msgs/Vector3Stamped x = disturbance rate [N/s],
-                                 y = |reference - position| [m], z = pump/rod flow mismatch [m/s]
-            eha_fdd/stall        geometry_msgs/Vector3Stamped x = stall travel [m], y = stall push [N]
+            all best effort (contract.INPUT_QOS: reliable and best-effort publishers both match), taken
+            serialized (raw) and decoded by io.cdr; qos_overrides from the parameter file per topic
+Publishes   eha_fdd/disturbance  geometry_msgs/WrenchStamped, one per sample: force.x = estimated
+                                 disturbance [N], the other five fields the evaluator's inputs
+                                 (contract.DISTURBANCE_FIELDS)
             eha_fdd/load_sim_force geometry_msgs/WrenchStamped force.x = load simulator's estimated
                                  force [N] (with load_sim_observer.enabled)
             /diagnostics         input status: rate, completed and dropped samples (implausible among
-                                 them), STALE naming the silent topics, and WARN while pressure
-                                 feedback is configured but its topics are missing
+                                 them), STALE naming the silent topics, WARN while pressure feedback is
+                                 configured but its topics are missing or a topic's QoS is incompatible
+
+A sample is processed as soon as it is complete; what has arrived meanwhile (the node was behind)
+is taken at once and processed as one block by the vectorised path (``Detector.run(fast=True)``).
 """
 from __future__ import annotations
 
 import time
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import Vector3Stamped, WrenchStamped
+from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import FluidPressure, JointState
 
 from .. import contract
-from ..io.cdr import header_stamp_ns as stamp_ns
 from ..core.pairing import GapWatch, OptionalJoin, StampPairer
 from ..core.params import DetectorParams
-from ..core.pipeline import LoadSimEstimator, make_estimator
-from .common import STATUS_QOS, ParameterBinding, publish_status, run_node, sensor_qos, set_stamp
+from ..core.pipeline import Detector, Estimate, LoadSimEstimator
+from ..io.cdr import FIELDS, MessageDecoder, encode_wrench_stamped
+from .common import (STATUS_QOS, ParameterBinding, QosEndpoints, drain, input_qos, publish_status, run_node,
+                     sensor_qos)
 
-# topic -> (index in the sample, JointState field), in the contract's sample order (Estimator.step's)
-INPUTS = {t.name: (i, t.field) for i, t in enumerate(contract.INPUTS)}
-# topic -> (index, JointState field or None for FluidPressure), in LoadSimEstimator.step's order
-LOAD_SIM = {t.name: (i, t.field if t.msgtype == contract.JOINT_STATE else None) for i, t in enumerate(contract.LOAD_SIM)}
+# Estimate positions of the disturbance message's fields, in its order
+OUT = tuple(Estimate._fields.index(name) for _, name, _, _ in contract.DISTURBANCE_FIELDS)
+# blocks at least this long go through the vectorised path: below it its fixed cost (~0.3 ms of
+# array set-up) exceeds Estimator.step's ~6 us per sample
+FAST_BLOCK = 50
+
+
+def decoder(topic: contract.Topic, cls) -> MessageDecoder:
+    """Stamp and value of a serialized message of ``topic`` (rclpy's typed path for irregular ones)."""
+    return MessageDecoder(topic.msgtype, (FIELDS[(topic.msgtype, topic.field)],),
+                          lambda raw: deserialize_message(raw, cls))
 
 
 class DetectorNode(Node):
@@ -48,96 +62,110 @@ class DetectorNode(Node):
             on_change=self._rebuild)
         self._rebuild(self.params.values)
         svc = self.params.values["service"]
-        qos = sensor_qos(svc.qos_depth)
+        self.qos = QosEndpoints(self)
+        out_qos, in_qos = sensor_qos(svc.qos_depth), input_qos(svc.qos_depth)
+        self._drain_limit = svc.qos_depth
         window = int(round(svc.reorder_window_s * 1e9))
         self.pairer = StampPairer(4, window, svc.pending_limit,
                                   self.params.values["plausibility"].bounds(contract.INPUT_PARTS), int(round(svc.max_gap_s * 1e9)))
         self.pressures = OptionalJoin(2, window, int(round(self.params.values["observer"].pressure_timeout_s * 1e9)))
-        self.gaps = GapWatch(int(round(svc.max_gap_s * 1e9)))
-        self.pub_dist = self.create_publisher(WrenchStamped, contract.DISTURBANCE.name, qos)
-        self.pub_res = self.create_publisher(Vector3Stamped, contract.RESIDUALS.name, qos)
-        self.pub_stall = self.create_publisher(Vector3Stamped, contract.STALL.name, qos)
+        self.pub_dist = self.qos.publisher(WrenchStamped, contract.DISTURBANCE.name, out_qos)
         self.pub_diag = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS.name, STATUS_QOS)
-        for topic, (index, field) in INPUTS.items():
-            self.create_subscription(JointState, topic, self._callback(topic, index, field), qos)
+        self._ready: list[tuple[int, list, list | None]] = []   # released samples not yet processed
+        self._inputs = []   # (subscription, part index, topic, decoder), in the sample's order
+        for index, topic in enumerate(contract.INPUTS):
+            decode = decoder(topic, JointState)
+            sub = self.qos.subscription(JointState, topic.name, self._on_input(index, topic.name, decode), in_qos,
+                                        raw=True)
+            self._inputs.append((sub, index, topic.name, decode))
         for index, topic in enumerate(contract.PRESSURES):
-            self.create_subscription(FluidPressure, topic.name, self._pressure_callback(index), qos)
+            self.qos.subscription(FluidPressure, topic.name, self._on_pressure(index, decoder(topic, FluidPressure)),
+                                  in_qos, raw=True)
         if self.params.values["load_sim_observer"].enabled:
             self.load_sim_pairer = StampPairer(4, window, svc.pending_limit)
             self.load_sim_gaps = GapWatch(int(round(svc.max_gap_s * 1e9)))
-            self.pub_load_sim = self.create_publisher(WrenchStamped, contract.LOAD_SIM_FORCE.name, qos)
-            for topic, (index, field) in LOAD_SIM.items():
-                self.create_subscription(JointState if field else FluidPressure, topic,
-                                         self._load_sim_callback(index, field), qos)
-        self._last_input = dict.fromkeys(INPUTS)   # topic -> monotonic time of its last message
+            self.pub_load_sim = self.qos.publisher(WrenchStamped, contract.LOAD_SIM_FORCE.name, out_qos)
+            for index, topic in enumerate(contract.LOAD_SIM):
+                cls = JointState if topic.msgtype == contract.JOINT_STATE else FluidPressure
+                self.qos.subscription(cls, topic.name, self._on_load_sim(index, decoder(topic, cls)), in_qos, raw=True)
+        self._last_input = {t.name: None for t in contract.INPUTS}   # topic -> monotonic time of its last message
         self._feedback_level = DiagnosticStatus.OK
         self._window = (time.monotonic(), 0, 0, 0)
-        self._steps: list[int] = []   # stamp steps [ns] between released samples since the last status
+        self._steps: list[int] = []   # stamp steps [ns] between processed samples since the last status
         self._step_ns = int(round(self.params.values["detection"].sample_time_s * 1e9))  # not run-time mutable
         self.create_timer(self.params.values["service"].status_period_s, self._status)
 
     def _rebuild(self, values: dict) -> None:
         """New model/observer parameters: design first (may reject), then restart the estimators."""
-        estimator = make_estimator(values["eha"], values["observer"], values["detection"])
+        detector = Detector(DetectorParams(**values))
         load_sim = LoadSimEstimator.from_params(values["load_sim"], values["load_sim_observer"],
                                                 values["detection"].sample_time_s)
-        self.estimator, self.load_sim = estimator, load_sim
+        if hasattr(self, "detector"):
+            detector.gaps = self.detector.gaps    # the restart count and the last stamp carry on
+        self.detector, self.load_sim = detector, load_sim
         if hasattr(self, "pressures"):
             self.pressures.timeout = int(round(values["observer"].pressure_timeout_s * 1e9))
 
-    def _callback(self, topic: str, index: int, field: str):
-        def on_message(msg: JointState) -> None:
-            self._last_input[topic] = now = time.monotonic()
-            values = getattr(msg, field)
-            value = float(values[0]) if len(values) else float("nan")
-            for stamp, sample in self.pairer.add(stamp_ns(msg.header), index, value):
-                for ready in self.pressures.add_sample(stamp, sample, int(now * 1e9)):
-                    self._process(*ready)
+    def _take(self, index: int, topic: str, decode: MessageDecoder, raw: bytes, now: float) -> None:
+        self._last_input[topic] = now
+        stamp, (value,) = decode(raw)
+        for done, sample in self.pairer.add(stamp, index, value):
+            self._ready += self.pressures.add_sample(done, sample, int(now * 1e9))
+
+    def _on_input(self, index: int, topic: str, decode: MessageDecoder):
+        def on_message(raw: bytes) -> None:
+            now = time.monotonic()
+            self._take(index, topic, decode, raw, now)
+            if self._ready:   # a sample is complete: take what else has arrived, then process them all
+                for sub, i, name, dec in self._inputs:
+                    for more in drain(sub, self._drain_limit):
+                        self._take(i, name, dec, more, now)
+                self._process_ready()
         return on_message
 
-    def _pressure_callback(self, index: int):
-        def on_message(msg: FluidPressure) -> None:
-            for ready in self.pressures.add_part(stamp_ns(msg.header), index, float(msg.fluid_pressure),
-                                                 int(time.monotonic() * 1e9)):
-                self._process(*ready)
+    def _on_pressure(self, index: int, decode: MessageDecoder):
+        def on_message(raw: bytes) -> None:
+            stamp, (value,) = decode(raw)
+            self._ready += self.pressures.add_part(stamp, index, value, int(time.monotonic() * 1e9))
+            self._process_ready()
         return on_message
 
-    def _load_sim_callback(self, index: int, field: str | None):
-        def on_message(msg) -> None:
-            if field is None:
-                value = float(msg.fluid_pressure)
-            else:
-                values = getattr(msg, field)
-                value = float(values[0]) if len(values) else float("nan")
-            for stamp, sample in self.load_sim_pairer.add(stamp_ns(msg.header), index, value):
-                if self.load_sim_gaps.check(stamp):
+    def _on_load_sim(self, index: int, decode: MessageDecoder):
+        def on_message(raw: bytes) -> None:
+            stamp, (value,) = decode(raw)
+            for done, sample in self.load_sim_pairer.add(stamp, index, value):
+                if self.load_sim_gaps.check(done):
                     self.load_sim.reset()
-                d = WrenchStamped()
-                set_stamp(d.header, stamp)
-                d.header.frame_id = "load_sim"
-                d.wrench.force.x = self.load_sim.step(*sample)
-                self.pub_load_sim.publish(d)
+                self.pub_load_sim.publish(encode_wrench_stamped(done, "load_sim",
+                                                                (self.load_sim.step(*sample), 0.0, 0.0, 0.0, 0.0, 0.0)))
         return on_message
 
-    def _process(self, stamp: int, values: list, pressures: list | None) -> None:
-        if self.gaps.last is not None:
-            self._steps.append(stamp - self.gaps.last)
-        if self.gaps.check(stamp):  # stale observer state: start again at equilibrium
-            self.estimator.reset()
-        est = self.estimator.step(*values, *(pressures or (None, None)))
-        d = WrenchStamped()
-        set_stamp(d.header, stamp)
-        d.header.frame_id = "eha"
-        d.wrench.force.x = est.disturbance_n
-        self.pub_dist.publish(d)
-        r = Vector3Stamped()
-        r.header = d.header
-        r.vector.x, r.vector.y, r.vector.z = est.rate_n_per_s, est.abs_error_m, est.flow_mismatch_m_per_s
-        self.pub_res.publish(r)
-        st = Vector3Stamped()
-        st.header = d.header
-        st.vector.x, st.vector.y = est.stall_travel_m, est.stall_push_n
-        self.pub_stall.publish(st)
+    def _process_ready(self) -> None:
+        block, self._ready = self._ready, []
+        if len(block) >= FAST_BLOCK and all(p is None for _, _, p in block):
+            self._run_block(block)
+            return
+        for stamp, values, pressures in block:
+            self._step(stamp, values, pressures)
+
+    def _step(self, stamp: int, values: list, pressures: list | None) -> None:
+        gaps = self.detector.gaps
+        if gaps.last is not None:
+            self._steps.append(stamp - gaps.last)
+        if gaps.check(stamp):  # stale observer state: start again at equilibrium
+            self.detector.estimator.reset()
+        est = self.detector.estimator.step(*values, *(pressures or (None, None)))
+        self.pub_dist.publish(encode_wrench_stamped(stamp, contract.FRAME_ID, [est[i] for i in OUT]))
+
+    def _run_block(self, block: list) -> None:
+        """A backlog at once: the vectorised path restarts at gaps as ``_step`` does (``Detector.run``)."""
+        stamps = np.array([b[0] for b in block], dtype=np.int64)
+        last = self.detector.gaps.last
+        self._steps += np.diff(stamps, prepend=stamps[0] if last is None else last)[last is None:].tolist()
+        out = self.detector.run(*np.array([b[1] for b in block], dtype=float).T, stamps_ns=stamps, fast=True)
+        rows = np.column_stack([out[name] for _, name, _, _ in contract.DISTURBANCE_FIELDS]).tolist()
+        for stamp, row in zip(stamps.tolist(), rows):
+            self.pub_dist.publish(encode_wrench_stamped(stamp, contract.FRAME_ID, row))
 
     def _feedback(self, now_ns: int) -> tuple[int, str]:
         """Pressure-feedback state: (level, text). WARN when configured and its topics are missing:
@@ -156,7 +184,7 @@ class DetectorNode(Node):
         for ready in self.pressures.flush(int(now * 1e9)):   # pressure streams time out without a message
             self._process(*ready)
         t0, done0, drop0, gaps0 = self._window
-        done, drop, gaps = self.pairer.released, self.pairer.dropped, self.gaps.gaps
+        done, drop, gaps = self.pairer.released, self.pairer.dropped, self.detector.gaps.gaps
         rate = (done - done0) / max(now - t0, 1e-9)
         self._window = (now, done, drop, gaps)
         step_ns = sorted(self._steps)[len(self._steps) // 2] if self._steps else self._step_ns  # median
@@ -174,7 +202,8 @@ class DetectorNode(Node):
             ["observer restarted after a stamp gap or jump"] if gaps > gaps0 else []) + (
             [f"input stamps every {step_ns / 1e6:.3g} ms, the observers are discretised for "
              f"{self._step_ns / 1e6:g} ms"] if abs(step_ns - self._step_ns) > self._step_ns / 10 else []) + (
-            [f"pressure feedback: {feedback}"] if feedback_level == DiagnosticStatus.WARN else [])
+            [f"pressure feedback: {feedback}"] if feedback_level == DiagnosticStatus.WARN else []) + \
+            self.qos.warnings()
         if silent:
             level, message = DiagnosticStatus.STALE, f"no input on {', '.join(silent)}"
         elif warnings:
@@ -184,7 +213,7 @@ class DetectorNode(Node):
         publish_status(self, self.pub_diag, "inputs", "eha", level, message, (
             ("sample rate [Hz]", f"{rate:.1f}"), ("samples", str(done)), ("dropped", str(drop)),
             ("implausible", str(self.pairer.implausible)), ("pending", str(len(self.pairer.pending))),
-            ("restarts after gaps", str(self.gaps.gaps)), ("stamp restarts", str(self.pairer.restarts)),
+            ("restarts after gaps", str(self.detector.gaps.gaps)), ("stamp restarts", str(self.pairer.restarts)),
             ("pressure feedback", feedback), ("samples with pressures", str(self.pressures.joined))))
 
 

@@ -47,7 +47,8 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
     """Start the three nodes, watch /eha_fdd/jam and /diagnostics for ``duration_s`` of wall time
     after the bench's first sample (its latched bench/locked message), stop them. With
     ``until_stamp_s``, run instead until the evaluator reports that stamp (``duration_s`` then
-    bounds the wait), so a slow machine still covers the whole scenario. ``node_overrides``
+    bounds the wait), so a slow machine still covers the whole scenario (its indicators come every
+    ``service.indicator_decimation``-th sample: the stamp is reached within that many samples). ``node_overrides``
     are parameters given to the detector and the evaluator; ``monitor`` (benchmarks) has
     ``attach(node)``, called before the nodes start, and ``poll(procs)``, called as it spins.
     With ``foxglove_port``, a fourth process serves the signals to Foxglove (``foxglove_live``).
@@ -64,6 +65,7 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
     from std_msgs.msg import Bool, Header
 
     from .. import contract
+    from ..io.param_file import load
     from .common import LATCHED_QOS, STATUS_QOS, sensor_qos
 
     env = dict(os.environ)
@@ -104,8 +106,12 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
 
     node.create_subscription(Bool, contract.JAM.name, on_jam, LATCHED_QOS)
     node.create_subscription(Header, contract.JAM_STAMP.name, on_jam_stamp, LATCHED_QOS)
-    if until_stamp_s is not None:   # 1 kHz: only when the run waits for a stamp
+    if until_stamp_s is not None:   # only when the run waits for a stamp
         node.create_subscription(Vector3Stamped, contract.INDICATORS.name, on_indicators, sensor_qos())
+        det, _ = load(params_file)
+        decimation = int((node_overrides or {}).get("service.indicator_decimation", det.service.indicator_decimation))
+        # the last indicator of a scenario may come up to one decimation period before its end
+        until_stamp_s -= decimation * det.detection.sample_time_s
     node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS.name, on_diag, STATUS_QOS)
     node.create_subscription(Bool, contract.LOCKED.name, on_lock, LATCHED_QOS)
     if monitor is not None:
@@ -123,7 +129,7 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
                                            str(foxglove_port)], env=env))
             print(f"Foxglove live view: ws://127.0.0.1:{foxglove_port} (layout: config/foxglove_layout.json)",
                   file=out, flush=True)
-        while not (node.count_publishers(contract.RESIDUALS.name) and node.count_subscribers(contract.RESIDUALS.name)
+        while not (node.count_publishers(contract.DISTURBANCE.name) and node.count_subscribers(contract.DISTURBANCE.name)
                    and node.count_subscribers(contract.POSITION.name)):
             executor.spin_once(timeout_sec=0.05)
             _check_alive(procs)
