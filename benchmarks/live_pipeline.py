@@ -1,6 +1,18 @@
 """Live pipeline at 1 kHz: bench -> detector -> evaluator as three processes (``eha-fdd run``).
 
     python benchmarks/live_pipeline.py [--duration 60] [--compare-duration S] [--no-compare] [--no-record]
+    python benchmarks/live_pipeline.py --source recording [--recording bags/case9] [--before TREE]
+
+``--source recording`` (issue 18): the benchmark itself plays a recording's four inputs at 1 kHz from
+one process (four JointState publishers, pre-serialized, as a rig driver would), once with reliable
+publishers and once with best-effort ones (``qos_profile_sensor_data``), into (1) the floor, two
+minimal rclpy relays of the same topology (benchmarks/floor_relays.py), (2) the project's detector
+and evaluator and, with ``--before TREE``, (3) those of another checkout (the code before a change),
+all in the same run. Per run: samples received (eha_fdd/disturbance stamps), the per-sample hop from
+the publication of a sample's last input to eha_fdd/disturbance of that stamp (DDS source timestamp
+against the player's clock: the same system clock), the first true eha_fdd/jam after the input at
+the offline jam stamp, CPU % of a core per process over the playback. RESULTS.md rows are ratios to
+the floor of the same reliability, with the load average.
 
 Measures, over ``--duration`` s of bench time with the parameter-file defaults (the
 chosen executor and queue depth): dropped samples, latency from the bench publishing a
@@ -18,6 +30,7 @@ from __future__ import annotations
 import argparse
 import io
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -153,8 +166,187 @@ def describe(r: dict) -> str:
             f"bench timer p99 {r['bench_timer_p99']} ms; load avg {r['load']:.1f}")
 
 
+HERE = Path(__file__).resolve().parent
+TREE = HERE.parent
+
+
+def _serialized_inputs(samples) -> list[list[bytes]]:
+    """Per sample, the four input messages as a rig driver publishes them (one joint named after
+    the topic, only the contract's field filled), serialized once before the playback."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from eha_fdd import contract
+
+    cols = (samples.torque_n_m, samples.position_m, samples.speed_rad_per_s, samples.reference_m)
+    out = []
+    for k, stamp in enumerate(samples.stamp_ns.tolist()):
+        row = []
+        for topic, col in zip(contract.INPUTS, cols):
+            m = JointState()
+            m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+            m.header.frame_id = "eha"
+            m.name = [topic.name.rsplit("/", 1)[1]]
+            setattr(m, topic.field, [float(col[k])])
+            row.append(serialize_message(m))
+        out.append(row)
+    return out
+
+
+def _commands(system: str, reliable: bool, jam_stamp_ns: int, tree: Path) -> list[tuple[str, list[str], Path]]:
+    py = sys.executable
+    if system == "floor":
+        relay = str(HERE / "floor_relays.py")
+        return [("floor pair", [py, relay, "pair"] + ([] if reliable else ["--best-effort"]), TREE),
+                ("floor flag", [py, relay, "flag", "--jam-stamp-ns", str(jam_stamp_ns)], TREE)]
+    return [(f"{system} {n}", [py, "-m", f"eha_fdd.ros.{n}", "--ros-args"], tree) for n in ("evaluator", "detector")]
+
+
+def measure_playback(system: str, reliable: bool, inputs: list[list[bytes]], stamps_ns: np.ndarray,
+                     jam_stamp_ns: int | None, tree: Path) -> dict:
+    """One playback of ``inputs`` into ``system`` (floor, after, before); see the module."""
+    import subprocess
+
+    import rclpy
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.qos import qos_profile_sensor_data
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Bool
+
+    from eha_fdd import contract
+    from eha_fdd.io.cdr import MessageDecoder
+    from eha_fdd.ros.common import LATCHED_QOS, SENSOR_QOS
+
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    procs = [(name, subprocess.Popen(cmd, cwd=cwd, env=env)) for name, cmd, cwd in
+             _commands(system, reliable, -1 if jam_stamp_ns is None else jam_stamp_ns, tree)]
+    rclpy.init()
+    node = rclpy.create_node("live_pipeline_player")
+    qos = SENSOR_QOS if reliable else qos_profile_sensor_data
+    pubs = [node.create_publisher(JointState, t.name, qos) for t in contract.INPUTS]
+    dist = node.create_subscription(WrenchStamped, contract.DISTURBANCE.name, lambda m: None, SENSOR_QOS, raw=True)
+    jam = node.create_subscription(Bool, contract.JAM.name, lambda m: None, LATCHED_QOS)
+    stamp_of = MessageDecoder(contract.WRENCH_STAMPED, (), lambda raw: deserialize_message(raw, WrenchStamped))
+    n = len(inputs)
+    index = {s: k for k, s in enumerate(stamps_ns.tolist())}
+    sent = np.zeros(n, dtype=np.int64)        # system time [ns] after the sample's last input was published
+    hop = np.zeros(n, dtype=np.int64)         # source timestamp [ns] of eha_fdd/disturbance of that stamp
+    jam_src = None
+
+    def take() -> None:
+        nonlocal jam_src
+        while (got := dist.handle.take_message(WrenchStamped, True)) is not None:
+            k = index.get(stamp_of(got[0])[0])
+            if k is not None and not hop[k]:
+                hop[k] = got[1]["source_timestamp"]
+        while (got := jam.handle.take_message(Bool, False)) is not None:
+            if got[0].data and jam_src is None:
+                jam_src = got[1]["source_timestamp"]
+
+    try:
+        end = time.monotonic() + 30.0
+        # subscribed (in the graph: an incompatible QoS never matches, and that is what is measured)
+        while not (all(node.count_subscribers(t.name) for t in contract.INPUTS) and node.count_publishers(contract.JAM.name)
+                   and node.count_publishers(contract.DISTURBANCE.name)):
+            if time.monotonic() > end or any(p.poll() is not None for _, p in procs):
+                raise RuntimeError(f"{system}: nodes not up within 30 s")
+            time.sleep(0.05)
+        time.sleep(1.0)
+        take()
+        cpu0 = {name: proc_sample(p.pid)[0] for name, p in procs}
+        load0 = os.getloadavg()[0]
+        t0 = time.monotonic_ns() + STEP_NS
+        for k, row in enumerate(inputs):
+            wait = (t0 + k * STEP_NS - time.monotonic_ns()) / 1e9
+            if wait > 0:
+                time.sleep(wait)
+            for pub, raw in zip(pubs, row):
+                pub.publish(raw)
+            sent[k] = time.time_ns()
+            take()
+        wall = (time.monotonic_ns() - t0) / 1e9
+        cpu = {name: 100.0 * (proc_sample(p.pid)[0] - cpu0[name]) / wall for name, p in procs}
+        drain_end = time.monotonic() + 2.0
+        while time.monotonic() < drain_end:
+            take()
+            time.sleep(0.01)
+    finally:
+        for _, p in procs:
+            p.send_signal(signal.SIGINT)
+        for _, p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        node.destroy_node()
+        rclpy.shutdown()
+    got = hop > 0
+    lat = (hop[got] - sent[got]) / 1e6
+    jam_ms = None
+    if jam_stamp_ns is not None and jam_src is not None:
+        jam_ms = (jam_src - int(sent[index[jam_stamp_ns]])) / 1e6
+    pct = np.percentile(lat, [50, 99]).tolist() if lat.size else [np.nan, np.nan]
+    return dict(system=system, reliable=reliable, samples=n, received=int(got.sum()), p50=pct[0], p99=pct[1],
+                max=float(lat.max()) if lat.size else np.nan, jam_ms=jam_ms, cpu=cpu,
+                load=max(load0, os.getloadavg()[0]), late_ms=float(np.max(np.diff(sent)) / 1e6))
+
+
+def describe_playback(r: dict) -> str:
+    cpu = ", ".join(f"{n} {c:.0f}%" for n, c in r["cpu"].items())
+    jam = "no jam flag" if r["jam_ms"] is None else f"jam flag {r['jam_ms']:.1f} ms"
+    return (f"{r['system']:6s} {'reliable' if r['reliable'] else 'best effort':11s}: received {r['received']} of "
+            f"{r['samples']}; hop p50 {r['p50']:.2f} ms, p99 {r['p99']:.2f} ms, max {r['max']:.1f} ms; {jam}; "
+            f"CPU {cpu}; player's longest step {r['late_ms']:.1f} ms; load avg {r['load']:.1f}")
+
+
+def playback_main(a) -> None:
+    from eha_fdd.io.recordings import read_recording
+    from eha_fdd.io.replay import replay_verdict
+    from eha_fdd.io.param_file import load
+
+    samples = read_recording(a.recording)
+    verdict = replay_verdict(a.recording, load(None)[0])
+    jam_stamp_ns = None
+    if verdict["jam"]:
+        jam_stamp_ns = int(samples.stamp_ns[np.argmin(np.abs(samples.stamp_ns - verdict["jam_stamp"] * 1e9))])
+    inputs = _serialized_inputs(samples)
+    systems = [("floor", TREE), ("after", TREE)] + ([("before", Path(a.before))] if a.before else [])
+    runs = []
+    for reliable in (True, False):
+        for system, tree in systems:
+            runs.append(measure_playback(system, reliable, inputs, samples.stamp_ns, jam_stamp_ns, tree))
+            print(describe_playback(runs[-1]), flush=True)
+    if a.no_record:
+        return
+    for r in runs:
+        if r["system"] == "floor":
+            continue
+        floor = next(f for f in runs if f["system"] == "floor" and f["reliable"] == r["reliable"])
+        kind = "reliable" if r["reliable"] else "best-effort"
+        note = (f"{Path(a.recording).name} played at 1 kHz by the benchmark, {kind} publishers; "
+                f"floor (two minimal rclpy relays, same run): hop p99 {floor['p99']:.2f} ms, jam flag "
+                f"{floor['jam_ms'] if floor['jam_ms'] is None else round(floor['jam_ms'], 2)} ms, CPU "
+                f"{', '.join(f'{c:.0f}%' for c in floor['cpu'].values())}; load avg {r['load']:.1f}")
+        name = f"{r['system']}, {kind} publishers"
+        record("live_pipeline", f"{name}: samples received", r["received"], "samples", f"all {r['samples']}", "",
+               note, r["received"] == r["samples"])
+        record("live_pipeline", f"{name}: hop p99 / floor's", r["p99"] / floor["p99"], "x", "<= 2x",
+               f"{r['p99']:.2f} ms (p50 {r['p50']:.2f} ms)", note, bool(r["p99"] <= 2 * floor["p99"]))
+        if r["jam_ms"] is not None and floor["jam_ms"] is not None:
+            record("live_pipeline", f"{name}: jam flag - floor's", r["jam_ms"] - floor["jam_ms"], "ms",
+                   "<= 5 ms", f"{r['jam_ms']:.2f} ms after its sample", note, bool(r["jam_ms"] - floor["jam_ms"] <= 5))
+        for (role, c), (_, fc), limit in zip(r["cpu"].items(), floor["cpu"].items(), (1.5, 1.25)):
+            record("live_pipeline", f"{name}: CPU {role.split()[1]} / floor's", c / fc, "x", f"<= {limit}x",
+                   f"{c:.0f}% of a core", note, bool(c / fc <= limit))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--source", choices=("bench", "recording"), default="bench",
+                    help="bench: the simulated rig as a process (default); recording: played by the benchmark")
+    ap.add_argument("--recording", default=str(TREE / "bags" / "case9"), help="with --source recording")
+    ap.add_argument("--before", default=None, help="with --source recording: a checkout measured beside")
     ap.add_argument("--duration", type=float, default=60.0, help="seconds of the main run (default 60)")
     ap.add_argument("--compare-duration", type=float, default=None,
                     help="seconds of each comparison run (default: the duration, at most 60)")
@@ -162,6 +354,9 @@ def main() -> None:
     ap.add_argument("--no-record", action="store_true", help="print only, leave results.json alone")
     a = ap.parse_args()
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if a.source == "recording":
+        playback_main(a)
+        return
     chosen = ServiceParams()
     main_run = measure(a.duration, chosen.executor, chosen.qos_depth)
     print("main:   " + describe(main_run), flush=True)
