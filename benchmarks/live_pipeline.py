@@ -16,9 +16,9 @@ the floor of the same reliability, with the load average.
 
 Measures, over ``--duration`` s of bench time with the parameter-file defaults (the
 chosen executor and queue depth): dropped samples, latency from the bench publishing a
-sample's last input (eha/position_reference) to the evaluator publishing its decision for
-that stamp (eha_fdd/indicators, sent right after the latch step; the first true
-eha_fdd/jam for the jam flag), CPU % of a core and RSS over time per process. Latencies
+sample's last input (eha/position_reference) to the detector publishing eha_fdd/disturbance of
+that stamp (the one message per sample the evaluator decides on; the first true eha_fdd/jam for
+the jam flag), CPU % of a core and RSS over time per process. Latencies
 are the DDS source timestamps of the two publications (one machine, one clock), so the
 monitor's own scheduling does not enter them. Then the same for each other executor and
 queue depth, ``--compare-duration`` s each (default: the duration, at most 60 s), for the
@@ -77,10 +77,11 @@ class Monitor:
         return k if 0 <= k < len(self.input_src) else -1
 
     def attach(self, node) -> None:
-        from geometry_msgs.msg import Vector3Stamped
+        from geometry_msgs.msg import WrenchStamped
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Bool
 
+        from eha_fdd import contract
         from eha_fdd.ros.common import LATCHED_QOS, SENSOR_QOS
 
         def on_input(msg, info):
@@ -97,9 +98,9 @@ class Monitor:
             if msg.data and self.jam_src is None:
                 self.jam_src = info["source_timestamp"]
 
-        node.create_subscription(JointState, "eha/position_reference", on_input, SENSOR_QOS)
-        node.create_subscription(Vector3Stamped, "eha_fdd/indicators", on_decision, SENSOR_QOS)
-        node.create_subscription(Bool, "eha_fdd/jam", on_jam, LATCHED_QOS)
+        node.create_subscription(JointState, contract.REFERENCE.name, on_input, SENSOR_QOS)
+        node.create_subscription(WrenchStamped, contract.DISTURBANCE.name, on_decision, SENSOR_QOS)
+        node.create_subscription(Bool, contract.JAM.name, on_jam, LATCHED_QOS)
 
     def poll(self, procs) -> None:
         now = time.monotonic()

@@ -170,7 +170,7 @@ def dds_domain(n: int) -> int:
 
 def ros_client(monkeypatch, domain: int, name: str = "test_client"):
     """Generator behind the live-node fixtures: an rclpy client node on DDS domain ``domain``
-    (loopback only) and ``start(node, overrides, namespace)`` for node processes, all ended after."""
+    (loopback only) and ``start(node, overrides, namespace, params_file)`` for node processes, all ended after."""
     import subprocess
 
     import rclpy
@@ -183,8 +183,8 @@ def ros_client(monkeypatch, domain: int, name: str = "test_client"):
     node = rclpy.create_node(name)
     procs = []
 
-    def start(name, overrides=None, namespace=None):
-        procs.append(subprocess.Popen(node_command(name, None, overrides or {}, namespace), env=dict(os.environ)))
+    def start(name, overrides=None, namespace=None, params_file=None):
+        procs.append(subprocess.Popen(node_command(name, params_file, overrides or {}, namespace), env=dict(os.environ)))
 
     yield node, start
     for p in procs:

@@ -174,3 +174,48 @@ def test_add_many_with_plausibility_bounds_and_a_restart(chunk):
     for s, i, v in parts:
         one.add(s, i, v)
     assert one.implausible > 0 and one.restarts == 1
+
+
+def test_live_decoder_equals_the_typed_path_and_the_encoder_rclpy():
+    """``MessageDecoder`` (what the live nodes decode raw takes with) gives rclpy's typed values for the
+    input messages as rclpy serializes them (trailing bytes after empty arrays included), and
+    ``encode_wrench_stamped`` is read back by rclpy as the message it stands for."""
+    pytest.importorskip("rclpy")
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+
+    rng = np.random.default_rng(7)
+    decoders = {f: cdr.MessageDecoder("sensor_msgs/msg/JointState", (cdr.FIELDS[("sensor_msgs/msg/JointState", f)],),
+                                      lambda raw: deserialize_message(raw, JointState))
+                for f in ("position", "velocity", "effort")}
+    for k in range(300):
+        m = JointState()
+        m.header.stamp.sec, m.header.stamp.nanosec = int(rng.integers(0, 2**31)), int(rng.integers(0, 10**9))
+        m.header.frame_id = "eha"[:k % 4]
+        m.name = ["j" * (k % 5)] * (k % 3)
+        for f in decoders:
+            setattr(m, f, rng.normal(size=int(rng.integers(0, 3))).tolist())
+        raw = serialize_message(m)
+        typed = deserialize_message(raw, JointState)
+        for f, decode in decoders.items():
+            stamp, (value,) = decode(raw)
+            assert stamp == m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+            want = getattr(typed, f)
+            assert value == want[0] if len(want) else math.isnan(value)
+    decode = cdr.MessageDecoder("geometry_msgs/msg/WrenchStamped", tuple(range(1, 7)),
+                                lambda raw: deserialize_message(raw, WrenchStamped))
+    for k, frame in enumerate(("", "e", "eh", "eha", "eha_", "load_sim")):
+        values = rng.normal(size=6).tolist()
+        raw = cdr.encode_wrench_stamped(10**9 * k + 17, frame, values)
+        typed = deserialize_message(raw, WrenchStamped)
+        assert typed.header.frame_id == frame and typed.header.stamp.sec == k and typed.header.stamp.nanosec == 17
+        w = typed.wrench
+        assert [w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z] == values
+        assert decode(raw) == (10**9 * k + 17, tuple(values)) == decode._slow(raw)
+        assert decode(serialize_message(typed)) == decode(raw)
+    # bytes the layout does not fit (a damaged length) go to the typed path, which raises for them
+    bad = bytearray(cdr.encode_wrench_stamped(5, "eha", [0.0] * 6))
+    bad[12] = 200
+    with pytest.raises(Exception):
+        decode(bytes(bad))

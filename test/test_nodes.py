@@ -5,7 +5,7 @@ rclpy = pytest.importorskip("rclpy")
 
 from conftest import dds_domain, ros_client, spin_until as _spin_until  # noqa: E402
 
-from geometry_msgs.msg import Vector3Stamped  # noqa: E402
+from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue  # noqa: E402
 from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
 from std_msgs.msg import Bool  # noqa: E402
@@ -37,23 +37,19 @@ def test_runtime_threshold_change_reset_and_rejection(ros):
     start("evaluator", {"detection.warmup_s": 0.0, "detection.method": "thesis"})   # fed variance and |e|
     jam = []
     node.create_subscription(Bool, "eha_fdd/jam", lambda m: jam.append(m.data), LATCHED_QOS)
-    pub = node.create_publisher(Vector3Stamped, "eha_fdd/residuals", SENSOR_QOS)
-    # the evaluator pairs each residual with the stall evidence of the same stamp
-    pub_stall = node.create_publisher(Vector3Stamped, "eha_fdd/stall", SENSOR_QOS)
-    assert _spin_until(node, lambda: pub.get_subscription_count() > 0 and pub_stall.get_subscription_count() > 0
-                       and jam, 20.0)
+    # one disturbance message per sample carries the evaluator's inputs (rate in force.y, |e| in force.z)
+    pub = node.create_publisher(WrenchStamped, "eha_fdd/disturbance", SENSOR_QOS)
+    assert _spin_until(node, lambda: pub.get_subscription_count() > 0 and jam, 20.0)
     stamp = [0]
 
     def feed(n, rate_amplitude, error_m):
         for k in range(n):
             stamp[0] += 1_000_000
-            m = Vector3Stamped()
+            m = WrenchStamped()
             m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp[0], 1_000_000_000)
-            m.vector.x = rate_amplitude * (1 if k % 2 else -1)   # variance ~ amplitude^2
-            m.vector.y = error_m
+            m.wrench.force.y = rate_amplitude * (1 if k % 2 else -1)   # variance ~ amplitude^2
+            m.wrench.force.z = error_m
             pub.publish(m)
-            m.vector.x = m.vector.y = 0.0
-            pub_stall.publish(m)
             if k % 50 == 0:
                 rclpy.spin_once(node, timeout_sec=0.0)
 

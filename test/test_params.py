@@ -251,3 +251,30 @@ def test_dotted_names_are_the_ros_parameter_names():
     names = list(flat_dict(DetectorParams()))
     assert "eha.mass_kg" in names and "detection.variance_window" in names
     assert all(re.fullmatch(r"(eha|observer|detection|service|plausibility|load_sim|load_sim_observer)\.[a-z0-9_]+", n) for n in names)
+
+
+# --- rclpy's own parameters: qos_overrides (QoSOverridingOptions) and use_sim_time ---------------
+def test_qos_overrides_and_use_sim_time_are_accepted(tmp_path):
+    body = defaults_body()
+    body["use_sim_time"] = False
+    body["qos_overrides"] = {"/eha/position": {"subscription": {"reliability": "reliable", "depth": 50,
+                                                                "history": "keep_last", "durability": "volatile"}},
+                             "/left/eha_fdd/disturbance": {"publisher": {"reliability": "best_effort"}}}
+    assert load(write(tmp_path, ros_file(body))) == DetectorParams()
+
+
+@pytest.mark.parametrize("extra, names", [
+    ({"use_sim_time": "yes"}, ["use_sim_time"]),
+    ({"qos_overrides": {"/eha/positon": {"subscription": {"depth": 5}}}}, ["qos_overrides./eha/positon"]),
+    ({"qos_overrides": {"eha/position": {"subscription": {"depth": 5}}}}, ["qos_overrides.eha/position"]),
+    ({"qos_overrides": {"/eha/position": {"subscriber": {"depth": 5}}}}, ["/eha/position.subscriber"]),
+    ({"qos_overrides": {"/eha/position": {"subscription": {"reliablity": "reliable"}}}}, ["reliablity"]),
+    ({"qos_overrides": {"/eha/position": {"subscription": {"reliability": "best-effort"}}}},
+     ["subscription.reliability", "best_effort"]),
+    ({"qos_overrides": {"/eha/position": {"subscription": {"depth": -1}}}}, ["subscription.depth"]),
+    ({"qos_overrides": {"/eha/position": {"subscription": {"depth": True}}}}, ["subscription.depth"]),
+    ({"qos_overrides": {"/eha/position": "reliable"}}, ["qos_overrides./eha/position"]),
+])
+def test_malformed_qos_overrides_and_use_sim_time_are_rejected(tmp_path, extra, names):
+    body = {**defaults_body(), **extra}
+    assert_param_error(write(tmp_path, ros_file(body)), *names)

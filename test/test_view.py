@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from eha_fdd import contract
 from eha_fdd.bench.params import BenchParams, LiveBenchParams, ScenarioParams
 from eha_fdd.core.params import DetectorParams
 from eha_fdd.core.spec import iter_fields
@@ -151,16 +152,21 @@ def test_annotated_bag_holds_the_recording_and_the_replay(short_bags, replays):
     for topic, msgs in orig.items():                        # every original message, byte for byte
         assert types[topic] == orig_types[topic] and ann[topic] == msgs
     assert {t: types[t] for t in set(types) - set(orig_types)} == {
-        "/eha_fdd/disturbance": "geometry_msgs/msg/WrenchStamped", "/eha_fdd/residuals": "geometry_msgs/msg/Vector3Stamped",
-        "/eha_fdd/stall": "geometry_msgs/msg/Vector3Stamped", "/eha_fdd/indicators": "geometry_msgs/msg/Vector3Stamped", "/eha_fdd/jam": "std_msgs/msg/Bool"}
+        "/eha_fdd/disturbance": "geometry_msgs/msg/WrenchStamped", "/eha_fdd/indicators": "geometry_msgs/msg/Vector3Stamped",
+        "/eha_fdd/jam": "std_msgs/msg/Bool"}
     s = read_recording(short_bags["jammed"])
     out = Detector(DetectorParams()).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns)
     dist = [store.deserialize_cdr(raw, "geometry_msgs/msg/WrenchStamped") for _, raw in ann["/eha_fdd/disturbance"]]
     stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in dist]
     assert stamps == s.stamp_ns.tolist() == [t for t, _ in ann["/eha_fdd/disturbance"]]   # log time = stamp here
-    assert np.array_equal([m.wrench.force.x for m in dist], out["disturbance_n"])
-    ind = [store.deserialize_cdr(raw, "geometry_msgs/msg/Vector3Stamped").vector for _, raw in ann["/eha_fdd/indicators"]]
-    assert np.array_equal([v.x for v in ind], out["variance_n2_per_s2"], equal_nan=True)
+    # one message per sample carries the evaluator's inputs too, as the live detector's does
+    for field, name, _, _ in contract.DISTURBANCE_FIELDS:
+        part, axis = field.split(".")[1:]
+        assert np.array_equal([getattr(getattr(m.wrench, part), axis) for m in dist], out[name], equal_nan=True), name
+    ind = [store.deserialize_cdr(raw, "geometry_msgs/msg/Vector3Stamped") for _, raw in ann["/eha_fdd/indicators"]]
+    every = DetectorParams().service.indicator_decimation               # decimated as the live evaluator's
+    assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in ind] == s.stamp_ns[::every].tolist()
+    assert np.array_equal([m.vector.x for m in ind], out["variance_n2_per_s2"][::every], equal_nan=True)
     jam = [(t, store.deserialize_cdr(raw, "std_msgs/msg/Bool").data) for t, raw in ann["/eha_fdd/jam"]]
     first_true = next(t for t, v in jam if v)
     assert first_true / 1e9 == json.loads(replays["jammed"].stdout)["jam_stamp"]

@@ -73,11 +73,17 @@ class QosEndpoints:
             msg_type, topic, qos, qos_overriding_options=QOS_OVERRIDES,
             event_callbacks=PublisherEventCallbacks(incompatible_qos=self._event(name, "publisher")))
 
-    def warnings(self) -> list[str]:
-        """One text per topic and side that has had an incompatible-QoS event (kept: the other
-        endpoint stays unmatched until one of them is restarted with a compatible profile)."""
-        return [f"incompatible QoS on {topic} ({side}): {policy}"
-                for (topic, side), (policy, _) in sorted(self.incompatible.items())]
+    def publish_status(self, publisher) -> None:
+        """The node's "qos" diagnostics task: WARN naming each topic and side that has had an
+        incompatible-QoS event and the policy (kept: that endpoint stays unmatched until one side
+        restarts with a compatible profile), OK otherwise. A task of its own, so that STALE inputs
+        (what a mismatch causes) cannot hide it."""
+        warnings = [f"incompatible QoS on {topic} ({side}): {policy}"
+                    for (topic, side), (policy, _) in sorted(self.incompatible.items())]
+        level = DiagnosticStatus.WARN if warnings else DiagnosticStatus.OK
+        publish_status(self.node, publisher, "qos", "eha", level, "; ".join(warnings) or "all endpoints compatible",
+                       [(f"{topic} ({side})", f"{policy}, {count} events")
+                        for (topic, side), (policy, count) in sorted(self.incompatible.items())])
 
 
 def drain(subscription, limit: int):

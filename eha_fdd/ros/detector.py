@@ -202,8 +202,7 @@ class DetectorNode(Node):
             ["observer restarted after a stamp gap or jump"] if gaps > gaps0 else []) + (
             [f"input stamps every {step_ns / 1e6:.3g} ms, the observers are discretised for "
              f"{self._step_ns / 1e6:g} ms"] if abs(step_ns - self._step_ns) > self._step_ns / 10 else []) + (
-            [f"pressure feedback: {feedback}"] if feedback_level == DiagnosticStatus.WARN else []) + \
-            self.qos.warnings()
+            [f"pressure feedback: {feedback}"] if feedback_level == DiagnosticStatus.WARN else [])
         if silent:
             level, message = DiagnosticStatus.STALE, f"no input on {', '.join(silent)}"
         elif warnings:
@@ -215,6 +214,7 @@ class DetectorNode(Node):
             ("implausible", str(self.pairer.implausible)), ("pending", str(len(self.pairer.pending))),
             ("restarts after gaps", str(self.detector.gaps.gaps)), ("stamp restarts", str(self.pairer.restarts)),
             ("pressure feedback", feedback), ("samples with pressures", str(self.pressures.joined))))
+        self.qos.publish_status(self.pub_diag)
 
 
 def main(args=None) -> int:

@@ -135,12 +135,11 @@ class EvaluatorNode(Node):
             level, message = DiagnosticStatus.ERROR, "JAM"
         elif stale:
             level, message = DiagnosticStatus.STALE, "no residuals from the detector"
-        elif over or new_missing or new_gaps or self.qos.incompatible:
+        elif over or new_missing or new_gaps:
             level = DiagnosticStatus.WARN
-            message = "; ".join(([f"jam suspected: {' and '.join(over)} over threshold"] if over else [])
-                                + ([f"{new_missing} samples missing"] if new_missing else [])
-                                + (["windows restarted after a stamp gap or jump: no jam until they refill"]
-                                   if new_gaps else []) + self.qos.warnings())
+            message = (f"jam suspected: {' and '.join(over)} over threshold" if over
+                       else f"{new_missing} samples missing" if new_missing
+                       else "windows restarted after a stamp gap or jump: no jam until they refill")
         else:
             level, message = DiagnosticStatus.OK, "no jam"
         values = [("jam", str(self.evaluator.latch.jam)),
@@ -158,6 +157,7 @@ class EvaluatorNode(Node):
                   ("missing", str(self.missing)),
                   ("restarts after gaps", str(self.gaps.gaps))]
         publish_status(self, self.pub_diag, "jam", "eha", level, message, values)
+        self.qos.publish_status(self.pub_diag)
 
 
 def main(args=None) -> int:
