@@ -90,8 +90,9 @@ def test_qos_overrides_take_effect_and_an_incompatible_qos_is_a_warning(ros, tmp
     assert spin_until(node, warned, 30.0), statuses
     level, message = _qos_status(statuses, "detector")
     assert level == DiagnosticStatus.WARN[0]   # uint8 constants are bytes in rclpy
-    assert "motor_speed" not in message and "torque_command" not in message   # per topic: the others match
+    # per topic: the other inputs match
     assert pubs[1].get_subscription_count() == 0 and all(pubs[k].get_subscription_count() for k in (0, 2, 3))
+    assert "motor_speed" not in message and "torque_command" not in message
     client = node.create_client(GetParameters, "detector/get_parameters")
     assert client.wait_for_service(timeout_sec=15.0)
     future = client.call_async(GetParameters.Request(names=["qos_overrides./eha/position.subscription.reliability",

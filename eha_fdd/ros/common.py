@@ -44,6 +44,12 @@ QOS_OVERRIDES = QoSOverridingOptions([QoSPolicyKind.RELIABILITY, QoSPolicyKind.D
                                       QoSPolicyKind.DURABILITY])
 
 
+def _own(qos: QoSProfile) -> QoSProfile:
+    """A profile of the same policies for one endpoint: rclpy writes the qos_overrides into the profile
+    it is given, and the module's profiles are shared by every topic (the project sets only these four)."""
+    return QoSProfile(history=qos.history, depth=qos.depth, reliability=qos.reliability, durability=qos.durability)
+
+
 class QosEndpoints:
     """A node's topics with ``qos_overrides`` from its parameters (rclpy ``QoSOverridingOptions``) and
     their incompatible-QoS events kept for its /diagnostics (``warnings``): a publisher or subscriber
@@ -64,13 +70,13 @@ class QosEndpoints:
     def subscription(self, msg_type, topic: str, callback, qos: QoSProfile, raw: bool = False):
         name = self.node.resolve_topic_name(topic)
         return self.node.create_subscription(
-            msg_type, topic, callback, qos, raw=raw, qos_overriding_options=QOS_OVERRIDES,
+            msg_type, topic, callback, _own(qos), raw=raw, qos_overriding_options=QOS_OVERRIDES,
             event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._event(name, "subscription")))
 
     def publisher(self, msg_type, topic: str, qos: QoSProfile):
         name = self.node.resolve_topic_name(topic)
         return self.node.create_publisher(
-            msg_type, topic, qos, qos_overriding_options=QOS_OVERRIDES,
+            msg_type, topic, _own(qos), qos_overriding_options=QOS_OVERRIDES,
             event_callbacks=PublisherEventCallbacks(incompatible_qos=self._event(name, "publisher")))
 
     def publish_status(self, publisher) -> None:
