@@ -22,6 +22,7 @@ import yaml
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from eha_fdd import contract
 from eha_fdd.app.cli import main
 from eha_fdd.core.pairing import StampPairer
 from eha_fdd.io.recordings import REQUIRED, read_recording, write_recording
@@ -276,18 +277,18 @@ def test_detector_keeps_its_observer_when_an_update_is_rejected(live_node):
     from eha_fdd.ros.detector import DetectorNode
 
     node = live_node(DetectorNode)
-    old = node.estimator
+    old = node.detector
     res = node.set_parameters_atomically([Parameter("observer.augmented_poles_re", value=[-100.0] * 5),
                                           Parameter("observer.augmented_poles_im", value=[0.0] * 5)])
     assert not res.successful and "observer.augmented_poles_re" in res.reason and "\n" not in res.reason
-    assert node.estimator is old
+    assert node.detector is old
     assert list(node.get_parameter("observer.augmented_poles_re").value) == [-30.0, -400.0, -400.0, -100.0, -60.0]
     assert node.params.values["observer"].augmented_poles_im == [0.0, 1646.9, -1646.9, 0.0, 0.0]
     res = node.set_parameters([Parameter("service.max_gap_s", value=1.0)])[0]   # not mutable at run time
     assert not res.successful and "restart the node" in res.reason
     assert node.get_parameter("service.max_gap_s").value == 0.05
     res = node.set_parameters([Parameter("eha.mass_kg", value=10.0)])[0]        # a valid update is applied
-    assert res.successful and node.estimator is not old and node.params.values["eha"].mass_kg == 10.0
+    assert res.successful and node.detector is not old and node.params.values["eha"].mass_kg == 10.0
 
 
 def test_evaluator_keeps_its_windows_when_an_update_is_rejected(live_node):
@@ -307,12 +308,16 @@ def test_evaluator_keeps_its_windows_when_an_update_is_rejected(live_node):
 
 
 # ----------------------------------------------------------------------------- samples
+# input topic -> its JointState field, in the contract's sample order
+INPUTS = {topic.name: topic.field for topic in contract.INPUTS}
+
+
 def _sender(node):
-    """send(stamp_ns, topic, value or None for an empty array) through the node's own callbacks."""
+    """send(stamp_ns, topic, value or None for an empty array) through the node's own (raw) callbacks."""
+    from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
     from eha_fdd.ros.common import set_stamp
-    from eha_fdd.ros.detector import INPUTS
 
     callbacks = {s.topic_name.lstrip("/"): s.callback for s in node.subscriptions}
 
@@ -320,8 +325,8 @@ def _sender(node):
         msg = JointState(name=["eha"])
         set_stamp(msg.header, stamp_ns)
         if value is not None:
-            setattr(msg, INPUTS[topic][1], [value])
-        callbacks[topic](msg)
+            setattr(msg, INPUTS[topic], [value])
+        callbacks[topic](serialize_message(msg))
     return send
 
 
@@ -329,7 +334,7 @@ def test_detector_node_drops_bad_samples_and_counts_them(live_node):
     """The live callbacks (called directly): NaN or inf in any field, an empty array, a value beyond
     its plausibility bound, a duplicate and an out-of-order part are dropped and counted; the good
     samples around them pass, and a stamp jump back restarts pairing instead of dropping the rest."""
-    from eha_fdd.ros.detector import INPUTS, DetectorNode
+    from eha_fdd.ros.detector import DetectorNode
 
     node = live_node(DetectorNode)
     good = {"eha/torque_command": 1.0, "eha/position": 0.1, "eha/motor_speed": 2.0, "eha/position_reference": 0.1}
@@ -372,7 +377,7 @@ def test_detector_node_warns_on_input_at_another_rate(live_node):
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
 
-    from eha_fdd.ros.detector import INPUTS, DetectorNode
+    from eha_fdd.ros.detector import DetectorNode
 
     node = live_node(DetectorNode)
     send = _sender(node)
