@@ -7,7 +7,11 @@
   <maintainer email="eha-fdd@example.com">eha_fdd developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Keys as the rosdistro index names them (rosdep/python.yaml, jazzy/distribution.yaml);
+       test/test_package_xml.py checks every import of eha_fdd/ against this list. -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <!-- the message packages of the interface contract (eha_fdd/contract.py) -->
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
@@ -17,8 +21,27 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <!-- no Debian/Ubuntu package: pip-type keys -->
+  <exec_depend>python-control-pip</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
 
+  <!-- Optional: `EHA_FDD_EXTRAS=1 rosdep install ...` installs them. The plots and the HTML
+       report (eha-fdd plot, evaluate, validate-observers, worst-case, replay with a report) need
+       matplotlib; record and replay onto topics use rosidl_runtime_py where it is installed. The
+       live Foxglove bridge needs the foxglove-sdk pip package, which has no rosdep key
+       (pip install foxglove-sdk). -->
+  <exec_depend condition="$EHA_FDD_EXTRAS == 1">python3-matplotlib</exec_depend>
+  <exec_depend condition="$EHA_FDD_EXTRAS == 1">rosidl_runtime_py</exec_depend>
+
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-catkin-pkg</test_depend>
+  <test_depend>python3-matplotlib</test_depend>
+  <test_depend>python3-websockets</test_depend>
+  <test_depend>python3-colcon-common-extensions</test_depend>
+  <test_depend>mcap-ros2-support</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
