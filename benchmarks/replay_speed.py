@@ -89,7 +89,8 @@ def main(minutes: float) -> None:
         assert verdict["samples"] == n == int(span * 1000), (verdict, n)
         print(f"{storage}: {bag} ({span:g} s at 1 kHz, {n} samples); CPU s (wall s) = x real time on CPU (wall)")
         for name, (c, w) in (("baseline rosbags deserialize_cdr", base), ("reading (decode + pairing)", read),
-                             ("Detector.run over the batches", detect), ("eha-fdd replay --json end to end", (cpu, wall))):
+                             ("Detector.run over the batches", detect),
+                             ("eha-fdd replay --json end to end", (cpu, wall))):
             print(f"  {name:34s} {c:6.2f} s ({w:6.2f} s) = {span / c:4.0f}x ({span / w:4.0f}x); "
                   f"{base[0] / c:.1f}x the baseline's speed on CPU")
         tag = f"{minutes:g}-min {storage}"

@@ -33,7 +33,8 @@ STATUS_QOS = Qos(depth=10)
 @dataclass(frozen=True)
 class Topic:
     """One topic of the contract. ``field`` is the message path of its value; a JointState array
-    field means its element 0 (the contract's one-joint messages)."""
+    field means its element 0 (the contract's one-joint messages).
+    """
 
     name: str
     msgtype: str

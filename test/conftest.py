@@ -164,13 +164,15 @@ def sim():
 
 def dds_domain(n: int) -> int:
     """ROS_DOMAIN_ID ``n`` shifted by $EHA_FDD_TEST_DOMAIN_OFFSET, so that two checkouts can run
-    their live tests at the same time on one machine without hearing each other."""
+    their live tests at the same time on one machine without hearing each other.
+    """
     return n + int(os.environ.get("EHA_FDD_TEST_DOMAIN_OFFSET", "0"))
 
 
 def ros_client(monkeypatch, domain: int, name: str = "test_client"):
     """Generator behind the live-node fixtures: an rclpy client node on DDS domain ``domain``
-    (loopback only) and ``start(node, overrides, namespace)`` for node processes, all ended after."""
+    (loopback only) and ``start(node, overrides, namespace)`` for node processes, all ended after.
+    """
     import subprocess
 
     import rclpy

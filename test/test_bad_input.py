@@ -22,10 +22,11 @@ import yaml
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from conftest import dds_domain
+
 from eha_fdd.app.cli import main
 from eha_fdd.core.pairing import StampPairer
 from eha_fdd.io.recordings import REQUIRED, read_recording, write_recording
-from conftest import dds_domain
 from test_cli import REPO, assert_one_line_error, verdict
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
@@ -51,7 +52,8 @@ def _two_khz(sig: dict) -> dict:
 def _rewrite(src: Path, dst: Path, change=None, extra: dict | None = None,
              storage=StoragePlugin.MCAP) -> Path:
     """Copy a recording message by message; ``change(topic, msgtype, msg)`` returns a list of
-    (topic, msgtype, msg) to write instead (empty: drop it); ``extra``: topic -> msgtype declared."""
+    (topic, msgtype, msg) to write instead (empty: drop it); ``extra``: topic -> msgtype declared.
+    """
     types = {}
     records = []
     with Reader(src) as reader:
@@ -89,7 +91,7 @@ JUMP_BACK_AT = 21_000_000_000   # from here on the stamps restart 2 s earlier (a
 
 @pytest.fixture(scope="module")
 def cases(tmp_path_factory):
-    """name -> (bag path, completed replay)."""
+    """Each case's name -> (bag path, completed replay)."""
     work = tmp_path_factory.mktemp("bad-input")
     sig = _signals()
     good = write_recording(work / "good", sig, with_optional=False)
@@ -124,6 +126,7 @@ def cases(tmp_path_factory):
                              extra={t: mt for t, (mt, _) in REQUIRED.items()})
 
     string_type = "std_msgs/msg/String"
+
     def with_chatter(topic, msgtype, msg):
         out = [(topic, msgtype, msg)]
         if topic == "/eha/position":   # an unrelated topic, and a contract-looking one of another type
@@ -238,7 +241,8 @@ NODE_START = {"detector": ("unknown-key", "repeated-poles", "model-off-bench"), 
 
 def test_nodes_refuse_bad_parameters_at_start(bad_params_files, monkeypatch):
     """A node given a bad parameter file exits 2 with the same one line (unknown keys included,
-    which rclpy itself would ignore)."""
+    which rclpy itself would ignore).
+    """
     pytest.importorskip("rclpy")
     from eha_fdd.ros.run import node_command
 
@@ -297,8 +301,9 @@ def test_evaluator_keeps_its_windows_when_an_update_is_rejected(live_node):
 
     node = live_node(EvaluatorNode)
     window = node.evaluator.variance
+    threshold = "detection.variance_threshold_n2_per_s2"
     for name, bad, reason in (("detection.variance_window", 0, "detection.variance_window"),
-                              ("detection.variance_threshold_n2_per_s2", -1.0, "detection.variance_threshold_n2_per_s2"),
+                              (threshold, -1.0, threshold),
                               ("detection.variance_window", 3.5, "expected 'Type.INTEGER'")):   # rclpy's own check
         res = node.set_parameters([Parameter(name, value=bad)])[0]
         assert not res.successful and reason in res.reason
@@ -328,7 +333,8 @@ def _sender(node):
 def test_detector_node_drops_bad_samples_and_counts_them(live_node):
     """The live callbacks (called directly): NaN or inf in any field, an empty array, a value beyond
     its plausibility bound, a duplicate and an out-of-order part are dropped and counted; the good
-    samples around them pass, and a stamp jump back restarts pairing instead of dropping the rest."""
+    samples around them pass, and a stamp jump back restarts pairing instead of dropping the rest.
+    """
     from eha_fdd.ros.detector import INPUTS, DetectorNode
 
     node = live_node(DetectorNode)

@@ -47,8 +47,9 @@ def assert_close(exact: dict, fast: dict):
 
 @pytest.fixture(scope="module")
 def case5():
-    """Table 5.1 case 5 (jammed at 19.7 s, motion from 20 s), cut to 18.5-22 s, with a 2 s stamp
-    gap at 19.3 s (the windows and warm-up refill before the motion starts)."""
+    """Table 5.1's case 5: jammed at 19.7 s, motion from 20 s, cut to 18.5-22 s, with a 2 s stamp
+    gap at 19.3 s (the windows and warm-up refill before the motion starts).
+    """
     sig = simulate(with_(table_case(5), start_s=18.5, end_s=22.0))
     stamps = np.round(sig["t"] * 1e9).astype(np.int64)
     stamps[GAP:] += 2_000_000_000
@@ -70,7 +71,8 @@ def test_fast_equals_step_within_tolerance_with_gaps(case5, structure, method):
 @pytest.mark.parametrize("method", ["thesis", "stall"])
 def test_fast_in_chunks_continues_and_hands_over_to_step(case5, monkeypatch, method):
     """Calls chunk after chunk (internal blocks smaller than a window or the stall lag, too)
-    give the one-call result, and step() continues from the state the fast path leaves."""
+    give the one-call result, and step() continues from the state the fast path leaves.
+    """
     import eha_fdd.core.batch as batch
 
     cols, stamps = case5
@@ -94,7 +96,8 @@ def test_fast_on_empty_input():
 
 def test_fast_same_decisions_on_all_table_cases():
     """All 24 Table 5.1 runs (cut to 19.6-21 s: load on, lock engaged, 1 s of motion),
-    both structures and methods: the same decisions sample by sample, hence the same jam stamp."""
+    both structures and methods: the same decisions sample by sample, hence the same jam stamp.
+    """
     flagged = 0
     detectors = {c: (Detector(params(*c)), Detector(params(*c))) for c in COMBINATIONS}
     for number in range(1, 13):
@@ -128,7 +131,8 @@ def test_fast_reproduces_the_reference_bag_verdicts(name):
 @pytest.mark.parametrize("n", [2, 7, 200])
 def test_window_stats_match_welford_on_signals_with_large_offset(offset, n):
     """Against the streaming Welford and numpy's two-pass variance of each window, on noise with
-    a large offset and a drift (where sum-of-squares formulas lose every digit)."""
+    a large offset and a drift (where sum-of-squares formulas lose every digit).
+    """
     rng = np.random.default_rng(n)
     x = offset + np.linspace(0.0, 50.0, 3000) + rng.normal(0.0, 1.0, 3000)
     welford, windowed = WindowedVariance(n), WindowedVariance(n)

@@ -260,7 +260,8 @@ def test_unforced_rig_comes_to_rest(v0):
 @pytest.fixture(scope="module")
 def substep_runs():
     """Case 5 from just before the load to just after motion start, noise-free sensors (so that a
-    quantisation flip does not mask the integration error), at 2, 4, 8, 16 RK4 sub-steps."""
+    quantisation flip does not mask the integration error), at 2, 4, 8, 16 RK4 sub-steps.
+    """
     sc = with_(table_case(5), start_s=18.9, end_s=20.6)
     return {n: simulate(sc, BenchParams(sensors=QUIET, integration=IntegrationParams(substeps=n)))
             for n in (2, 4, 8, 16)}
@@ -325,8 +326,8 @@ def test_table_case_matches_thesis_table_5_1(n):
     # counterpart: the jam flips, the load and the motion stay
     cp = table_case(n, counterpart=True)
     assert cp.jammed is (not jammed)
-    assert (cp.load_n, cp.reference, cp.amplitude_m, cp.frequency_hz) == (sc.load_n, sc.reference,
-                                                                         sc.amplitude_m, sc.frequency_hz)
+    assert (cp.load_n, cp.reference, cp.amplitude_m, cp.frequency_hz) == (sc.load_n, sc.reference, sc.amplitude_m,
+                                                                          sc.frequency_hz)
     assert cp.name != sc.name and cp.seed != sc.seed
 
 
@@ -371,7 +372,8 @@ def test_table_case_rejects_unknown_case():
 
 def test_random_scenario_draws_are_pinned():
     """Seed 0 as the README's Monte-Carlo figures drew it: the ranges now live in shared constants
-    (the worst-case search uses them too), the draws must not have moved."""
+    (the worst-case search uses them too), the draws must not have moved.
+    """
     sc, rig = random_scenario(0, jammed=True)
     assert (sc.reference, sc.amplitude_m, sc.load_n, sc.load_sine_hz, sc.jam_s) == (
         "random", 0.0001778496954787699, 11557.15616377621, 1.5942448414759975, 22.946312461594403)
@@ -460,7 +462,8 @@ def test_calibrate_needs_a_run():
 
 def test_evaluation_summary_counts_early_flags_and_delays_from_the_demand():
     """A flag before the lock is a false alarm even in a jammed run; delays are counted both from
-    the lock and from the first demand after it; the failure lines name both."""
+    the lock and from the first demand after it; the failure lines name both.
+    """
     from eha_fdd.studies.evaluation import RunResult, failure_features, summarise
 
     def run(seed, jammed, flag_s, demand_s=None, jam_s=20.0):

@@ -1,5 +1,6 @@
 """The benchmark scripts still run (tiny sizes, nothing recorded): they cannot rot unnoticed.
-Their figures are benchmarks, never asserted here."""
+Their figures are benchmarks, never asserted here.
+"""
 import os
 import re
 import subprocess

@@ -1,5 +1,6 @@
 """The bulk paths equal the one-by-one reference: CDR decoding (``eha_fdd.io.cdr``) equals ``rosbags``
-``deserialize_cdr`` on every message, and ``StampPairer.add_many`` equals ``add`` part by part."""
+``deserialize_cdr`` on every message, and ``StampPairer.add_many`` equals ``add`` part by part.
+"""
 from __future__ import annotations
 
 import math
@@ -84,7 +85,8 @@ def test_big_endian_falls_back():
 def test_wrench_and_pressure():
     wr, fp = "geometry_msgs/msg/WrenchStamped", "sensor_msgs/msg/FluidPressure"
     V = T["geometry_msgs/msg/Vector3"]
-    wrenches = [STORE.serialize_cdr(T[wr](header=header(10**9 * k + k, "f" * (k % 4)), wrench=T["geometry_msgs/msg/Wrench"](
+    W = T["geometry_msgs/msg/Wrench"]
+    wrenches = [STORE.serialize_cdr(T[wr](header=header(10**9 * k + k, "f" * (k % 4)), wrench=W(
         force=V(x=k * 0.5 - 3, y=1.0, z=2.0), torque=V(x=0.0, y=0.0, z=float("nan")))), wr) for k in range(50)]
     assert_same(wrenches, wr, "wrench.force.x")
     pressures = [STORE.serialize_cdr(T[fp](header=header(k, "p" * (k % 3)), fluid_pressure=1e5 + k, variance=0.0), fp)
@@ -106,7 +108,8 @@ def test_damaged_message_raises_as_rosbags_does(damage):
 # ----------------------------------------------------------------------------- pairing in bulk
 def parts_stream(rng, n=300, damage=0.01):
     """Parts of n 1 kHz samples on 4 topics, some delayed up to 2 ms, with the damage a recording
-    may hold (at ``damage`` times the rates below)."""
+    may hold (at ``damage`` times the rates below).
+    """
     parts = []
     for k in range(n):
         st = 5 * 10**9 + k * 10**6
@@ -164,7 +167,8 @@ def test_add_many_regular_and_limits(chunk):
 @pytest.mark.parametrize("chunk", [7, 400])
 def test_add_many_with_plausibility_bounds_and_a_restart(chunk):
     """Values beyond a bound dropped and counted as implausible, and a jump back in time
-    restarting the pairing, the same in bulk as part by part."""
+    restarting the pairing, the same in bulk as part by part.
+    """
     rng = np.random.default_rng(3)
     parts = parts_stream(rng, damage=0.0)
     parts = [(s, i, 5.0 if rng.random() < 0.02 else v) for s, i, v in parts]   # beyond the bound 4

@@ -1,5 +1,6 @@
 """The contract module is the one copy of the topics: the README's table, the nodes, recordings,
-record/play, annotate and the live view all take their topics from it."""
+record/play, annotate and the live view all take their topics from it.
+"""
 from __future__ import annotations
 
 from pathlib import Path

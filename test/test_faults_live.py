@@ -57,7 +57,8 @@ except Exception:  # SIGTERM at the end of the test shuts the context down
 
 class Rig:
     """Plays recorded samples onto the topics at 1 kHz wall pace, with faults; records what the
-    nodes report, by phase."""
+    nodes report, by phase.
+    """
 
     def __init__(self, node):
         self.node = node
@@ -168,7 +169,9 @@ def test_faults_show_in_diagnostics_recover_and_raise_no_false_jam(ros):
     assert rig.play(lambda: rig.last(DETECTOR) == only_position, 15.0, skip_topic="eha/position"), rig.last(DETECTOR)
     assert detector.poll() is None
 
-    ok = lambda: rig.last(DETECTOR) == ("OK", "inputs complete") and rig.last(EVALUATOR) == ("OK", "no jam")  # noqa: E731
+    def ok():
+        return rig.last(DETECTOR) == ("OK", "inputs complete") and rig.last(EVALUATOR) == ("OK", "no jam")
+
     rig.phase = "clean"
     assert rig.play(ok, 10.0), rig.status[-4:]
 

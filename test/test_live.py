@@ -20,8 +20,9 @@ def _isolated_dds(monkeypatch):
 
 def _free(load_n: float) -> dict:
     # 20 s at full load: the load is in from stamp 19.5 s; wait (up to 90 s) for stamp 39.5 s
-    return live.run(None, 90.0, until_stamp_s=39.5, bench_overrides={"scenario.reference": "sine", "scenario.amplitude_m": 0.5e-3,
-                                 "scenario.frequency_hz": 1.0, "scenario.load_n": load_n})
+    return live.run(None, 90.0, until_stamp_s=39.5,
+                    bench_overrides={"scenario.reference": "sine", "scenario.amplitude_m": 0.5e-3,
+                                     "scenario.frequency_hz": 1.0, "scenario.load_n": load_n})
 
 
 def _evaluator(result) -> tuple:

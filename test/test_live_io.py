@@ -77,7 +77,7 @@ class Background:
         end = time.monotonic() + timeout
         with self._seen:
             while True:
-                hit = next((l for l in self.lines if re.search(pattern, l)), None)
+                hit = next((line for line in self.lines if re.search(pattern, line)), None)
                 if hit is not None:
                     return hit
                 left = end - time.monotonic()
@@ -153,7 +153,7 @@ def test_record_while_publishing_gives_the_same_samples_and_verdict(bag_a, sampl
     finally:
         recorder.kill()
     assert rc == 0, lines
-    assert stdout == "" and not any("Traceback" in l for l in lines), lines
+    assert stdout == "" and not any("Traceback" in line for line in lines), lines
     assert lines[-1].startswith(f"eha-fdd record: wrote {out} (mcap, stopped by SIGINT"), lines
     meta = yaml.safe_load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert meta["version"] == 9 and meta["storage_identifier"] == "mcap"
@@ -260,7 +260,7 @@ def test_sigterm_closes_a_readable_bag(bag_a, samples_a, tmp_path):
         for p in (recorder, player):
             if p is not None:
                 p.kill()
-    assert rc == 0 and not any("Traceback" in l for l in lines), lines
+    assert rc == 0 and not any("Traceback" in line for line in lines), lines
     assert "stopped by SIGTERM" in lines[-1], lines
     assert (out / "metadata.yaml").is_file()
     b = read_recording(out)

@@ -213,7 +213,8 @@ def test_load_sim_linearisation_in_thesis_units():
 
 def test_load_sim_printed_row2_is_m_per_s_with_friction_per_metre():
     """Eq. 5.3 row 2 is in m/s and MPa (942.47 = A_p/m_p) with b_p = 6.5 N*s/m, where Table 3.1
-    says 6.5 N*s/mm: the printed damping is 1000x too small, and the row is 1000x off row 3."""
+    says 6.5 N*s/mm: the printed damping is 1000x too small, and the row is 1000x off row 3.
+    """
     a = load_sim_model(LoadSimParams()).A
     assert rel(THESIS_EQ_5_3_A[1, 2], a[1, 2] * MPA) < 1e-5            # m/s^2 per MPa
     assert rel(THESIS_EQ_5_3_A[1, 1], a[1, 1] / 1000.0) < 1e-3         # -2.168 vs -2166.7

@@ -10,47 +10,47 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PKG = 'eha_fdd'
-EXEC_DEPENDS = {'rclpy', 'std_msgs', 'sensor_msgs', 'geometry_msgs', 'diagnostic_msgs',
-                'std_srvs', 'python3-numpy', 'python3-scipy'}
-SCRIPTS = ['eha-fdd', 'detector', 'evaluator', 'bench']
+PKG = "eha_fdd"
+EXEC_DEPENDS = {"rclpy", "std_msgs", "sensor_msgs", "geometry_msgs", "diagnostic_msgs",
+                "std_srvs", "python3-numpy", "python3-scipy"}
+SCRIPTS = ["eha-fdd", "detector", "evaluator", "bench"]
 # What a ROS workspace's src/eha_fdd would contain (no venv / build artefacts / git).
-PACKAGE_ENTRIES = ['package.xml', 'setup.py', 'setup.cfg', 'resource', PKG, 'config', 'bags']
-COPY_IGNORE = shutil.ignore_patterns('.venv', 'build', 'install', 'log', '.git',
-                                     '__pycache__', '*.egg-info', '.pytest_cache')
+PACKAGE_ENTRIES = ["package.xml", "setup.py", "setup.cfg", "resource", PKG, "config", "bags"]
+COPY_IGNORE = shutil.ignore_patterns(".venv", "build", "install", "log", ".git",
+                                     "__pycache__", "*.egg-info", ".pytest_cache")
 
 
 def test_package_xml_is_ament_python_format3():
-    root = ET.parse(REPO / 'package.xml').getroot()
-    assert root.tag == 'package' and root.get('format') == '3'
-    assert root.findtext('name') == PKG
-    assert root.findtext('export/build_type') == 'ament_python'
-    missing = EXEC_DEPENDS - {e.text for e in root.findall('exec_depend')}
-    assert not missing, f'exec_depend missing: {sorted(missing)}'
-    assert 'python3-pytest' in {e.text for e in root.findall('test_depend')}
+    root = ET.parse(REPO / "package.xml").getroot()
+    assert root.tag == "package" and root.get("format") == "3"
+    assert root.findtext("name") == PKG
+    assert root.findtext("export/build_type") == "ament_python"
+    missing = EXEC_DEPENDS - {e.text for e in root.findall("exec_depend")}
+    assert not missing, f"exec_depend missing: {sorted(missing)}"
+    assert "python3-pytest" in {e.text for e in root.findall("test_depend")}
 
 
 def test_ament_resource_marker_and_script_dirs():
-    assert (REPO / 'resource' / PKG).is_file()
+    assert (REPO / "resource" / PKG).is_file()
     # configparser without interpolation: '$base' must be kept literally.
     cfg = configparser.RawConfigParser()
-    cfg.read(REPO / 'setup.cfg')
+    cfg.read(REPO / "setup.cfg")
     # ros2 run looks for executables in lib/<pkg>, not bin/.
-    assert cfg.get('develop', 'script_dir') == f'$base/lib/{PKG}'
-    assert cfg.get('install', 'install_scripts') == f'$base/lib/{PKG}'
+    assert cfg.get("develop", "script_dir") == f"$base/lib/{PKG}"
+    assert cfg.get("install", "install_scripts") == f"$base/lib/{PKG}"
 
 
 def _tail(text, n=4000):
-    return text[-n:] if text else ''
+    return text[-n:] if text else ""
 
 
 def test_colcon_build_installs_ament_layout(tmp_path):
     # colcon must come from this interpreter's venv: it builds with sys.executable's setuptools.
-    colcon = Path(sys.executable).parent / 'colcon'
+    colcon = Path(sys.executable).parent / "colcon"
     if not colcon.exists():
-        pytest.skip(f'colcon not installed next to {sys.executable} (pip install -r requirements-dev.txt)')
+        pytest.skip(f"colcon not installed next to {sys.executable} (pip install -r requirements-dev.txt)")
 
-    src = tmp_path / 'src' / PKG
+    src = tmp_path / "src" / PKG
     src.mkdir(parents=True)
     for name in PACKAGE_ENTRIES:
         p = REPO / name
@@ -61,46 +61,46 @@ def test_colcon_build_installs_ament_layout(tmp_path):
 
     # Isolate from user colcon config and from any sourced ROS/colcon workspace.
     env = {k: v for k, v in os.environ.items()
-           if k not in ('AMENT_PREFIX_PATH', 'COLCON_PREFIX_PATH', 'COLCON_DEFAULTS_FILE')}
-    env['COLCON_HOME'] = str(tmp_path / 'colcon_home')
-    proc = subprocess.run([str(colcon), 'build', '--base-paths', 'src'], cwd=tmp_path, env=env,
+           if k not in ("AMENT_PREFIX_PATH", "COLCON_PREFIX_PATH", "COLCON_DEFAULTS_FILE")}
+    env["COLCON_HOME"] = str(tmp_path / "colcon_home")
+    proc = subprocess.run([str(colcon), "build", "--base-paths", "src"], cwd=tmp_path, env=env,
                           capture_output=True, text=True, timeout=300)
-    pkg_log = tmp_path / 'log' / 'latest_build' / PKG / 'stderr.log'
-    details = (f'colcon exit {proc.returncode}\n--- stderr ---\n{_tail(proc.stderr)}'
-               f'\n--- stdout ---\n{_tail(proc.stdout)}'
-               + (f'\n--- {PKG} stderr.log ---\n{_tail(pkg_log.read_text())}' if pkg_log.exists() else ''))
+    pkg_log = tmp_path / "log" / "latest_build" / PKG / "stderr.log"
+    details = (f"colcon exit {proc.returncode}\n--- stderr ---\n{_tail(proc.stderr)}"
+               f"\n--- stdout ---\n{_tail(proc.stdout)}"
+               + (f"\n--- {PKG} stderr.log ---\n{_tail(pkg_log.read_text())}" if pkg_log.exists() else ""))
     assert proc.returncode == 0, details
 
-    install = tmp_path / 'install'
+    install = tmp_path / "install"
     prefix = install / PKG
     for script in SCRIPTS:
-        exe = prefix / 'lib' / PKG / script
-        assert exe.is_file() and os.access(exe, os.X_OK), f'{exe} missing or not executable\n{details}'
-    for rel in [f'share/{PKG}/package.xml', f'share/{PKG}/config/{PKG}.yaml',
-                f'share/ament_index/resource_index/packages/{PKG}']:
-        assert (prefix / rel).is_file(), f'{prefix / rel} missing\n{details}'
-    assert (install / 'setup.sh').is_file(), details
+        exe = prefix / "lib" / PKG / script
+        assert exe.is_file() and os.access(exe, os.X_OK), f"{exe} missing or not executable\n{details}"
+    for rel in [f"share/{PKG}/package.xml", f"share/{PKG}/config/{PKG}.yaml",
+                f"share/ament_index/resource_index/packages/{PKG}"]:
+        assert (prefix / rel).is_file(), f"{prefix / rel} missing\n{details}"
+    assert (install / "setup.sh").is_file(), details
 
     # Running the installed entry point proves the installed package is importable.
-    cli = prefix / 'lib' / PKG / 'eha-fdd'
-    run = subprocess.run(['bash', '-c', f'. install/setup.sh && "{cli}" --help'], cwd=tmp_path, env=env,
+    cli = prefix / "lib" / PKG / "eha-fdd"
+    run = subprocess.run(["bash", "-c", f'. install/setup.sh && "{cli}" --help'], cwd=tmp_path, env=env,
                          capture_output=True, text=True, timeout=120)
-    assert run.returncode == 0, f'eha-fdd --help exit {run.returncode}\n{run.stderr}\n{run.stdout}'
+    assert run.returncode == 0, f"eha-fdd --help exit {run.returncode}\n{run.stderr}\n{run.stdout}"
     # The venv also has an editable install of the repo: check the sourced workspace wins, so the
     # --help above really exercised the colcon-installed copy.
-    where = subprocess.run(['bash', '-c', f'. install/setup.sh && "{sys.executable}" -c '
+    where = subprocess.run(["bash", "-c", f'. install/setup.sh && "{sys.executable}" -c '
                             '"import eha_fdd; print(eha_fdd.__file__)"'],
                            cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
-    assert where.stdout.strip().startswith(str(prefix)), f'eha_fdd imported from {where.stdout!r}\n{where.stderr}'
+    assert where.stdout.strip().startswith(str(prefix)), f"eha_fdd imported from {where.stdout!r}\n{where.stderr}"
     # `ros2 run eha_fdd detector` executes lib/eha_fdd/detector: run it as ros2 would, with the
     # installed parameter file plus a bad override, and expect the node's one-line refusal.
-    bad = tmp_path / 'bad.yaml'
-    bad.write_text('/**:\n  ros__parameters:\n    detection:\n      rate_cutoff_hz: -1.0\n')
-    node = prefix / 'lib' / PKG / 'detector'
-    share_cfg = prefix / 'share' / PKG / 'config' / 'eha_fdd.yaml'
-    env_ros = dict(env, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    run = subprocess.run(['bash', '-c', f'. install/setup.sh && "{node}" --ros-args --params-file "{share_cfg}" '
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("/**:\n  ros__parameters:\n    detection:\n      rate_cutoff_hz: -1.0\n")
+    node = prefix / "lib" / PKG / "detector"
+    share_cfg = prefix / "share" / PKG / "config" / "eha_fdd.yaml"
+    env_ros = dict(env, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    run = subprocess.run(["bash", "-c", f'. install/setup.sh && "{node}" --ros-args --params-file "{share_cfg}" '
                           f'--params-file "{bad}"'], cwd=tmp_path, env=env_ros, capture_output=True, text=True,
                          timeout=120)
-    assert run.returncode == 2 and 'detection.rate_cutoff_hz' in run.stderr, run.stderr
-    assert 'Traceback' not in run.stderr
+    assert run.returncode == 2 and "detection.rate_cutoff_hz" in run.stderr, run.stderr
+    assert "Traceback" not in run.stderr

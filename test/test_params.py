@@ -132,7 +132,8 @@ def test_wrong_types_are_rejected(tmp_path, dotted, value):
 def test_integral_float_for_an_int_window_is_rejected(tmp_path):
     """``variance_window: 200.0`` is a double in a ROS 2 parameter file; rclpy refuses a double
     for a parameter declared as an integer, so the loader must refuse it too, or a file that the
-    pure-Python tools accept fails when the node starts. (Currently accepted: see report.)"""
+    pure-Python tools accept fails when the node starts. (Currently accepted: see report.)
+    """
     assert_param_error(write(tmp_path, with_value("detection.variance_window", 200.0)),
                        "detection.variance_window")
 
@@ -142,7 +143,8 @@ def test_exponent_without_dot_is_a_number_as_in_ros2(tmp_path, text, value):
     """ROS 2 (rcl_yaml_param_parser, get_value) types an unquoted scalar with strtod, so
     ``variance_threshold_n2_per_s2: 2e5`` is a double for the node. PyYAML's YAML 1.1 resolver
     needs a dot and reads it as the string '2e5', so the loader rejects a file the node accepts.
-    (Currently fails: see report.) Quoted, it stays a string and must be rejected."""
+    (Currently fails: see report.) Quoted, it stays a string and must be rejected.
+    """
     path = write(tmp_path, f"/**:\n  ros__parameters:\n    detection:\n"
                            f"      variance_threshold_n2_per_s2: {text}\n")
     assert load(path).detection.variance_threshold_n2_per_s2 == value
@@ -179,7 +181,8 @@ def test_out_of_range_values_are_rejected(tmp_path, dotted, value):
 def test_observer_pole_real_part_must_be_negative(tmp_path, dotted, real_part):
     """A pole at or right of the imaginary axis is no observer. The field declares
     ``high=0.0, low_open=True``, but ``low_open`` only opens the *lower* bound, so 0.0 passes
-    the file check today (the 0.0 case fails: see report)."""
+    the file check today (the 0.0 case fails: see report).
+    """
     n = 5 if "augmented" in dotted else 4
     poles = [-30.0] * n
     poles[0] = real_part
@@ -250,4 +253,5 @@ def test_every_default_passes_its_own_bounds():
 def test_dotted_names_are_the_ros_parameter_names():
     names = list(flat_dict(DetectorParams()))
     assert "eha.mass_kg" in names and "detection.variance_window" in names
-    assert all(re.fullmatch(r"(eha|observer|detection|service|plausibility|load_sim|load_sim_observer)\.[a-z0-9_]+", n) for n in names)
+    sections = "eha|observer|detection|service|plausibility|load_sim|load_sim_observer"
+    assert all(re.fullmatch(rf"({sections})\.[a-z0-9_]+", n) for n in names)

@@ -280,7 +280,8 @@ def test_restart_refills_windows_but_keeps_the_latch():
 def test_stamp_gap_restarts_observer_and_windows_without_false_jam():
     """Samples of two different runs joined by a 2 s stamp gap (a rig restart under another load):
     with the stamps, observer and windows restart and nothing is flagged; without them the
-    stale observer state produces the disturbance transient the restart avoids."""
+    stale observer state produces the disturbance transient the restart avoids.
+    """
     from eha_fdd.bench.scenarios import table_case, with_
     from eha_fdd.bench.simulate import simulate
 

@@ -1,12 +1,12 @@
 """Pressure feedback (Section 5.1.3) and the load simulator's observer (Section 5.1.1):
-achieved poles, estimates against the bench's load cell, switching between the observers."""
+achieved poles, estimates against the bench's load cell, switching between the observers.
+"""
 from __future__ import annotations
 
 import dataclasses
 
 import numpy as np
 import pytest
-from scipy.linalg import expm
 
 from eha_fdd.bench.scenarios import Scenario
 from eha_fdd.bench.simulate import simulate
@@ -70,7 +70,8 @@ def test_printed_eq_5_7_gain_is_no_design_for_eq_5_6():
 
 def test_thesis_joint_structure_is_unstable_for_the_load_simulator_in_si():
     """Why the load simulator's observer is augmented: the Eq. 5.6 state observer with the
-    Eq. 5.18-5.19 disturbance observer (measured p_L) fed back, built independently here."""
+    Eq. 5.18-5.19 disturbance observer (measured p_L) fed back, built independently here.
+    """
     ls = LoadSimParams()
     m = load_sim_model(ls)
     from eha_fdd.core.observers import place_checked
@@ -134,7 +135,8 @@ def test_load_sim_observer_tracks_the_load_cell(bench):
 
 def test_switching_observers_moves_the_estimate_by_no_step(bench):
     """Pressures lost at 3 s: the sensorless observer takes over from the pressure estimate and
-    drifts to its own (biased) equilibrium; a restart at that equilibrium would jump by the bias."""
+    drifts to its own (biased) equilibrium; a restart at that equilibrium would jump by the bias.
+    """
     k = 3000
     d, fed = disturbance(bench, "auto", upto=k)
     assert fed[:k].all() and not fed[k:].any()

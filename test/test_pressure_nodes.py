@@ -1,5 +1,6 @@
 """Pressure feedback through the detector node: used while the pressure topics arrive, WARN and
-the sensorless observer when they stop, detection going on; the load simulator's observer."""
+the sensorless observer when they stop, detection going on; the load simulator's observer.
+"""
 from __future__ import annotations
 
 import time
@@ -37,7 +38,7 @@ def test_optional_join_waits_only_while_the_optional_streams_are_live():
 # --- the live node ------------------------------------------------------------------------------
 rclpy = pytest.importorskip("rclpy")
 
-from conftest import dds_domain, ros_client, spin_until as _spin_until  # noqa: E402
+from conftest import dds_domain, ros_client, spin_until as _spin_until  # noqa: E402, I100
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402

@@ -1,5 +1,6 @@
 """Properties of the core for arbitrary inputs (hypothesis; derandomized, so every run checks
-the same examples and a failure reproduces)."""
+the same examples and a failure reproduces).
+"""
 from __future__ import annotations
 
 import math
@@ -99,7 +100,8 @@ def test_latch_rises_only_with_both_indicators_over_threshold(residuals, restart
                                 st.floats(allow_nan=True, allow_infinity=True)), max_size=200))
 def test_pairer_releases_in_stamp_order_only_complete_plausible_samples(parts):
     """Any order of parts, repeats, non-finite and implausible values: what comes out is complete,
-    finite, within bounds and strictly increasing in stamp between restarts of the time base."""
+    finite, within bounds and strictly increasing in stamp between restarts of the time base.
+    """
     bounds = (1.0, 2.0, 3.0, 4.0)
     pairer = StampPairer(4, 5_000_000, 10, bounds, 20_000_000)
     out = []

@@ -6,16 +6,15 @@ import shutil
 from pathlib import Path
 
 import numpy as np
-
-from eha_fdd.core.params import ServiceParams
 import pytest
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from eha_fdd.bench.scenarios import table_case, with_
 from eha_fdd.bench.simulate import simulate
+from eha_fdd.core.params import ServiceParams
 from eha_fdd.io.recordings import (GROUND_TRUTH_FILE, REQUIRED, RecordingError, read_ground_truth,
-                                read_recording, write_recording)
+                                   read_recording, write_recording)
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 T = STORE.types
@@ -84,7 +83,7 @@ def value_of(topic: str, k: int) -> float:
 
 
 def regular_records(n=N, delay_ns=None, jitter=None, skip=(), rng=None):
-    """n samples at 1 kHz on the four topics; value = (1000*topic index + k + 0.25) * 1e-5."""
+    """Make n samples at 1 kHz on the four topics; value = (1000*topic index + k + 0.25) * 1e-5."""
     delay_ns = delay_ns or {}
     recs = []
     for k in range(n):
@@ -151,7 +150,7 @@ def test_contract_layout_with_plain_rosbags(bag, signals):
         assert all(counts[t] == 2000 for t in types)
         k_check = {0, 700, 1999}       # first sample, the lock instant, last sample
         stamps_per_k: dict[int, dict[str, int]] = {k: {} for k in k_check}
-        wanted = [c for c in reader.connections]
+        wanted = list(reader.connections)
         ns_grid = {int(round(t * 1e9)): k for k, t in enumerate(signals["t"]) if k in k_check}
         for conn, _, raw in reader.messages(connections=wanted):
             msg = STORE.deserialize_cdr(raw, conn.msgtype)
@@ -398,7 +397,8 @@ def test_error_corrupt_mcap(mcap_bag, tmp_path, damage):
 def _silently_truncating_damage(src: Path, work: Path):
     """A 64-byte garble inside a chunk after which plain rosbags stops yielding messages without an
     error: every message it yields deserialises, but it yields fewer than metadata.yaml declares.
-    Found by scanning, so that the test does not depend on the byte layout of one rosbags version."""
+    Found by scanning, so that the test does not depend on the byte layout of one rosbags version.
+    """
     (f,) = src.glob("*.mcap")
     data = f.read_bytes()
     for off in range(2999, len(data) // 2, 1999):

@@ -57,7 +57,8 @@ def test_windowed_variance_precision_on_short_windows_with_offset():
     """Documented limit: the sliding update carries rounding of order eps*|mean|/sigma, so on
     1e6 + N(0,1) the relative error grows as the window shrinks (measured: n=200 4e-10,
     n=50 1e-9, n=10 5e-9) while numpy's two-pass is exact to 1e-15. Irrelevant for the
-    disturbance rate (mean ~0); bounded here so it cannot get worse unnoticed."""
+    disturbance rate (mean ~0); bounded here so it cannot get worse unnoticed.
+    """
     x = DATA["offset_1e6"]
     v = run(WindowedVariance(10), x)
     np.testing.assert_allclose(v[9:], trailing_var(x, 10), rtol=2e-8, atol=0)
@@ -213,7 +214,8 @@ def test_stall_partial_following_below_the_ratio_is_a_stall():
 
 def test_stall_reference_closing_in_on_a_rod_that_got_there_first_is_no_travel():
     """A saturated fast step: the rod overshoots to the plateau before the lagged reference
-    arrives and stays there; the reference's last millimetres approach the rod."""
+    arrives and stays there; the reference's last millimetres approach the rod.
+    """
     n = 400
     ref = np.concatenate([0.05 + np.linspace(0.0, 2e-3, 100), np.full(n - 100, 0.052)])
     rod = np.concatenate([0.05 + np.linspace(0.0, 2.3e-3, 60), np.full(n - 60, 0.0523)])

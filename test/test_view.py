@@ -1,5 +1,6 @@
 """Seeing what the detector sees: parameter reference, replay report, annotated bag, progress bars,
-Foxglove live view. The CLI is run as a user would (subprocess), on the reference recordings."""
+Foxglove live view. The CLI is run as a user would (subprocess), on the reference recordings.
+"""
 from __future__ import annotations
 
 import re
@@ -43,7 +44,8 @@ def test_parameter_reference_has_one_row_per_declared_parameter():
 # ------------------------------------------------------------------ replay --report / --annotate
 def _cropped(src: Path, dst: Path, start_s: float, end_s: float, holes=()) -> Path:
     """A short contract recording cut from a reference one, with samples removed at ``holes``
-    (stamp ranges [a, b) in s), written by the project's own writer."""
+    (stamp ranges [a, b) in s), written by the project's own writer.
+    """
     import numpy as np
 
     from eha_fdd.io.recordings import read_recording, write_recording
@@ -69,7 +71,7 @@ def short_bags(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def replays(short_bags):
-    """replay --json of both short recordings with --report, and of the jammed one with --annotate."""
+    """Run replay --json of both short recordings with --report, and of the jammed one with --annotate."""
     work = short_bags["work"]
     from test_cli import run_parallel
     return run_parallel({
@@ -150,16 +152,18 @@ def test_annotated_bag_holds_the_recording_and_the_replay(short_bags, replays):
     (orig_types, orig), (types, ann) = messages(short_bags["jammed"]), messages(short_bags["work"] / "annotated")
     for topic, msgs in orig.items():                        # every original message, byte for byte
         assert types[topic] == orig_types[topic] and ann[topic] == msgs
+    vector = "geometry_msgs/msg/Vector3Stamped"
     assert {t: types[t] for t in set(types) - set(orig_types)} == {
-        "/eha_fdd/disturbance": "geometry_msgs/msg/WrenchStamped", "/eha_fdd/residuals": "geometry_msgs/msg/Vector3Stamped",
-        "/eha_fdd/stall": "geometry_msgs/msg/Vector3Stamped", "/eha_fdd/indicators": "geometry_msgs/msg/Vector3Stamped", "/eha_fdd/jam": "std_msgs/msg/Bool"}
+        "/eha_fdd/disturbance": "geometry_msgs/msg/WrenchStamped", "/eha_fdd/residuals": vector,
+        "/eha_fdd/stall": vector, "/eha_fdd/indicators": vector, "/eha_fdd/jam": "std_msgs/msg/Bool"}
     s = read_recording(short_bags["jammed"])
-    out = Detector(DetectorParams()).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns)
+    out = Detector(DetectorParams()).run(s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m,
+                                         s.stamp_ns)
     dist = [store.deserialize_cdr(raw, "geometry_msgs/msg/WrenchStamped") for _, raw in ann["/eha_fdd/disturbance"]]
     stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in dist]
     assert stamps == s.stamp_ns.tolist() == [t for t, _ in ann["/eha_fdd/disturbance"]]   # log time = stamp here
     assert np.array_equal([m.wrench.force.x for m in dist], out["disturbance_n"])
-    ind = [store.deserialize_cdr(raw, "geometry_msgs/msg/Vector3Stamped").vector for _, raw in ann["/eha_fdd/indicators"]]
+    ind = [store.deserialize_cdr(raw, vector).vector for _, raw in ann["/eha_fdd/indicators"]]
     assert np.array_equal([v.x for v in ind], out["variance_n2_per_s2"], equal_nan=True)
     jam = [(t, store.deserialize_cdr(raw, "std_msgs/msg/Bool").data) for t, raw in ann["/eha_fdd/jam"]]
     first_true = next(t for t, v in jam if v)
@@ -187,6 +191,7 @@ def test_annotating_a_recording_with_live_outputs_puts_the_replay_beside_them(sh
         counts = {c.topic: c.msgcount for c in reader.connections}
     assert counts["/replay/eha_fdd/disturbance"] == counts["/eha_fdd/disturbance"] == 2897
     assert counts["/replay/eha_fdd/jam"] == counts["/eha_fdd/jam"]
+
 
 def test_foxglove_layout_is_generated_and_plots_the_annotated_topics(short_bags, replays):
     import json
@@ -250,7 +255,6 @@ def test_progress_bar_on_a_terminal_only_and_never_with_json(short_bags, replays
 # ------------------------------------------------------------------ Foxglove live view
 def test_run_foxglove_serves_the_signals_over_websocket():
     import asyncio
-    import os
     import socket
     import struct
     import time

@@ -1,5 +1,6 @@
 """Worst-case false-alarm search: the jam margin agrees with the latch, and the command is
-reproducible from its seed."""
+reproducible from its seed.
+"""
 from __future__ import annotations
 
 import json

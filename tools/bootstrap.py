@@ -15,12 +15,12 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-VENV = REPO / '.venv'
-BIN = VENV / 'bin'
-STAMP = VENV / '.bootstrap-stamp'
+VENV = REPO / ".venv"
+BIN = VENV / "bin"
+STAMP = VENV / ".bootstrap-stamp"
 # Everything that can change what pip would install.
-HASHED = ['requirements.txt', 'requirements-dev.txt', 'setup.py', 'setup.cfg', 'package.xml']
-PROFILES = {'demo': 'requirements.txt', 'test': 'requirements-dev.txt'}
+HASHED = ["requirements.txt", "requirements-dev.txt", "setup.py", "setup.cfg", "package.xml"]
+PROFILES = {"demo": "requirements.txt", "test": "requirements-dev.txt"}
 
 
 class BootstrapError(Exception):
@@ -28,41 +28,41 @@ class BootstrapError(Exception):
 
 
 def log(msg):
-    print(f'bootstrap: {msg}', file=sys.stderr, flush=True)
+    print(f"bootstrap: {msg}", file=sys.stderr, flush=True)
 
 
 def deps_digest():
     h = hashlib.sha256()
     for name in HASHED:
         p = REPO / name
-        h.update(name.encode() + b'\0')
-        h.update(p.read_bytes() if p.exists() else b'<missing>')
-        h.update(b'\0')
+        h.update(name.encode() + b"\0")
+        h.update(p.read_bytes() if p.exists() else b"<missing>")
+        h.update(b"\0")
     return h.hexdigest()
 
 
 def ensure_venv():
     # "Complete" = interpreter and pip both present; a half-created venv is rebuilt from scratch.
-    if (BIN / 'python').exists() and (BIN / 'pip').exists():
+    if (BIN / "python").exists() and (BIN / "pip").exists():
         return
     try:
         import venv
     except ImportError:
-        raise BootstrapError('python venv module missing (Debian/Ubuntu: apt install python3-venv)')
-    log('creating venv' if not VENV.exists() else 'recreating incomplete venv')
+        raise BootstrapError("python venv module missing (Debian/Ubuntu: apt install python3-venv)")
+    log("creating venv" if not VENV.exists() else "recreating incomplete venv")
     try:
         # A python without ensurepip (Debian without python3-venv) fails here with CalledProcessError.
         venv.EnvBuilder(with_pip=True, clear=True).create(str(VENV))
     except (subprocess.CalledProcessError, OSError) as e:
         shutil.rmtree(VENV, ignore_errors=True)
-        raise BootstrapError(f'could not create venv at {VENV} ({e.__class__.__name__}); '
-                             'on Debian/Ubuntu: apt install python3-venv')
+        raise BootstrapError(f"could not create venv at {VENV} ({e.__class__.__name__}); "
+                             "on Debian/Ubuntu: apt install python3-venv")
 
 
 def ensure_installed(profile):
     digest = deps_digest()
     # The test profile (requirements-dev.txt) is a superset of demo, so it satisfies both.
-    ok = {'demo': ('demo', 'test'), 'test': ('test',)}[profile]
+    ok = {"demo": ("demo", "test"), "test": ("test",)}[profile]
     try:
         stamp_digest, stamp_profile = STAMP.read_text().split()
     except (OSError, ValueError):
@@ -70,65 +70,65 @@ def ensure_installed(profile):
     if stamp_digest == digest and stamp_profile in ok:
         return
     if stamp_digest is None:
-        log('installing requirements (first run, ~1 min)')
+        log("installing requirements (first run, ~1 min)")
     else:
-        log('dependency files changed, reinstalling' if stamp_digest != digest
-            else f'installing {PROFILES[profile]}')
+        log("dependency files changed, reinstalling" if stamp_digest != digest
+            else f"installing {PROFILES[profile]}")
     # --use-pep517: legacy `setup.py develop` would honour setup.cfg's [develop] script_dir and
     # put the console scripts in .venv/lib/eha_fdd instead of .venv/bin.
-    cmd = [str(BIN / 'python'), '-m', 'pip', 'install', '--disable-pip-version-check', '-q',
-           '-r', str(REPO / PROFILES[profile]), '--use-pep517', '-e', str(REPO)]
+    cmd = [str(BIN / "python"), "-m", "pip", "install", "--disable-pip-version-check", "-q",
+           "-r", str(REPO / PROFILES[profile]), "--use-pep517", "-e", str(REPO)]
     rc = subprocess.call(cmd, cwd=REPO)
     if rc != 0:
-        raise BootstrapError(f'pip install failed (exit {rc}); see pip output above')
-    STAMP.write_text(f'{digest} {profile}\n')
+        raise BootstrapError(f"pip install failed (exit {rc}); see pip output above")
+    STAMP.write_text(f"{digest} {profile}\n")
 
 
 def child_env():
     env = dict(os.environ)
     # Keep the demo/tests off the LAN unless the caller explicitly chose a discovery range.
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     # Same effect as `activate`, so subprocesses (colcon, scripts) resolve to the venv.
-    env['VIRTUAL_ENV'] = str(VENV)
-    env['PATH'] = str(BIN) + os.pathsep + env.get('PATH', '')
-    env.pop('PYTHONHOME', None)
+    env["VIRTUAL_ENV"] = str(VENV)
+    env["PATH"] = str(BIN) + os.pathsep + env.get("PATH", "")
+    env.pop("PYTHONHOME", None)
     return env
 
 
 def names_target(args):
     # True if the user already passed a test file/node id (test/x.py, test/x.py::t), so adding the
     # whole `test` dir would run everything. Bare words are not paths: they may be `-k` values.
-    return any(('/' in a or '::' in a or a.endswith('.py')) and (REPO / a.split('::')[0]).exists()
-               for a in args if not a.startswith('-'))
+    return any(("/" in a or "::" in a or a.endswith(".py")) and (REPO / a.split("::")[0]).exists()
+               for a in args if not a.startswith("-"))
 
 
 def main(argv):
     if len(argv) < 1 or argv[0] not in PROFILES:
-        print('usage: bootstrap.py {demo|test} [args...]', file=sys.stderr)
+        print("usage: bootstrap.py {demo|test} [args...]", file=sys.stderr)
         return 2
     if sys.version_info < (3, 10):
-        raise BootstrapError(f'python >= 3.10 required, this is {sys.version.split()[0]}')
+        raise BootstrapError(f"python >= 3.10 required, this is {sys.version.split()[0]}")
     profile, extra = argv[0], argv[1:]
     ensure_venv()
     ensure_installed(profile)
-    if profile == 'demo':
-        cmd = [str(BIN / 'eha-fdd'), 'demo', *extra]
+    if profile == "demo":
+        cmd = [str(BIN / "eha-fdd"), "demo", *extra]
     else:
-        args = extra or ['-q']
-        cmd = [str(BIN / 'python'), '-m', 'pytest', *([] if names_target(args) else ['test']), *args]
+        args = extra or ["-q"]
+        cmd = [str(BIN / "python"), "-m", "pytest", *([] if names_target(args) else ["test"]), *args]
     try:
         rc = subprocess.call(cmd, cwd=REPO, env=child_env())
     except OSError as e:
-        raise BootstrapError(f'cannot run {cmd[0]}: {e.strerror}')
+        raise BootstrapError(f"cannot run {cmd[0]}: {e.strerror}")
     # pytest exit 5 = "no tests collected": not a failure for a scaffold with no tests yet / -k filters.
-    return 0 if profile == 'test' and rc == 5 else rc
+    return 0 if profile == "test" and rc == 5 else rc
 
 
-if __name__ == '__main__':
+if __name__ == "__main__":
     try:
         sys.exit(main(sys.argv[1:]))
     except BootstrapError as e:
-        print(f'bootstrap: error: {e}', file=sys.stderr)
+        print(f"bootstrap: error: {e}", file=sys.stderr)
         sys.exit(1)
     except KeyboardInterrupt:
         sys.exit(130)

@@ -1,8 +1,6 @@
 """eha-fdd demo: Table 5.1 case N jammed, and the same run free at the same load: live over ROS 2"""
 from __future__ import annotations
 
-
-
 NAME = "demo"
 HELP = "simulate a jam and the same run free, and detect"
 
@@ -15,7 +13,8 @@ def add_arguments(parser) -> None:
 
 def main(args) -> int:
     """Table 5.1 case N jammed, and the same run free at the same load: live over ROS 2
-    (bench, detector, evaluator processes) unless --offline; the offline verdict beside it."""
+    (bench, detector, evaluator processes) unless --offline; the offline verdict beside it.
+    """
     import io
 
     from ..io import param_file

@@ -11,7 +11,8 @@ HELP = "print the parameter file with units and sources"
 
 def add_arguments(parser) -> None:
     parser.add_argument("--write", metavar="FILE", help="write it to FILE instead")
-    parser.add_argument("--markdown", metavar="FILE.md", help="write the parameter reference table (docs/parameters.md)")
+    parser.add_argument("--markdown", metavar="FILE.md",
+                        help="write the parameter reference table (docs/parameters.md)")
 
 
 def main(args) -> int:

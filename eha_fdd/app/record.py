@@ -1,8 +1,6 @@
 """eha-fdd record: Live: record the contract topics into a new rosbag2 directory (live_io)."""
 from __future__ import annotations
 
-
-
 NAME = "record"
 HELP = "live: record the contract topics into a rosbag2 recording"
 

@@ -1,5 +1,6 @@
 """``eha-fdd replay BAG --report OUT_DIR``: one recording's detector signals as a PNG, and an HTML
-page embedding it with the JSON verdict, the parameters used and the input statistics."""
+page embedding it with the JSON verdict, the parameters used and the input statistics.
+"""
 from __future__ import annotations
 
 import base64
@@ -18,7 +19,7 @@ PANELS = ("position", "error", "disturbance", "rate", "variance", "travel", "pus
 
 
 def topic_counts(bag: str | Path) -> dict[str, tuple[str, int]]:
-    """topic -> (message type, message count), from the recording's metadata."""
+    """Each topic's (message type, message count), from the recording's metadata."""
     from rosbags.rosbag2 import Reader
 
     path = check_bag_dir(bag)
@@ -31,7 +32,8 @@ def topic_counts(bag: str | Path) -> dict[str, tuple[str, int]]:
 
 def stamp_holes(stamp_s: np.ndarray, sample_time_s: float) -> list[tuple[float, float, int]]:
     """(last stamp before, first stamp after, samples missing) of every hole in the 1 ms sequence:
-    where dropped or never-recorded samples are."""
+    where dropped or never-recorded samples are.
+    """
     steps = np.diff(stamp_s)
     idx = np.flatnonzero(steps > 1.5 * sample_time_s)
     return [(float(stamp_s[i]), float(stamp_s[i + 1]), int(round(steps[i] / sample_time_s)) - 1) for i in idx]
@@ -65,7 +67,8 @@ def input_statistics(bag: str | Path, s: Samples, det_params: DetectorParams) ->
 
 def plot_recording(path: Path, title: str, s: Samples, out: dict, det_params: DetectorParams) -> None:
     """The report figure: bench.plots' panels for one run, plus the jam stamp, the holes in the
-    stamps (dropped/missing samples) and where the decision was not armed."""
+    stamps (dropped/missing samples) and where the decision was not armed.
+    """
     import matplotlib.pyplot as plt
 
     from ..studies.plots import draw_run, finish_panels, panel_figure
@@ -95,7 +98,7 @@ def plot_recording(path: Path, title: str, s: Samples, out: dict, det_params: De
     ax["variance"].set_ylim(bottom=max(low, 1e-6))
     finish_panels(ax, d)
     ax["jam"].set_xlabel("header.stamp [s]   (orange: missing/dropped samples; purple: gap > "
-                         f"service.max_gap_s, observer restarted)")
+                         "service.max_gap_s, observer restarted)")
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=80)

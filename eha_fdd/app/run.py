@@ -1,8 +1,6 @@
 """eha-fdd run: Live: bench, detector and evaluator over DDS on this machine; print the jam flag."""
 from __future__ import annotations
 
-
-
 NAME = "run"
 HELP = "live: bench + detector + evaluator nodes, print the jam flag"
 

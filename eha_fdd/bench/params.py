@@ -120,16 +120,22 @@ class ScenarioParams:
     counterpart: bool = spec(False, "-", "Issue: the runs the thesis never made",
                              "with case: odd cases free at 14 kN, even jammed at 4 kN", mutable=("bench",))
     reference: str = spec("sine", "-", "Table 5.1", "reference kind",
-                          choices=("hold", "sine", "sawtooth", "steps", "random", "move", "transfer"), mutable=("bench",))
-    amplitude_m: float = spec(0.5e-3, "m", "Table 5.1 (0.25-1 mm)", "reference amplitude", 0.0, 0.05, mutable=("bench",))
+                          choices=("hold", "sine", "sawtooth", "steps", "random", "move", "transfer"),
+                          mutable=("bench",))
+    amplitude_m: float = spec(0.5e-3, "m", "Table 5.1 (0.25-1 mm)", "reference amplitude", 0.0, 0.05,
+                              mutable=("bench",))
     frequency_hz: float = spec(1.0, "Hz", "Table 5.1 (0.5-2 Hz)", "reference frequency", 0.0, 50.0, mutable=("bench",))
-    position_m: float = spec(0.05, "m", "Table 5.1 (50 mm)", "reference centre and initial position", 0.0, 0.2, mutable=("bench",))
+    position_m: float = spec(0.05, "m", "Table 5.1 (50 mm)", "reference centre and initial position", 0.0, 0.2,
+                             mutable=("bench",))
     load_n: float = spec(4000.0, "N", "Section 5.2 (4 kN free, 14 kN jammed)", "constant counter load",
                          -20000.0, 20000.0, mutable=("bench",))
-    load_sine_n: float = spec(0.0, "N", "Figs. 5.6-5.7 (1-2 kN)", "sinusoidal load amplitude", 0.0, 20000.0, mutable=("bench",))
-    load_sine_hz: float = spec(0.0, "Hz", "Figs. 5.6-5.7 (0.5-2 Hz)", "sinusoidal load frequency", 0.0, 50.0, mutable=("bench",))
+    load_sine_n: float = spec(0.0, "N", "Figs. 5.6-5.7 (1-2 kN)", "sinusoidal load amplitude", 0.0, 20000.0,
+                              mutable=("bench",))
+    load_sine_hz: float = spec(0.0, "Hz", "Figs. 5.6-5.7 (0.5-2 Hz)", "sinusoidal load frequency", 0.0, 50.0,
+                               mutable=("bench",))
     jam_s: float = spec(-1.0, "s", "chosen", "stamp at which the lock engages (< 0: never)", mutable=("bench",))
-    duration_s: float = spec(0.0, "s", "chosen", "stop publishing after this much scenario time (0: run on)", 0.0, mutable=("bench",))
+    duration_s: float = spec(0.0, "s", "chosen", "stop publishing after this much scenario time (0: run on)", 0.0,
+                             mutable=("bench",))
     seed: int = spec(0, "1", "chosen", "sensor-noise seed", 0, 2 ** 31 - 1)
 
 

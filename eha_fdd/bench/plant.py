@@ -1,5 +1,6 @@
 """Nonlinear rig: EHA (two chambers, shuttle valve, accumulator) coupled through a spring to
-the valve-controlled load simulator (Section 3.1), with a mechanical lock (rigid, or a stiff spring to the frame for a compliant jam).
+the valve-controlled load simulator (Section 3.1), with a mechanical lock (rigid, or a stiff spring
+to the frame for a compliant jam).
 
 Sign convention (interface contract): positions along EHA extension; the force on
 the EHA rod, k_s (y - x_p), is positive when it opposes extension. The load

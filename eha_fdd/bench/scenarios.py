@@ -69,7 +69,7 @@ class Scenario:
             ramp = 0.5 - 0.5 * np.cos(np.pi * np.clip(half / 0.4, 0.0, 1.0))
             back = 0.5 - 0.5 * np.cos(np.pi * np.clip((half - 1.0) / 0.4, 0.0, 1.0))
             wave = np.where(half < 1.0, ramp, 1.0 - back)
-        elif self.reference == "transfer": # one raised-cosine move by amplitude_m over 1 / frequency_hz
+        elif self.reference == "transfer":  # one raised-cosine move by amplitude_m over 1 / frequency_hz
             wave = 0.5 - 0.5 * np.cos(np.pi * np.minimum(tau * self.frequency_hz, 1.0))
         elif self.reference == "random":   # band-limited: 6 seeded sines up to frequency_hz
             rng = np.random.default_rng(self.seed + 7919)
@@ -89,7 +89,6 @@ class Scenario:
             else (tau > 0).astype(float)
         sine = self.load_sine_n * np.sin(2 * np.pi * self.load_sine_hz * tau)
         return np.where(t >= self.load_start_s, ramp * (self.load_n + sine), 0.0)
-
 
     def _pieces_n(self, t: np.ndarray) -> np.ndarray:
         out = np.zeros_like(t)

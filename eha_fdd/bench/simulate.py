@@ -143,7 +143,8 @@ class BenchRun:
 def simulate(scenario: Scenario, params: BenchParams | None = None,
              sample_time_s: float = 0.001) -> dict[str, np.ndarray]:
     """Simulate ``scenario`` from ``start_s`` to ``end_s``; return the signals of ``SIGNALS``
-    (SI; measured unless 'true_'), stamps from ``scenario.start_s`` in steps of ``sample_time_s``."""
+    (SI; measured unless 'true_'), stamps from ``scenario.start_s`` in steps of ``sample_time_s``.
+    """
     run = BenchRun(scenario, params, sample_time_s)
     n = int(round((scenario.end_s - scenario.start_s) / sample_time_s))
     rows = [run.step() for _ in range(n)]

@@ -26,7 +26,8 @@ from .spec import spec
 class EhaParams:
     """Linear EHA model of Eq. 3.56-3.60, converted to SI."""
 
-    mass_kg: float = spec(9.6, "kg", "Table 3.3 m_eha", "piston and rod mass", 0.0, low_open=True, mutable=("detector",))
+    mass_kg: float = spec(9.6, "kg", "Table 3.3 m_eha", "piston and rod mass", 0.0, low_open=True,
+                          mutable=("detector",))
     viscous_friction_n_s_per_m: float = spec(
         6300.0, "N*s/m", "Table 3.3 b_eha (6.3 N*s/mm)", "actuator viscous friction", 0.0, mutable=("detector",))
     piston_area_m2: float = spec(
@@ -45,7 +46,8 @@ class EhaParams:
         27.3e-4 + 1.93e-4, "kg*m^2", "Table 3.2 J_M + J_P", "motor + pump inertia J'_M",
         0.0, low_open=True, mutable=("detector",))
     motor_friction_n_m_s_per_rad: float = spec(
-        0.007 + 0.035, "N*m*s/rad", "Table 3.2 b_M + b_p_eha", "motor + pump viscous friction b'_M", 0.0, mutable=("detector",))
+        0.007 + 0.035, "N*m*s/rad", "Table 3.2 b_M + b_p_eha", "motor + pump viscous friction b'_M", 0.0,
+        mutable=("detector",))
     leakage_m3_per_s_pa: float = spec(
         0.0, "m^3/(s*Pa)", "Eq. 3.59 H (value not given; printed A has 0)",
         "pump leakage coefficient the observer assumes", 0.0, mutable=("detector",))
@@ -72,8 +74,10 @@ class LoadSimParams:
                                0.0, low_open=True, mutable=("detector",))
     viscous_friction_n_s_per_m: float = spec(6500.0, "N*s/m", "Table 3.1 b_p (6.5 N*s/mm)",
                                              "viscous friction", 0.0, mutable=("detector",))
-    supply_pressure_pa: float = spec(12e6, "Pa", "Table 3.1 p_s", "supply pressure", 0.0, low_open=True, mutable=("detector",))
-    bulk_modulus_pa: float = spec(1300e6, "Pa", "Table 3.1 beta", "oil bulk modulus", 0.0, low_open=True, mutable=("detector",))
+    supply_pressure_pa: float = spec(12e6, "Pa", "Table 3.1 p_s", "supply pressure", 0.0, low_open=True,
+                                     mutable=("detector",))
+    bulk_modulus_pa: float = spec(1300e6, "Pa", "Table 3.1 beta", "oil bulk modulus", 0.0, low_open=True,
+                                  mutable=("detector",))
 
 
 # --- Chapter 5: observers (Sections 5.1.2, 5.1.3) ------------------------------
@@ -94,10 +98,12 @@ class ObserverParams:
                                 "real parts of the 4 state-observer poles (thesis structure)",
                                 high=0.0, high_open=True, mutable=("detector",))
     state_poles_im: list = spec([0.0, 1646.9, -1646.9, 0.0], "rad/s", "Eq. 5.13",
-                                "imaginary parts of the 4 state-observer poles (thesis structure)", mutable=("detector",))
+                                "imaginary parts of the 4 state-observer poles (thesis structure)",
+                                mutable=("detector",))
     disturbance_gain_per_s: float = spec(
         3000.0, "1/s", "chosen: Eq. 5.17-5.19 L_1, value not printed",
-        "auxiliary-variable disturbance-observer gain L_1 (thesis structure)", 0.0, low_open=True, mutable=("detector",))
+        "auxiliary-variable disturbance-observer gain L_1 (thesis structure)", 0.0, low_open=True,
+        mutable=("detector",))
     augmented_poles_re: list = spec(
         [-30.0, -400.0, -400.0, -100.0, -60.0], "rad/s",
         "chosen: Eq. 5.13 hydraulic pair kept, slow poles moved (notes, observer structure)",
@@ -116,16 +122,19 @@ class ObserverParams:
         "1.9 kN/s std in a hold (README, pressure feedback)",
         "real parts of the 4 poles of the pressure-feedback observer", high=0.0, high_open=True, mutable=("detector",))
     pressure_poles_im: list = spec([0.0, 0.0, 0.0, 0.0], "rad/s", "chosen",
-                                   "imaginary parts of the 4 poles of the pressure-feedback observer", mutable=("detector",))
+                                   "imaginary parts of the 4 poles of the pressure-feedback observer",
+                                   mutable=("detector",))
     pressure_timeout_s: float = spec(0.1, "s", "chosen: 100 missed samples",
-                                     "no pressure message for this long -> sensorless fallback (WARN)", 0.002, 60.0, mutable=("detector",))
+                                     "no pressure message for this long -> sensorless fallback (WARN)", 0.002, 60.0,
+                                     mutable=("detector",))
 
 
 # --- Section 5.1.1: the load simulator's observers ---------------------------------
 @dataclass
 class LoadSimObserverParams:
     """State + disturbance observer of the valve-controlled load simulator with pressure feedback
-    (Sections 5.1.1, 5.1.3), from load_sim/position, valve_command and pressure_a|b."""
+    (Sections 5.1.1, 5.1.3), from load_sim/position, valve_command and pressure_a|b.
+    """
 
     enabled: bool = spec(False, "-", "project: Section 5.1.1 observer as an option of the detector",
                          "run it and publish load_sim/estimated_force")
@@ -154,7 +163,8 @@ class DetectionParams:
     variance_window: int = spec(200, "samples", "Eq. 5.21 n (value not printed; chosen)",
                                 "window of the disturbance-rate variance", 2, 1_000_000, mutable=("evaluator",))
     error_window: int = spec(200, "samples", "Eq. 5.24-5.25 moving average (length not printed; chosen)",
-                             "window of the moving average of |reference - position|", 1, 1_000_000, mutable=("evaluator",))
+                             "window of the moving average of |reference - position|", 1, 1_000_000,
+                             mutable=("evaluator",))
     variance_threshold_n2_per_s2: float = spec(
         5.6e8, "(N/s)^2", "Eq. 5.20 tau (not printed): 3x the max over the 12 free bench runs "
         "(Table 5.1 even cases at 4 kN + odd counterparts at 14 kN; README, Calibration)",
@@ -168,13 +178,17 @@ class DetectionParams:
                        "thesis on held-out randomized runs (README, Detection methods)",
                        "thesis: variance of the disturbance rate AND moving average of |e|; flow: RMS of the "
                        "pump/rod flow mismatch AND moving average of |e|; stall: reference travel while the rod "
-                       "stays put AND the drive pushing towards it", choices=("thesis", "flow", "stall"), mutable=("evaluator",))
+                       "stays put AND the drive pushing towards it", choices=("thesis", "flow", "stall"),
+                       mutable=("evaluator",))
     flow_cutoff_hz: float = spec(10.0, "Hz", "chosen: above the 0.2-3 Hz demands, below quantization noise",
-                                 "low-pass of both velocities in the flow mismatch", 0.0, 500.0, low_open=True, mutable=("detector",))
+                                 "low-pass of both velocities in the flow mismatch", 0.0, 500.0, low_open=True,
+                                 mutable=("detector",))
     flow_leak_time_constant_s: float = spec(
         1.0, "s", "chosen: loads change over seconds; the jam signature within 0.2 s",
-        "high-pass time constant removing the leakage flow from the flow mismatch", 0.0, 600.0, low_open=True, mutable=("detector",))
-    flow_window: int = spec(100, "samples", "chosen: 0.1 s", "window of the RMS flow mismatch", 1, 1_000_000, mutable=("evaluator",))
+        "high-pass time constant removing the leakage flow from the flow mismatch", 0.0, 600.0, low_open=True,
+        mutable=("detector",))
+    flow_window: int = spec(100, "samples", "chosen: 0.1 s", "window of the RMS flow mismatch", 1, 1_000_000,
+                            mutable=("evaluator",))
     flow_threshold_m_per_s: float = spec(
         1.26e-2, "m/s", "1.25x the max over 40 free randomized bench runs (seeds 1000-1039; README)",
         "threshold on the RMS flow mismatch (method flow)", 0.0, low_open=True, mutable=("evaluator",))
@@ -188,7 +202,8 @@ class DetectionParams:
                                      "(method stall)", 0.0, 1.0)
     stall_travel_threshold_m: float = spec(
         1e-4, "m", "chosen: above the ~65 um a rod sticks by friction on the randomized bench",
-        "reference travel while the rod stays put that confirms a stall (method stall)", 0.0, low_open=True, mutable=("evaluator",))
+        "reference travel while the rod stays put that confirms a stall (method stall)", 0.0, low_open=True,
+        mutable=("evaluator",))
     stall_force_window_s: float = spec(0.1, "s", "chosen: a lock builds kN within 0.1 s, a 2 kN 2 Hz load "
                                        "sine changes < 2.5 kN", "horizon of the push (method stall)", 0.001, 10.0)
     stall_push_threshold_n: float = spec(
@@ -226,7 +241,8 @@ class ServiceParams:
 @dataclass
 class PlausibilityParams:
     """Physical bounds of the input samples: a sample beyond one is a sensor or transport fault,
-    dropped and counted like a non-finite one (never fed to the observer)."""
+    dropped and counted like a non-finite one (never fed to the observer).
+    """
 
     position_limit_m: float = spec(0.2, "m", "Section 4.2: 200 mm total stroke",
                                    "bound on |position| and |position reference|", 0.0, low_open=True)

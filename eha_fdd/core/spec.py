@@ -12,6 +12,7 @@ import math
 from dataclasses import field
 from typing import Any, Iterator
 
+
 class ParameterError(ValueError):
     """A parameter file or value is invalid; the message names the parameter."""
 

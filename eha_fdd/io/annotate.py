@@ -37,7 +37,8 @@ def check_target(path: str | Path) -> Path:
 def write_annotated(bag: str | Path, out_bag: str | Path, s: Samples, out: dict, status_period_s: float) -> str:
     """Copy ``bag`` to ``out_bag`` (MCAP, which Foxglove opens) with the replay ``out``
     (``Detector.run`` over ``s``) added; ``/eha_fdd/jam`` on its first sample, on every change
-    and every ``status_period_s`` of stamps, as the evaluator does. Returns the output prefix."""
+    and every ``status_period_s`` of stamps, as the evaluator does. Returns the output prefix.
+    """
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
     src, dst = check_bag_dir(bag), check_target(out_bag)
@@ -49,9 +50,8 @@ def write_annotated(bag: str | Path, out_bag: str | Path, s: Samples, out: dict,
     zero = Vector3(x=0.0, y=0.0, z=0.0)
     row = {int(ns): k for k, ns in enumerate(s.stamp_ns.tolist())}
     cols = {name: out[name].tolist() for name in ("disturbance_n", "rate_n_per_s", "abs_error_m",
-                                                   "flow_mismatch_m_per_s", "stall_travel_m", "stall_push_n",
-                                                   "variance_n2_per_s2",
-                                                   "error_mean_m", "flow_rms_m_per_s", "jam")}
+                                                  "flow_mismatch_m_per_s", "stall_travel_m", "stall_push_n",
+                                                  "variance_n2_per_s2", "error_mean_m", "flow_rms_m_per_s", "jam")}
     period_ns = int(round(status_period_s * 1e9))
     bit = {topic: 1 << i for i, topic in enumerate(REQUIRED)}
     parts: dict[int, int] = {}   # stamp -> topics seen (bit mask)
@@ -112,7 +112,8 @@ LAYOUT_FILE = Path(__file__).resolve().parents[2] / "config" / "foxglove_layout.
 def foxglove_layout(detection: DetectionParams | None = None) -> dict:
     """A Foxglove Studio layout (Layouts > Import from file) of the inputs and outputs: one Plot
     panel each for position/reference, disturbance/load cell, rate, both methods' indicators, jam flag.
-    Time axis: receive (log) time, which an annotated bench recording keeps equal to the stamps."""
+    Time axis: receive (log) time, which an annotated bench recording keeps equal to the stamps.
+    """
     d = detection or DetectionParams()
     plots = [
         ("EHA position and reference [m]", [("/eha/position_reference.position[0]", "reference"),
@@ -130,8 +131,9 @@ def foxglove_layout(detection: DetectionParams | None = None) -> dict:
          [("/eha_fdd/stall.vector.y", "push")]),
         ("jam flag", [("/eha_fdd/jam.data", "jam")]),
     ]
-    config = {f"Plot!eha{i}": {"foxglovePanelTitle": title, "paths": [{"value": v, "label": label, "enabled": True,
-                                                          "timestampMethod": "receiveTime"} for v, label in paths],
+    config = {f"Plot!eha{i}": {"foxglovePanelTitle": title,
+                               "paths": [{"value": v, "label": label, "enabled": True, "timestampMethod": "receiveTime"}
+                                         for v, label in paths],
                                "showLegend": True, "isSynced": True, "xAxisVal": "timestamp"}
               for i, (title, paths) in enumerate(plots)}
     ids = list(config)

@@ -67,7 +67,7 @@ def _deep_merge(into: dict, new: dict) -> None:
 
 
 def load_detector_params(path: str | Path | None = None, extra_sections: dict[str, type] | None = None):
-    """DetectorParams from a parameter file (defaults when ``path`` is None).
+    """The DetectorParams of a parameter file (defaults when ``path`` is None).
 
     ``extra_sections`` names further top-level sections the file may hold (e.g. the
     bench's), which are returned alongside: ``(DetectorParams, {section: obj})``.
@@ -76,7 +76,6 @@ def load_detector_params(path: str | Path | None = None, extra_sections: dict[st
     raw = read_parameter_file(path, contract.NODES) if path else {}
     parts = split_sections(raw, {**own, **(extra_sections or {})})
     return DetectorParams(**{k: parts.pop(k) for k in own}), parts
-
 
 
 def load(path: str | Path | None) -> tuple[DetectorParams, BenchParams]:
@@ -141,7 +140,9 @@ def _range_text(meta: dict) -> str:
         return ""
     lo = "-inf" if low is None else f"{low:g}"
     hi = "inf" if high is None else f"{high:g}"
-    return f"{'(' if meta.get('low_open') or low is None else '['}{lo}, {hi}{')' if meta.get('high_open') or high is None else ']'}"
+    opening = "(" if meta.get("low_open") or low is None else "["
+    closing = ")" if meta.get("high_open") or high is None else "]"
+    return f"{opening}{lo}, {hi}{closing}"
 
 
 def render_markdown(det: DetectorParams | None = None, bench: BenchParams | None = None) -> str:

@@ -1,5 +1,6 @@
 """Progress bars (tqdm) on stderr for the long commands: shown only on a terminal and never with
-``--json``, so piped and scripted output stays exactly what it was."""
+``--json``, so piped and scripted output stays exactly what it was.
+"""
 from __future__ import annotations
 
 import sys

@@ -125,7 +125,8 @@ class BenchNode(Node):
         p50, p99, mx = np.percentile(ticks, 50), np.percentile(ticks, 99), ticks.max()
         lag = self._behind_max
         self._behind_max = 0
-        publish_status(self, self.pub_diag, "timer", "bench", DiagnosticStatus.WARN if lag > 20 else DiagnosticStatus.OK,
+        level = DiagnosticStatus.WARN if lag > 20 else DiagnosticStatus.OK
+        publish_status(self, self.pub_diag, "timer", "bench", level,
                        f"timer period p50 {p50:.3f} ms, p99 {p99:.3f} ms", (
                            ("period p50 [ms]", f"{p50:.3f}"), ("period p99 [ms]", f"{p99:.3f}"),
                            ("period max [ms]", f"{mx:.3f}"), ("samples behind max", str(lag)),

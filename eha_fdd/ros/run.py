@@ -1,5 +1,6 @@
 """``eha-fdd run``: bench, detector and evaluator as three processes, plus a monitor that prints
-the jam flag's changes and the nodes' last diagnostics (no ros2 launch on this machine)."""
+the jam flag's changes and the nodes' last diagnostics (no ros2 launch on this machine).
+"""
 from __future__ import annotations
 
 import os
@@ -35,7 +36,8 @@ def _check_alive(procs) -> None:
 
 def _final_statuses(executor, received: dict, timeout_s: float = 3.0) -> None:
     """Spin until every node has sent its status once more (they send one per
-    ``service.status_period_s``), so the diagnostics returned describe the end of the run."""
+    ``service.status_period_s``), so the diagnostics returned describe the end of the run.
+    """
     end = time.monotonic()
     while any(t < end for t in received.values()) and time.monotonic() - end < timeout_s:
         executor.spin_once(timeout_sec=0.05)

@@ -1,5 +1,6 @@
 """Detector figures: the thesis-style case pair (Figs. 5.23-5.28), and the panels it shares with
-the replay report (``eha_fdd.app.report``): one run's signals drawn onto named axes."""
+the replay report (``eha_fdd.app.report``): one run's signals drawn onto named axes.
+"""
 from __future__ import annotations
 
 from pathlib import Path
@@ -70,7 +71,8 @@ def finish_panels(axes: dict, detection: DetectionParams) -> None:
 def plot_case_pair(case: int, det_params: DetectorParams, bench_params: BenchParams, out_dir: Path,
                    counterpart: bool = False) -> Path:
     """Write ``case<N>.png``: reference/position, disturbance rate, its variance, moving
-    average of |e| (thresholds dashed) and the jam flag, for the jammed and the free run."""
+    average of |e| (thresholds dashed) and the jam flag, for the jammed and the free run.
+    """
     import matplotlib.pyplot as plt
 
     odd = case if case % 2 else case - 1

@@ -45,7 +45,8 @@ class CaseResult:
 
 def detect(signals: dict, det_params: DetectorParams) -> dict:
     """Run the detector over simulated ``signals``; the chamber pressures are used as
-    ``observer.pressure_feedback`` says (never with ``off``)."""
+    ``observer.pressure_feedback`` says (never with ``off``).
+    """
     return Detector(det_params).run(signals["torque_n_m"], signals["position_m"],
                                     signals["speed_rad_per_s"], signals["reference_m"],
                                     pressure_a_pa=signals["pressure_a_pa"], pressure_b_pa=signals["pressure_b_pa"])

@@ -28,7 +28,8 @@ LOAD_BINS_N = (-16e3, -3e3, -2e3, -1e3, 0.0, 1e3, 2e3, 3e3, 16e3)
 
 def run_observers(det: DetectorParams, sig: dict) -> dict[str, np.ndarray]:
     """Estimates over the bench signals ``sig``: ``<signal>_<mode>`` arrays (modes sensorless,
-    pressure, load_sim) and the measured counterparts ``<signal>_measured``."""
+    pressure, load_sim) and the measured counterparts ``<signal>_measured``.
+    """
     T = det.detection.sample_time_s
     inputs = list(zip(sig["torque_n_m"], sig["position_m"], sig["speed_rad_per_s"], sig["reference_m"],
                       sig["pressure_a_pa"], sig["pressure_b_pa"]))
@@ -87,7 +88,8 @@ def error_table(t: np.ndarray, est: dict[str, np.ndarray], settled_s: float = SE
 def shuttle_table(t: np.ndarray, est: dict[str, np.ndarray], settled_s: float = SETTLED_S) -> list[dict]:
     """Disturbance error by measured load: mean (offset) and standard deviation (what the rate
     sees) per bin, per EHA observer -- where the shuttle valve is partially open, the sensorless
-    model's single loaded chamber is wrong."""
+    model's single loaded chamber is wrong.
+    """
     settled = t >= settled_s
     load = est["disturbance_n_measured"][settled]
     rows = []
