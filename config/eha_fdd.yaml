@@ -50,6 +50,7 @@
       reorder_window_s: 0.05  # [s] an incomplete sample is dropped once a complete one this much newer exists; chosen: 50 samples; topics are delivered independently
       executor: events  # [-] rclpy executor of the node: single (SingleThreadedExecutor), multi (MultiThreadedExecutor), events (rclpy.experimental.EventsExecutor); benchmarks/live_pipeline.py (RESULTS.md): least CPU, lowest p99
       qos_depth: 1000  # [messages] history depth of the 1 kHz signal topics the node subscribes and publishes; chosen: 1 s of 1 kHz input survives a busy CPU
+      hardware_id: ''  # [-] hardware_id of the node's /diagnostics tasks; empty: the node's namespace without the leading '/', or 'eha' in the root namespace; diagnostic_msgs/DiagnosticStatus hardware_id; the namespace by default, so /left and /right report two actuators (config/diagnostic_aggregator.yaml)
     plausibility:  # Physical bounds of the input samples: a sample beyond one is a sensor or transport fault,
       position_limit_m: 0.2  # [m] bound on |position| and |position reference|; Section 4.2: 200 mm total stroke
       speed_limit_rad_per_s: 1000.0  # [rad/s] bound on |motor speed|; chosen: ~9550 rpm, beyond any servo motor of the 1FK7083's size (Section 4.2)

@@ -236,6 +236,14 @@ class ServiceParams:
     qos_depth: int = spec(1000, "messages", "chosen: 1 s of 1 kHz input survives a busy CPU",
                           "history depth of the 1 kHz signal topics the node subscribes and publishes",
                           1, 100_000)
+    hardware_id: str = spec("", "-", "diagnostic_msgs/DiagnosticStatus hardware_id; the namespace by default, so "
+                            "/left and /right report two actuators (config/diagnostic_aggregator.yaml)",
+                            "hardware_id of the node's /diagnostics tasks; empty: the node's namespace without "
+                            "the leading '/', or 'eha' in the root namespace")
+
+    def hardware(self, namespace: str) -> str:
+        """The hardware_id to report for a node in ``namespace``."""
+        return self.hardware_id or namespace.strip("/") or "eha"
 
 
 @dataclass

@@ -6,7 +6,8 @@ Publishes   eha/position, eha/motor_speed, eha/torque_command, eha/position_refe
             bench/locked (std_msgs/Bool, latched): ground truth of the mechanical lock
             /diagnostics: timer jitter and late samples
 Service     bench/lock (std_srvs/SetBool): engage (true) or release (false) the lock now
-Parameters  scenario.* (bench.params.ScenarioParams; changeable at run time except seed), bench.*
+Parameters  scenario.* (bench.params.ScenarioParams; changeable at run time except seed), bench.*,
+            service.* (core.params.ServiceParams: hardware_id of the status, executor)
 Stamps are scenario time (first sample at 17.000 s, as ``eha-fdd simulate``), 1 ms apart; a
 late timer catches up by publishing every sample that is due, so the rate stays 1 kHz on average.
 """
@@ -27,6 +28,7 @@ from .. import contract
 from ..bench.params import BenchParams, LiveBenchParams, ScenarioParams
 from ..bench.scenarios import from_params
 from ..bench.simulate import OPTIONAL_SIGNALS, REQUIRED_SIGNALS, SIGNALS, BenchRun
+from ..core.params import ServiceParams
 from .common import LATCHED_QOS, SENSOR_QOS, STATUS_QOS, ParameterBinding, publish_status, run_node
 
 _I = {name: i for i, name in enumerate(SIGNALS)}
@@ -36,8 +38,8 @@ class BenchNode(Node):
     def __init__(self):
         super().__init__("bench")
         self.params = ParameterBinding(
-            self, "bench", {"bench": BenchParams(), "scenario": ScenarioParams(), "live": LiveBenchParams()},
-            on_change=self._on_change)
+            self, "bench", {"bench": BenchParams(), "scenario": ScenarioParams(), "live": LiveBenchParams(),
+                            "service": ServiceParams()}, on_change=self._on_change)
         v = self.params.values
         self.run = BenchRun(from_params(v["scenario"]), v["bench"])
         self.T = self.run.T
@@ -126,7 +128,8 @@ class BenchNode(Node):
         lag = self._behind_max
         self._behind_max = 0
         level = DiagnosticStatus.WARN if lag > 20 else DiagnosticStatus.OK
-        publish_status(self, self.pub_diag, "timer", "bench", level,
+        hardware = self.params.values["service"].hardware(self.get_namespace())
+        publish_status(self, self.pub_diag, "timer", hardware, level,
                        f"timer period p50 {p50:.3f} ms, p99 {p99:.3f} ms", (
                            ("period p50 [ms]", f"{p50:.3f}"), ("period p99 [ms]", f"{p99:.3f}"),
                            ("period max [ms]", f"{mx:.3f}"), ("samples behind max", str(lag)),
