@@ -26,7 +26,7 @@ def _analyzers() -> dict:
 
 
 def _matches(analyzer: dict, name: str) -> bool:
-    """GenericAnalyzer's match(): an exact name or expected name, a prefix, a substring."""
+    """Whether the analyzer takes ``name`` (GenericAnalyzer::match: exact or expected name, prefix, substring)."""
     return (name in analyzer.get("name", []) + analyzer.get("expected", [])
             or any(name.startswith(s) for s in analyzer.get("startswith", []))
             or any(s in name for s in analyzer.get("contains", [])))
