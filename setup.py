@@ -25,6 +25,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*.yaml")),
+        ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
         *tree_data_files("bags", "share/" + package_name + "/bags"),
     ],
     # ROS deps come from the system on a ROS install (package.xml/rosdep) and from requirements.txt in a venv.
@@ -42,6 +43,7 @@ setup(
             "detector = eha_fdd.ros.detector:main",
             "evaluator = eha_fdd.ros.evaluator:main",
             "bench = eha_fdd.ros.bench:main",
+            "foxglove = eha_fdd.ros.foxglove:main",
         ],
     },
 )

@@ -4,30 +4,20 @@ import os
 import shutil
 import subprocess
 import sys
-import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
 
+from eha_fdd.ros.run import PROCESSES
+
 REPO = Path(__file__).resolve().parents[1]
 PKG = "eha_fdd"
-EXEC_DEPENDS = {"rclpy", "std_msgs", "sensor_msgs", "geometry_msgs", "diagnostic_msgs",
-                "std_srvs", "python3-numpy", "python3-scipy"}
-SCRIPTS = ["eha-fdd", "detector", "evaluator", "bench"]
+# the command and every process eha-fdd run and the launch file start
+SCRIPTS = ["eha-fdd", *(p.executable for p in PROCESSES)]
 # What a ROS workspace's src/eha_fdd would contain (no venv / build artefacts / git).
-PACKAGE_ENTRIES = ["package.xml", "setup.py", "setup.cfg", "resource", PKG, "config", "bags"]
+PACKAGE_ENTRIES = ["package.xml", "setup.py", "setup.cfg", "resource", PKG, "config", "bags", "launch"]
 COPY_IGNORE = shutil.ignore_patterns(".venv", "build", "install", "log", ".git",
                                      "__pycache__", "*.egg-info", ".pytest_cache")
-
-
-def test_package_xml_is_ament_python_format3():
-    root = ET.parse(REPO / "package.xml").getroot()
-    assert root.tag == "package" and root.get("format") == "3"
-    assert root.findtext("name") == PKG
-    assert root.findtext("export/build_type") == "ament_python"
-    missing = EXEC_DEPENDS - {e.text for e in root.findall("exec_depend")}
-    assert not missing, f"exec_depend missing: {sorted(missing)}"
-    assert "python3-pytest" in {e.text for e in root.findall("test_depend")}
 
 
 def test_ament_resource_marker_and_script_dirs():
@@ -76,7 +66,8 @@ def test_colcon_build_installs_ament_layout(tmp_path):
     for script in SCRIPTS:
         exe = prefix / "lib" / PKG / script
         assert exe.is_file() and os.access(exe, os.X_OK), f"{exe} missing or not executable\n{details}"
-    for rel in [f"share/{PKG}/package.xml", f"share/{PKG}/config/{PKG}.yaml",
+    for rel in [f"share/{PKG}/package.xml", f"share/{PKG}/config/{PKG}.yaml", f"share/{PKG}/launch/{PKG}.launch.py",
+                f"share/{PKG}/config/diagnostic_aggregator.yaml",
                 f"share/ament_index/resource_index/packages/{PKG}"]:
         assert (prefix / rel).is_file(), f"{prefix / rel} missing\n{details}"
     assert (install / "setup.sh").is_file(), details

@@ -1,6 +1,6 @@
 rosbag2_bagfile_information:
-  compression_format: zstd
-  compression_mode: file
+  compression_format: ''
+  compression_mode: ''
   custom_data: null
   duration:
     nanoseconds: 12999000000
@@ -8,17 +8,25 @@ rosbag2_bagfile_information:
   - duration:
       nanoseconds: 12999000000
     message_count: 65000
-    path: case9.mcap.zstd
+    path: case9.mcap
     starting_time:
       nanoseconds_since_epoch: 17000000000
   message_count: 65000
   relative_file_paths:
-  - case9.mcap.zstd
-  ros_distro: rosbags
+  - case9.mcap
+  ros_distro: jazzy
   starting_time:
     nanoseconds_since_epoch: 17000000000
   storage_identifier: mcap
   topics_with_message_count:
+  - message_count: 13000
+    topic_metadata:
+      name: /eha/torque_command
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: sensor_msgs/msg/JointState
+      type_description_hash: 
+        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
   - message_count: 13000
     topic_metadata:
       name: /eha/position
@@ -30,14 +38,6 @@ rosbag2_bagfile_information:
   - message_count: 13000
     topic_metadata:
       name: /eha/motor_speed
-      offered_qos_profiles: []
-      serialization_format: cdr
-      type: sensor_msgs/msg/JointState
-      type_description_hash: 
-        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 13000
-    topic_metadata:
-      name: /eha/torque_command
       offered_qos_profiles: []
       serialization_format: cdr
       type: sensor_msgs/msg/JointState

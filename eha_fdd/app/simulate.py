@@ -17,7 +17,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
     parser.add_argument("--duration", type=float, metavar="S", help="seconds from the start (default: the case's 13 s)")
     parser.add_argument("--contract-only", action="store_true", help="only the required topics and /eha/load_force")
-    parser.add_argument("--compress", action="store_true", help="zstd-compress the storage file (rosbag2 file mode)")
+    parser.add_argument("--compress", action="store_true",
+                        help="zstd, as rosbag2 does: MCAP chunk compression, SQLite3 file mode")
 
 
 def main(args) -> int:

@@ -29,6 +29,7 @@ REQUIRED = {t.path: (t.msgtype, t.field) for t in contract.INPUTS}
 COLUMNS = ("torque_n_m", "position_m", "speed_rad_per_s", "reference_m")
 LOAD_FORCE_TOPIC = contract.LOAD_FORCE.path
 GROUND_TRUTH_FILE = "ground_truth.json"
+ROS_DISTRO = "jazzy"   # of the typestore (Stores.ROS2_JAZZY), written into metadata.yaml
 
 
 class RecordingError(ValueError):
@@ -309,7 +310,9 @@ def write_recording(path: str | Path, signals: dict[str, np.ndarray], storage: s
     """Write bench ``signals`` (``bench.simulate.SIGNALS``) as a contract recording.
 
     Refuses to touch an existing path. ``ground_truth`` is stored beside the
-    storage file as ``ground_truth.json`` (rosbag2 readers ignore extra files).
+    storage file as ``ground_truth.json`` (rosbag2 readers ignore extra files). ``compress``: zstd
+    as rosbag2 does it, inside the MCAP file's chunks (Foxglove and the mcap tools read them), or
+    the whole SQLite3 file (its storage compresses nothing itself).
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
 
@@ -341,7 +344,8 @@ def write_recording(path: str | Path, signals: dict[str, np.ndarray], storage: s
     writer = Writer(path, version=9, storage_plugin=plugin)
     if compress:
         from rosbags.rosbag2 import CompressionFormat, CompressionMode
-        writer.set_compression(CompressionMode.FILE, CompressionFormat.ZSTD)
+        writer.set_compression(CompressionMode.STORAGE if plugin == StoragePlugin.MCAP else CompressionMode.FILE,
+                               CompressionFormat.ZSTD)
     with writer:
         conns = {t: writer.add_connection(t.path, t.msgtype, typestore=store) for t, _ in topics}
         force = writer.add_connection(LOAD_FORCE_TOPIC, contract.LOAD_FORCE.msgtype, typestore=store)
@@ -356,6 +360,8 @@ def write_recording(path: str | Path, signals: dict[str, np.ndarray], storage: s
             msg = WrenchStamped(header=header, wrench=Wrench(force=Vector3(x=cols["load_force_n"][k], y=0.0, z=0.0),
                                                              torque=Vector3(x=0.0, y=0.0, z=0.0)))
             writer.write(force, ns, store.serialize_cdr(msg, msg.__msgtype__))
+    meta = path / "metadata.yaml"   # rosbags names itself; the messages are Jazzy's (type hashes)
+    meta.write_text(meta.read_text().replace("ros_distro: rosbags", f"ros_distro: {ROS_DISTRO}"))
     if ground_truth is not None:
         (path / GROUND_TRUTH_FILE).write_text(json.dumps(ground_truth, indent=2) + "\n")
     return path

@@ -1,5 +1,6 @@
 """``eha-fdd run``: bench, detector and evaluator as three processes, plus a monitor that prints
-the jam flag's changes and the nodes' last diagnostics (no ros2 launch on this machine).
+the jam flag's changes and the nodes' last diagnostics. ``PROCESSES`` is the one list of an
+actuator's processes: ``launch/eha_fdd.launch.py`` starts the same ones.
 """
 from __future__ import annotations
 
@@ -8,17 +9,40 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 
-NODES = ("bench", "detector", "evaluator")
 LEVELS = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
 
 
+@dataclass(frozen=True)
+class Process:
+    """One process of a live actuator."""
+
+    executable: str             # the script in lib/eha_fdd (setup.py) and the module eha_fdd.ros.<executable>
+    switch: str | None = None   # the launch argument that turns it on (None: always on)
+    default_on: bool = True     # the switch's default
+    parameters: bool = True     # takes the parameter file
+
+    @property
+    def module(self) -> str:
+        return f"eha_fdd.ros.{self.executable}"
+
+
+# in the order eha-fdd run starts them: the receivers first, the bench once they are up
+PROCESSES = (Process("evaluator"), Process("detector"),
+             Process("foxglove", switch="foxglove", default_on=False, parameters=False),
+             Process("bench", switch="bench"))
+BY_NAME = {p.executable: p for p in PROCESSES}
+
+
 def node_command(node: str, params_file: str | None, overrides: dict[str, object],
-                 namespace: str | None = None) -> list[str]:
-    cmd = [sys.executable, "-m", f"eha_fdd.ros.{node}", "--ros-args"]
+                 namespace: str | None = None, arguments: tuple[str, ...] = ()) -> list[str]:
+    """The command line of process ``node`` (``PROCESSES``): its own ``arguments``, then --ros-args."""
+    process = BY_NAME[node]
+    cmd = [sys.executable, "-m", process.module, *arguments, "--ros-args"]
     if namespace:
         cmd += ["-r", f"__ns:={namespace}"]
-    if params_file:
+    if params_file and process.parameters:
         cmd += ["--params-file", str(params_file)]
     for name, value in overrides.items():
         cmd += ["-p", f"{name}:={str(value).lower() if isinstance(value, bool) else value}"]
@@ -118,11 +142,13 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
     try:
         # the receivers first, and the bench only once the graph is connected, so that its
         # first samples are not lost to discovery
-        for name in ("evaluator", "detector"):
-            procs.append(subprocess.Popen(node_command(name, params_file, node_overrides or {}), env=env))
+        for process in PROCESSES:
+            if process.switch is None:
+                procs.append(subprocess.Popen(node_command(process.executable, params_file, node_overrides or {}),
+                                              env=env))
         if foxglove_port is not None:
-            procs.append(subprocess.Popen([sys.executable, "-m", "eha_fdd.ros.foxglove", "--port",
-                                           str(foxglove_port)], env=env))
+            procs.append(subprocess.Popen(node_command("foxglove", None, {}, arguments=("--port", str(foxglove_port))),
+                                          env=env))
             print(f"Foxglove live view: ws://127.0.0.1:{foxglove_port} (layout: config/foxglove_layout.json)",
                   file=out, flush=True)
         while not (node.count_publishers(contract.RESIDUALS.name) and node.count_subscribers(contract.RESIDUALS.name)
