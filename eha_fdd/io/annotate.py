@@ -39,7 +39,8 @@ def write_annotated(bag: str | Path, out_bag: str | Path, s: Samples, out: dict,
     """Copy ``bag`` to ``out_bag`` (MCAP, which Foxglove opens) with the replay ``out``
     (``Detector.run`` over ``s``) added; ``/eha_fdd/jam`` on its first sample, on every change
     and every ``status_period_s`` of stamps, ``/eha_fdd/indicators`` on every
-    ``indicator_decimation``-th sample, as the evaluator does. Returns the output prefix."""
+    ``indicator_decimation``-th sample, as the evaluator does. Returns the output prefix.
+    """
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
     src, dst = check_bag_dir(bag), check_target(out_bag)
@@ -110,7 +111,8 @@ LAYOUT_FILE = Path(__file__).resolve().parents[2] / "config" / "foxglove_layout.
 def foxglove_layout(detection: DetectionParams | None = None) -> dict:
     """A Foxglove Studio layout (Layouts > Import from file) of the inputs and outputs: one Plot
     panel each for position/reference, disturbance/load cell, rate, both methods' indicators, jam flag.
-    Time axis: receive (log) time, which an annotated bench recording keeps equal to the stamps."""
+    Time axis: receive (log) time, which an annotated bench recording keeps equal to the stamps.
+    """
     d = detection or DetectionParams()
 
     def carries(name: str) -> str:   # the message path of an estimate in the disturbance message
@@ -132,8 +134,9 @@ def foxglove_layout(detection: DetectionParams | None = None) -> dict:
          [(carries("stall_push_n"), "push")]),
         ("jam flag", [("/eha_fdd/jam.data", "jam")]),
     ]
-    config = {f"Plot!eha{i}": {"foxglovePanelTitle": title, "paths": [{"value": v, "label": label, "enabled": True,
-                                                          "timestampMethod": "receiveTime"} for v, label in paths],
+    config = {f"Plot!eha{i}": {"foxglovePanelTitle": title,
+                               "paths": [{"value": v, "label": label, "enabled": True, "timestampMethod": "receiveTime"}
+                                         for v, label in paths],
                                "showLegend": True, "isSynced": True, "xAxisVal": "timestamp"}
               for i, (title, paths) in enumerate(plots)}
     ids = list(config)
