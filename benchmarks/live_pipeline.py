@@ -198,8 +198,10 @@ def _commands(system: str, reliable: bool, jam_stamp_ns: int, tree: Path) -> lis
     py = sys.executable
     if system == "floor":
         relay = str(HERE / "floor_relays.py")
-        return [("floor pair", [py, relay, "pair"] + ([] if reliable else ["--best-effort"]), TREE),
-                ("floor flag", [py, relay, "flag", "--jam-stamp-ns", str(jam_stamp_ns)], TREE)]
+        # in the order of the project's nodes below (receiver first): the flag relay stands for the
+        # evaluator, the pairing relay for the detector
+        return [("floor evaluator", [py, relay, "flag", "--jam-stamp-ns", str(jam_stamp_ns)], TREE),
+                ("floor detector", [py, relay, "pair"] + ([] if reliable else ["--best-effort"]), TREE)]
     return [(f"{system} {n}", [py, "-m", f"eha_fdd.ros.{n}", "--ros-args"], tree) for n in ("evaluator", "detector")]
 
 
@@ -328,7 +330,7 @@ def playback_main(a) -> None:
         note = (f"{Path(a.recording).name} played at 1 kHz by the benchmark, {kind} publishers; "
                 f"floor (two minimal rclpy relays, same run): hop p99 {floor['p99']:.2f} ms, jam flag "
                 f"{floor['jam_ms'] if floor['jam_ms'] is None else round(floor['jam_ms'], 2)} ms, CPU "
-                f"{', '.join(f'{c:.0f}%' for c in floor['cpu'].values())}; load avg {r['load']:.1f}")
+                f"{', '.join(f'{n.split()[1]} {c:.0f}%' for n, c in floor['cpu'].items())}; load avg {r['load']:.1f}")
         name = f"{r['system']}, {kind} publishers"
         record("live_pipeline", f"{name}: samples received", r["received"], "samples", f"all {r['samples']}", "",
                note, r["received"] == r["samples"])
@@ -337,9 +339,11 @@ def playback_main(a) -> None:
         if r["jam_ms"] is not None and floor["jam_ms"] is not None:
             record("live_pipeline", f"{name}: jam flag - floor's", r["jam_ms"] - floor["jam_ms"], "ms",
                    "<= 5 ms", f"{r['jam_ms']:.2f} ms after its sample", note, bool(r["jam_ms"] - floor["jam_ms"] <= 5))
-        for (role, c), (_, fc), limit in zip(r["cpu"].items(), floor["cpu"].items(), (1.5, 1.25)):
-            record("live_pipeline", f"{name}: CPU {role.split()[1]} / floor's", c / fc, "x", f"<= {limit}x",
-                   f"{c:.0f}% of a core", note, bool(c / fc <= limit))
+        complete = r["received"] == r["samples"]   # a node that hears nothing costs nothing
+        for role, limit in (("evaluator", 1.5), ("detector", 1.25)):
+            c, fc = r["cpu"][f"{r['system']} {role}"], floor["cpu"][f"floor {role}"]
+            record("live_pipeline", f"{name}: CPU {role} / floor's", c / fc, "x", f"<= {limit}x",
+                   f"{c:.0f}% of a core", note, bool(complete and c / fc <= limit))
 
 
 def main() -> None:
