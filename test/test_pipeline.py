@@ -49,7 +49,7 @@ def step_columns(det, cols):
     for u, y, w, r in zip(*cols):          # numpy float64 scalars, as a node might pass them
         out = det.step(u, y, w, r)
         ev = out.evaluation
-        rows.append((*out.estimate, ev.variance_n2_per_s2, ev.error_mean_m, ev.flow_rms_m_per_s, ev.armed,
+        rows.append((*out.estimate, ev.variance_n2_per_s2, ev.error_mean_m, ev.flow_rms_m_per_s, ev.cusum_n_s, ev.armed,
                      *ev.decision))
     table = np.array(rows, dtype=float)
     return {name: table[:, i] for i, name in enumerate(BATCH_FIELDS)}

@@ -65,7 +65,7 @@ def test_streaming_step_equals_batch_run(samples):
     batch = Detector(params).run(*cols)
     stream = Detector(params)
     rows = [(*out.estimate, out.evaluation.variance_n2_per_s2, out.evaluation.error_mean_m,
-             out.evaluation.flow_rms_m_per_s, out.evaluation.armed, *out.evaluation.decision)
+             out.evaluation.flow_rms_m_per_s, out.evaluation.cusum_n_s, out.evaluation.armed, *out.evaluation.decision)
             for out in (stream.step(*s) for s in samples)]
     for i, name in enumerate(BATCH_FIELDS):
         np.testing.assert_array_equal(batch[name], np.array([r[i] for r in rows], dtype=batch[name].dtype),

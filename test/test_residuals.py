@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numpy.lib.stride_tricks import sliding_window_view
 
-from eha_fdd.core.residuals import MovingAverage, RateFilter, StallMonitor, WindowedVariance, run
+from eha_fdd.core.residuals import Cusum, MovingAverage, RateFilter, StallMonitor, WindowedVariance, run
 
 N = 20_000
 
@@ -172,8 +172,8 @@ def test_rate_filter_reset():
     assert r.step(5e3) == 0.0 and r.step(5e3) == 0.0
 
 
-def _stall(ref, pos, force, lag=30, band=20e-6, ratio=0.2, window=100):
-    m = StallMonitor(lag, band, ratio, window)
+def _stall(ref, pos, force, lag=30, band=20e-6, ratio=0.2, window=100, demand=5e-6):
+    m = StallMonitor(lag, band, ratio, window, demand)
     return np.array([m.step(r, y, f) for r, y, f in zip(ref, pos, force)])
 
 
@@ -224,8 +224,57 @@ def test_stall_reference_closing_in_on_a_rod_that_got_there_first_is_no_travel()
 
 
 def test_stall_reset_forgets_the_anchor():
-    m = StallMonitor(0, 0.0, 0.0, 1)
+    m = StallMonitor(0, 0.0, 0.0, 1, 0.0)
     m.step(0.0, 0.0, 0.0)
     assert m.step(1e-3, 0.0, 0.0)[0] == pytest.approx(1e-3)
     m.reset()
-    assert m.step(1e-3, 0.0, 0.0) == (0.0, 0.0)
+    assert m.step(1e-3, 0.0, 0.0) == (0.0, 0.0, 0.0)
+
+
+def test_demand_push_is_the_force_change_along_the_lagged_reference_both_ways():
+    """A lock turns the demand's change into force of its sign, out and back, whether the rod
+    gives (compliant) or not; a force change while the demand holds still is no evidence."""
+    k = np.arange(3000)
+    ref = 0.05 + 0.5e-3 * np.sin(2 * np.pi * k / 1000)             # 0.5 mm, 1 Hz
+    lagged = np.concatenate([np.full(30, ref[0]), ref[:-30]])
+    for give in (0.0, 0.9):                                         # rigid; the rod follows 90 %
+        pos = 0.05 + give * (lagged - 0.05)
+        force = 3e7 * (lagged - 0.05)                                # the drive's force tracks the demand
+        out = _stall(ref, pos, force)
+        moving = np.abs(lagged - np.concatenate([np.full(100, lagged[0]), lagged[:-100]])) > 5e-6
+        assert out[moving, 2].min() > 0.0                             # positive out and back
+        change = force - np.concatenate([np.full(100, force[0]), force[:-100]])
+        np.testing.assert_allclose(out[moving, 2], np.abs(change[moving]), rtol=1e-12)
+    held = _stall(np.full(500, 0.05), np.full(500, 0.05), 10.0 * np.arange(500))
+    assert np.all(held[:, 2] == 0.0) and held[-1, 1] == pytest.approx(1000.0)
+
+
+def test_stall_run_equals_step_bit_for_bit_in_chunks():
+    rng = np.random.default_rng(3)
+    ref = 0.05 + np.cumsum(rng.normal(0, 2e-6, 1500))
+    pos = ref + rng.normal(0, 3e-6, 1500)
+    force = np.cumsum(rng.normal(0, 50.0, 1500))
+    stepped = _stall(ref, pos, force)
+    m = StallMonitor(30, 20e-6, 0.2, 100, 5e-6)
+    chunks = [m.run(ref[a:b], pos[a:b], force[a:b]) for a, b in ((0, 1), (1, 170), (170, 1500))]
+    ran = np.column_stack([np.concatenate([c[i] for c in chunks]) for i in range(3)])
+    assert np.array_equal(stepped, ran)
+
+
+def test_cusum_is_pages_recursion_and_run_continues_it():
+    rng = np.random.default_rng(0)
+    x = rng.normal(800.0, 2000.0, 3000)
+    c = Cusum(1000.0, 1e-3)
+    stepped = np.array([c.step(v) for v in x])
+    g, expect = 0.0, []
+    for v in x:                                                      # g_k = max(0, g_{k-1} + (x_k - nu) T)
+        g = max(0.0, g + (v - 1000.0) * 1e-3)
+        expect.append(g)
+    assert np.array_equal(stepped, expect)
+    assert stepped.min() == 0.0 and stepped.max() > 10.0             # not trivial: it resets and grows
+    fast = Cusum(1000.0, 1e-3)
+    ran = np.concatenate([fast.run(x[:1]), fast.run(x[1:1234]), fast.run(x[1234:]), fast.run(x[:0])])
+    np.testing.assert_allclose(ran, stepped, rtol=0, atol=1e-9 * stepped.max())
+    assert fast.g == pytest.approx(c.g, abs=1e-9 * stepped.max())
+    c.reset()
+    assert c.step(999.0) == 0.0 and c.step(2000.0) == pytest.approx(1.0)

@@ -61,6 +61,13 @@ class RigParams:
         "stiffness of the lock once engaged (0: rigid); > 0 models a compliant jam", 0.0, 3e8)
     lock_damping_n_s_per_m: float = spec(2e4, "N*s/m", "chosen: ~0.3 of critical at 1e8 N/m and 10 kg",
                                          "damping of a compliant lock", 0.0)
+    lock_breakaway_n: float = spec(
+        0.0, "N", "chosen: 0 = the lock never slips; > 0 a friction lock (a seized bush that holds "
+        "more than the demand asks, then gives)",
+        "force change on an engaged lock beyond which it slips (needs lock_stiffness_n_per_m > 0: its "
+        "contact stiffness)", 0.0)
+    lock_slip_ratio: float = spec(0.7, "1", "chosen: kinetic friction below static, as for a dry contact",
+                                  "force a slipping friction lock carries, as a fraction of its breakaway", 0.0, 1.0)
 
 
 @dataclass

@@ -1,5 +1,6 @@
 """Nonlinear rig: EHA (two chambers, shuttle valve, accumulator) coupled through a spring to
-the valve-controlled load simulator (Section 3.1), with a mechanical lock (rigid, or a stiff spring to the frame for a compliant jam).
+the valve-controlled load simulator (Section 3.1), with a mechanical lock (rigid, a stiff spring to the
+frame for a compliant jam, or that spring on a friction contact that slips past a breakaway force).
 
 Sign convention (interface contract): positions along EHA extension; the force on
 the EHA rod, k_s (y - x_p), is positive when it opposes extension. The load
@@ -44,18 +45,38 @@ class Rig:
                     rig.spring_n_per_m, rig.load_sim_mid_position_m)
         self.torque_limit = e.torque_limit_n_m
         self._lock = (rig.lock_stiffness_n_per_m, rig.lock_damping_n_s_per_m)
+        if rig.lock_breakaway_n > 0.0 and rig.lock_stiffness_n_per_m == 0.0:
+            raise ValueError("a friction lock (lock_breakaway_n > 0) needs its contact stiffness lock_stiffness_n_per_m > 0")
+        self._slip = (rig.lock_breakaway_n, rig.lock_slip_ratio * rig.lock_breakaway_n)
         self.locked = False
+        self.slipping = False
         self.lock_position_m = 0.0
 
     def engage_lock(self, x: list[float]) -> None:
         """Lock the EHA rod where it is (the thesis's bronze-bush locking assembly, Fig. 5.18)."""
         self.locked = True
+        self.slipping = False
         self.lock_position_m = x[0]
         if self._lock[0] == 0.0:
             x[1] = 0.0
 
     def release_lock(self) -> None:
         self.locked = False
+
+    def _friction_slip(self, x: list[float]) -> None:
+        """A friction lock's contact (a spring to an anchor on the frame) after a sub-step: it
+        sticks until its force exceeds the breakaway, then the anchor slides so that the rod
+        carries the kinetic force while it keeps moving against it, and sticks again once the
+        rod stops or turns back."""
+        k = self._lock[0]
+        breakaway, kinetic = self._slip
+        force = k * (x[0] - self.lock_position_m)           # on the rod, opposing y - anchor
+        if self.slipping:
+            self.slipping = x[1] * force > 0.0
+        elif abs(force) > breakaway:
+            self.slipping = True
+        if self.slipping:
+            self.lock_position_m = x[0] - math.copysign(kinetic, force) / k
 
     def load_force_n(self, x) -> float:
         """Force of the spring on the EHA rod (what the load cell measures)."""
@@ -142,6 +163,8 @@ class Rig:
                  for xi, a1, a2, a3, a4 in zip(x, k1, k2, k3, k4)]
             # the derivative's floor cannot stop an RK4 step overshooting below zero: clamp
             x[2], x[3], x[7], x[8] = max(x[2], 0.0), max(x[3], 0.0), max(x[7], 0.0), max(x[8], 0.0)
+            if self.locked and self._slip[0] > 0.0:
+                self._friction_slip(x)
         if self.locked and self._lock[0] == 0.0:
             x[0], x[1] = self.lock_position_m, 0.0
         return x

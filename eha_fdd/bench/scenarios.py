@@ -149,6 +149,14 @@ RIG_SPREAD = {
 }
 
 
+# Locks: a third rigid, a third compliant (a stiff spring to the frame), a third friction locks
+# (chosen: they hold more than a free rod's load ever changes, +-2 kN sines, then slip at 50-90 % of it)
+COMPLIANT_LOG10_N_PER_M = (7.5, 8.5)
+FRICTION_CONTACT_N_PER_M = 3e8
+FRICTION_BREAKAWAY_N = (5e3, 20e3)
+FRICTION_SLIP_RATIO = (0.5, 0.9)
+
+
 def motion_ranges(kind: str) -> tuple[tuple[float, float], tuple[float, float]]:
     """(amplitude range [m], frequency range [Hz]) of reference ``kind``."""
     return (MOVE_AMPLITUDE_M, MOVE_FREQUENCY_HZ) if kind == "move" else (SMALL_AMPLITUDE_M, SMALL_FREQUENCY_HZ)
@@ -179,7 +187,8 @@ def random_scenario(seed: int, jammed: bool, base: BenchParams | None = None) ->
     References sine/sawtooth/smoothed steps/band-limited random (0.1-2 mm at 0.2-3 Hz),
     large point-to-point moves (2-20 mm at 0.1-0.5 Hz) and holds, around 20-130 mm; loads
     -14..+14 kN, half of them with a 1-2 kN sine at 0.5-2 Hz (Figs. 5.6-5.7); jam at a random
-    time in the motion phase, a third of them compliant (3e7-3e8 N/m). Rig spread, so that
+    time in the motion phase, a third of them compliant (3e7-3e8 N/m), a third friction locks
+    (breakaway 5-20 kN, slipping at 50-90 % of it). Rig spread, so that
     no quirk of one bench is learned: friction +-30 %, bulk modulus +-20 %, leakage 0-2x,
     mass +-10 %; position gain 0.5-1.5x, speed-loop gains 0.6-1.4x, feed-forward 0.6-1;
     encoder resolution 1-10 um, speed noise 0.5-3x (``RIG_SPREAD``).
@@ -199,7 +208,13 @@ def random_scenario(seed: int, jammed: bool, base: BenchParams | None = None) ->
         jam_s=float(rng.uniform(MOTION_START_S + 0.5, end_s - 3.0)) if jammed else None,
         end_s=end_s, seed=seed)
     bench = spread_rig(base, {name: float(rng.uniform(*bounds)) for name, bounds in RIG_SPREAD.items()})
-    rig = replace(bench.rig, lock_stiffness_n_per_m=float(10 ** rng.uniform(7.5, 8.5)) if rng.random() < 1 / 3 else 0.0)
+    compliant = rng.random() < 1 / 3
+    rig = replace(bench.rig, lock_stiffness_n_per_m=float(10 ** rng.uniform(*COMPLIANT_LOG10_N_PER_M)) if compliant else 0.0)
+    # drawn after everything else, so that the draws above stay those of the seeds before friction locks
+    if not compliant and rng.random() < 0.5:
+        rig = replace(rig, lock_stiffness_n_per_m=FRICTION_CONTACT_N_PER_M,
+                      lock_breakaway_n=float(rng.uniform(*FRICTION_BREAKAWAY_N)),
+                      lock_slip_ratio=float(rng.uniform(*FRICTION_SLIP_RATIO)))
     return scenario, replace(bench, rig=rig)
 
 

@@ -3,7 +3,7 @@
 ``Detector.run(..., fast=True)`` lands here. It is not bit-identical to ``step()``: the observer
 is run in its modal coordinates (one first-order ``lfilter`` per eigenvalue of the scaled
 discrete matrix), the low-passes by ``lfilter``, and the windows by cumulative sums; rounding
-differs. Tolerance (tested over the Table 5.1 cases, both structures and all three methods): every
+differs. Tolerance (tested over the Table 5.1 cases, both structures and all four methods): every
 output within ``FAST_RTOL`` of that output's peak magnitude over the run (nan where
 ``step()`` has nan), and the same decisions sample by sample, hence the same jam stamp, on
 every tested run; only an indicator within that tolerance of its threshold could decide
@@ -149,19 +149,24 @@ def window_stats(window, x: np.ndarray, squares: bool = True):
 
 
 def _evaluate(ev, rate: np.ndarray, abs_error: np.ndarray, flow: np.ndarray, travel: np.ndarray, push: np.ndarray,
-              out: dict, sl: slice) -> None:
-    """``Evaluator.step`` over a block, by its own rules (``arm``, ``latch_inputs``, ``JamLatch.run``)."""
+              demand_push: np.ndarray, out: dict, sl: slice) -> None:
+    """``Evaluator.step`` over a block, by its own rules (``warm``, ``arm``, ``latch_inputs``, ``JamLatch.run``)."""
     count, _, m2 = window_stats(ev.variance, rate)
     with np.errstate(invalid="ignore", divide="ignore"):
         var = np.where(count >= 2, np.maximum(m2, 0.0) / (count - 1), np.nan)   # sigma = s_n / (n - 1), Eq. 5.28
     err_count, err, _ = window_stats(ev.error, abs_error, squares=False)        # x_bar|e|, Eq. 5.25
     flow_count, flow_ms, _ = window_stats(ev.flow_sq, flow * flow, squares=False)
     flow_rms = np.sqrt(np.maximum(flow_ms, 0.0))
-    armed = ev.arm(ev.count(len(rate)), count, err_count, flow_count)
+    seen = ev.count(len(rate))
+    # the CUSUM is fed once warm; the warm samples of a block without restarts are its tail
+    warm = np.asarray(ev.warm(seen))
+    g = np.full(len(rate), ev.cusum.g)
+    g[warm] = ev.cusum.run(demand_push[warm])
+    armed = ev.arm(seen, count, err_count, flow_count)
     # i(t) (Eq. 5.20) AND mu(t) (Eq. 5.25), latched
-    detect, confirm, jam = ev.latch.run(*ev.latch_inputs(var, err, flow_rms, travel, push), armed)
+    detect, confirm, jam = ev.latch.run(*ev.latch_inputs(var, err, flow_rms, travel, push, g), armed)
     for name, values in (("variance_n2_per_s2", var), ("error_mean_m", err), ("flow_rms_m_per_s", flow_rms),
-                         ("armed", armed), ("detect", detect), ("confirm", confirm), ("jam", jam)):
+                         ("cusum_n_s", g), ("armed", armed), ("detect", detect), ("confirm", confirm), ("jam", jam)):
         out[name][sl] = values
 
 
@@ -176,12 +181,13 @@ def _block(det, cols: list[np.ndarray], out: dict, sl: slice) -> None:
     rate = est.rate.run(d)
     abs_error = np.abs(reference - position, out=out["abs_error_m"][sl])    # |e|, Eq. 5.24
     flow = est.flow.run(speed, position, pressure)
-    travel, push = est.stall.run(reference, position, d)
+    travel, push, demand_push = est.stall.run(reference, position, d)
     for name, values in (("disturbance_n", d), ("rate_n_per_s", rate),
                          ("velocity_m_per_s", velocity), ("load_pressure_pa", pressure),
-                         ("flow_mismatch_m_per_s", flow), ("stall_travel_m", travel), ("stall_push_n", push)):
+                         ("flow_mismatch_m_per_s", flow), ("stall_travel_m", travel), ("stall_push_n", push),
+                         ("demand_push_n", demand_push)):
         out[name][sl] = values
-    _evaluate(det.evaluator, rate, abs_error, flow, travel, push, out, sl)
+    _evaluate(det.evaluator, rate, abs_error, flow, travel, push, demand_push, out, sl)
 
 
 def run_fast(det, cols: list[np.ndarray], stamps_ns, fields: tuple[str, ...]) -> dict[str, np.ndarray]:

@@ -164,11 +164,12 @@ class DetectionParams:
         "threshold on the moving average of |reference - position|", 0.0, low_open=True, mutable=("evaluator",))
     warmup_s: float = spec(0.5, "s", "chosen: observer transient after start-up",
                            "time after the first sample before a jam may be raised", 0.0, 60.0, mutable=("evaluator",))
-    method: str = spec("stall", "-", "thesis: Sec. 5.1.4; flow, stall: project; stall the default as it beats "
+    method: str = spec("stall", "-", "thesis: Sec. 5.1.4; flow, stall, cusum: project; stall the default as it beats "
                        "thesis on held-out randomized runs (README, Detection methods)",
                        "thesis: variance of the disturbance rate AND moving average of |e|; flow: RMS of the "
                        "pump/rod flow mismatch AND moving average of |e|; stall: reference travel while the rod "
-                       "stays put AND the drive pushing towards it", choices=("thesis", "flow", "stall"), mutable=("evaluator",))
+                       "stays put AND the drive pushing towards it; cusum: CUSUM of the force change along the "
+                       "demand's change", choices=("thesis", "flow", "stall", "cusum"), mutable=("evaluator",))
     flow_cutoff_hz: float = spec(10.0, "Hz", "chosen: above the 0.2-3 Hz demands, below quantization noise",
                                  "low-pass of both velocities in the flow mismatch", 0.0, 500.0, low_open=True, mutable=("detector",))
     flow_leak_time_constant_s: float = spec(
@@ -196,6 +197,19 @@ class DetectionParams:
         "1000-1199 and the worst-case search (README, Detection methods)",
         "increase of the disturbance towards the reference over the force window (method stall)",
         0.0, low_open=True, mutable=("evaluator",))
+    cusum_demand_m: float = spec(
+        5e-6, "m", "chosen: the encoder step (Section 4.2: 5 um)",
+        "least move of the lagged reference over the force window that gives the demand push a sign (method cusum)",
+        0.0)
+    cusum_drift_n: float = spec(
+        2500.0, "N", "chosen: half the 5 kN a rigid lock builds within 0.1 s of a 50 um demand (Basseville & "
+        "Nikiforov: nu = (mu0 + mu1) / 2 with mu0 = 0); above the 2.35 kN a 2 kN 2 Hz load sine changes by in 0.1 s",
+        "drift nu subtracted from the demand push before it is accumulated (method cusum)",
+        0.0, mutable=("evaluator",))
+    cusum_threshold_n_s: float = spec(
+        100.0, "N*s", "placeholder until calibrated",
+        "threshold h on the CUSUM of the demand push (method cusum); eha-fdd calibrate sets it from nominal "
+        "recordings for a target mean time between false alarms", 0.0, low_open=True, mutable=("evaluator",))
 
 
 @dataclass

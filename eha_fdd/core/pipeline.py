@@ -21,7 +21,7 @@ from .observers import (FeedbackDesign, ObserverDesign, design_load_sim_observer
                         design_pressure_observer)
 from .pairing import GapWatch
 from .params import DetectionParams, DetectorParams, EhaParams, LoadSimObserverParams, LoadSimParams, ObserverParams
-from .residuals import FlowMismatch, MovingAverage, RateFilter, StallMonitor, WindowedVariance
+from .residuals import Cusum, FlowMismatch, MovingAverage, RateFilter, StallMonitor, WindowedVariance
 
 
 class Estimate(NamedTuple):
@@ -35,6 +35,7 @@ class Estimate(NamedTuple):
     flow_mismatch_m_per_s: float
     stall_travel_m: float
     stall_push_n: float
+    demand_push_n: float
 
 
 def _matrix(a) -> tuple:
@@ -85,7 +86,8 @@ class Estimator:
                                  detection.sample_time_s)
         self.stall = StallMonitor(int(round(detection.stall_lag_s / detection.sample_time_s)),
                                   detection.stall_band_m, detection.stall_follow_ratio,
-                                  max(1, int(round(detection.stall_force_window_s / detection.sample_time_s))))
+                                  max(1, int(round(detection.stall_force_window_s / detection.sample_time_s))),
+                                  detection.cusum_demand_m)
         self._area = eha.piston_area_m2
         self.reset()
 
@@ -121,7 +123,7 @@ class Estimator:
         -------
         Estimate
             Disturbance [N] (positive opposing extension), its rate [N/s], |e| [m], velocity [m/s],
-            load pressure [Pa], flow mismatch [m/s], stall travel [m] and push [N].
+            load pressure [Pa], flow mismatch [m/s], stall travel [m], push [N] and demand push [N].
         """
         if (self.pressure is not None and pressure_a_pa is not None and pressure_b_pa is not None
                 and math.isfinite(pressure_a_pa) and math.isfinite(pressure_b_pa)):
@@ -288,6 +290,7 @@ class Evaluation(NamedTuple):
     variance_n2_per_s2: float
     error_mean_m: float
     flow_rms_m_per_s: float
+    cusum_n_s: float     # CUSUM of the demand push (0 until the warm-up is over)
     armed: bool          # warm-up passed and windows full: the decision may raise the flag
     decision: Decision
 
@@ -298,17 +301,20 @@ LATCH_INPUTS = {
     "thesis": ("variance_n2_per_s2", "variance_threshold_n2_per_s2", "error_mean_m", "error_threshold_m"),
     "flow": ("flow_rms_m_per_s", "flow_threshold_m_per_s", "error_mean_m", "error_threshold_m"),
     "stall": ("stall_push_n", "stall_push_threshold_n", "stall_travel_m", "stall_travel_threshold_m"),
+    # one statistic: the latch ANDs it with itself
+    "cusum": ("cusum_n_s", "cusum_threshold_n_s", "cusum_n_s", "cusum_threshold_n_s"),
 }
 
 
 # the indicators ``Evaluator.latch_inputs`` picks from, in its argument order
-INDICATORS = ("variance_n2_per_s2", "error_mean_m", "flow_rms_m_per_s", "stall_travel_m", "stall_push_n")
+INDICATORS = ("variance_n2_per_s2", "error_mean_m", "flow_rms_m_per_s", "stall_travel_m", "stall_push_n", "cusum_n_s")
 
 
 class Evaluator:
     """Windowed variance of the rate (Eq. 5.26-5.28), RMS flow mismatch, moving average of |e|,
-    and the latch on (variance, or flow RMS with ``method: flow``) AND |e|; with ``method: stall``
-    on the stall push AND the stall travel (``LATCH_INPUTS``).
+    the CUSUM of the demand push, and the latch on (variance, or flow RMS with ``method: flow``)
+    AND |e|; with ``method: stall`` on the stall push AND the stall travel; with ``method: cusum``
+    on the CUSUM alone (``LATCH_INPUTS``).
 
     Parameters
     ----------
@@ -319,11 +325,14 @@ class Evaluator:
     ----------
     variance, error, flow_sq : WindowedVariance, MovingAverage, MovingAverage
         The windows of the rate, of |e| and of the squared flow mismatch.
+    cusum : Cusum
+        Fed with the demand push once the warm-up is over.
     latch : JamLatch
     """
 
     def __init__(self, detection: DetectionParams):
         self.latch = JamLatch(0.0, 0.0)
+        self.cusum = Cusum(detection.cusum_drift_n, detection.sample_time_s)
         self.configure(detection)
 
     def configure(self, detection: DetectionParams) -> None:
@@ -337,6 +346,7 @@ class Evaluator:
         first, first_tau, second, second_tau = LATCH_INPUTS[self.method]
         self.latch.detect_threshold = getattr(detection, first_tau)
         self.latch.error_threshold = getattr(detection, second_tau)
+        self.cusum.drift = detection.cusum_drift_n
         self._inputs = (INDICATORS.index(first), INDICATORS.index(second))
         warmup = int(round(detection.warmup_s / detection.sample_time_s))
         windows = (detection.variance_window, detection.error_window, detection.flow_window, warmup,
@@ -348,10 +358,11 @@ class Evaluator:
             self.flow_sq = MovingAverage(detection.flow_window)
             self._warmup = warmup
             self._seen = 0
+            self.cusum.reset()
 
     def restart(self) -> None:
         """Inputs restarted (gap, observer reset): refill windows before deciding again; keep the latch."""
-        for window in (self.variance, self.error, self.flow_sq):
+        for window in (self.variance, self.error, self.flow_sq, self.cusum):
             window.reset()
         self._seen = 0
 
@@ -371,11 +382,26 @@ class Evaluator:
         self._seen += n
         return seen
 
+    def warm(self, seen):
+        """Whether the warm-up (the observer's start-up transient) is over at these samples:
+        the CUSUM is fed from there on.
+
+        Parameters
+        ----------
+        seen : int or ndarray of int, shape (N,)
+            Samples since the restart, this one included.
+
+        Returns
+        -------
+        bool or ndarray of bool, shape (N,)
+        """
+        return seen > self._warmup
+
     def arm(self, seen, variance_count, error_count, flow_count):
         """The arming rule: may the decision raise the flag at these samples?
 
-        Not before the warm-up is over (the observer's start-up transient) and, except with
-        ``method: stall`` (per-sample evidence, no window to fill), not before the method's two
+        Not before the warm-up is over (``warm``) and, except with ``method: stall`` or
+        ``cusum`` (per-sample evidence, no window to fill), not before the method's two
         windows are full: no jam on a partial window, whatever it says.
 
         Parameters
@@ -389,30 +415,30 @@ class Evaluator:
         -------
         bool or ndarray of bool, shape (N,)
         """
-        warm = seen > self._warmup
-        if self.method == "stall":
+        warm = self.warm(seen)
+        if self.method in ("stall", "cusum"):
             return warm
         first = flow_count >= self.flow_sq.n if self.method == "flow" else variance_count >= self.variance.n
         return warm & first & (error_count >= self.error.n)
 
-    def latch_inputs(self, variance, error_mean, flow_rms, stall_travel, stall_push):
+    def latch_inputs(self, variance, error_mean, flow_rms, stall_travel, stall_push, cusum):
         """The two indicators the latch ANDs for the method, as ``LATCH_INPUTS`` names them.
 
         Parameters
         ----------
-        variance, error_mean, flow_rms, stall_travel, stall_push : float or ndarray, shape (N,)
-            [(N/s)^2, m, m/s, m, N].
+        variance, error_mean, flow_rms, stall_travel, stall_push, cusum : float or ndarray, shape (N,)
+            [(N/s)^2, m, m/s, m, N, N*s].
 
         Returns
         -------
         first, second : float or ndarray, shape (N,)
             ``JamLatch``'s ``indicator`` and ``error_mean``.
         """
-        values = (variance, error_mean, flow_rms, stall_travel, stall_push)
+        values = (variance, error_mean, flow_rms, stall_travel, stall_push, cusum)
         return values[self._inputs[0]], values[self._inputs[1]]
 
     def step(self, rate_n_per_s: float, abs_error_m: float, flow_mismatch_m_per_s: float = 0.0,
-             stall_travel_m: float = 0.0, stall_push_n: float = 0.0) -> Evaluation:
+             stall_travel_m: float = 0.0, stall_push_n: float = 0.0, demand_push_n: float = 0.0) -> Evaluation:
         """Add one sample's residuals to the windows and decide.
 
         Parameters
@@ -421,8 +447,8 @@ class Evaluator:
             Disturbance rate [N/s].
         abs_error_m : float
             |e| [m].
-        flow_mismatch_m_per_s, stall_travel_m, stall_push_n : float, optional
-            The ``flow`` and ``stall`` methods' residuals [m/s, m, N].
+        flow_mismatch_m_per_s, stall_travel_m, stall_push_n, demand_push_n : float, optional
+            The ``flow``, ``stall`` and ``cusum`` methods' residuals [m/s, m, N, N].
 
         Returns
         -------
@@ -432,9 +458,10 @@ class Evaluator:
         err = self.error.step(abs_error_m)       # x_bar|e|, the moving average of Eq. 5.25
         flow = math.sqrt(self.flow_sq.step(flow_mismatch_m_per_s * flow_mismatch_m_per_s))
         self._seen += 1
+        g = self.cusum.step(demand_push_n) if self.warm(self._seen) else self.cusum.g
         armed = self.arm(self._seen, self.variance.count, self.error.count, self.flow_sq.count)
-        first, second = self.latch_inputs(var, err, flow, stall_travel_m, stall_push_n)
-        return Evaluation(var, err, flow, armed, self.latch.step(first, second, armed))
+        first, second = self.latch_inputs(var, err, flow, stall_travel_m, stall_push_n, g)
+        return Evaluation(var, err, flow, g, armed, self.latch.step(first, second, armed))
 
 
 def jam_margin(out: dict[str, np.ndarray], detection: DetectionParams) -> float:
@@ -469,9 +496,9 @@ class Output(NamedTuple):
 
 
 BATCH_FIELDS = ("disturbance_n", "rate_n_per_s", "abs_error_m", "velocity_m_per_s",
-                "load_pressure_pa", "flow_mismatch_m_per_s", "stall_travel_m", "stall_push_n",
+                "load_pressure_pa", "flow_mismatch_m_per_s", "stall_travel_m", "stall_push_n", "demand_push_n",
                 "variance_n2_per_s2", "error_mean_m",
-                "flow_rms_m_per_s", "armed", "detect", "confirm", "jam")
+                "flow_rms_m_per_s", "cusum_n_s", "armed", "detect", "confirm", "jam")
 
 
 class Detector:
@@ -522,7 +549,7 @@ class Detector:
         """
         est = self.estimator.step(torque_n_m, position_m, speed_rad_per_s, reference_m, pressure_a_pa, pressure_b_pa)
         return Output(est, self.evaluator.step(est.rate_n_per_s, est.abs_error_m, est.flow_mismatch_m_per_s,
-                                               est.stall_travel_m, est.stall_push_n))
+                                               est.stall_travel_m, est.stall_push_n, est.demand_push_n))
 
     def run(self, torque_n_m, position_m, speed_rad_per_s, reference_m, stamps_ns=None,
             pressure_a_pa=None, pressure_b_pa=None, fast: bool = False) -> dict[str, np.ndarray]:
@@ -570,8 +597,10 @@ class Detector:
                 self.restart()
             e = est_step(u, y, w, r, pa, pb)
             fed[k] = self.estimator.pressure_feedback
-            v = eval_step(e.rate_n_per_s, e.abs_error_m, e.flow_mismatch_m_per_s, e.stall_travel_m, e.stall_push_n)
-            rows[k] = (*e, v.variance_n2_per_s2, v.error_mean_m, v.flow_rms_m_per_s, v.armed, *v.decision)
+            v = eval_step(e.rate_n_per_s, e.abs_error_m, e.flow_mismatch_m_per_s, e.stall_travel_m, e.stall_push_n,
+                          e.demand_push_n)
+            rows[k] = (*e, v.variance_n2_per_s2, v.error_mean_m, v.flow_rms_m_per_s, v.cusum_n_s, v.armed,
+                       *v.decision)
         table = np.array(rows, dtype=float).reshape(n, len(BATCH_FIELDS))
         out = {name: table[:, i] for i, name in enumerate(BATCH_FIELDS)}
         for name in ("armed", "detect", "confirm", "jam"):

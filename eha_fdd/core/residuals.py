@@ -220,7 +220,13 @@ class StallMonitor:
     - push [N]: change of the disturbance estimate over the last ``force_samples``, signed so
       that it is positive when the drive pushes towards the reference (positive force opposes
       positive motion) -- a lock turns the controller's effort into force within ~0.1 s, a
-      load's own variation is not aligned with the tracking error.
+      load's own variation is not aligned with the tracking error;
+    - demand push [N]: the same force change, signed by the direction the lagged reference
+      moved over those samples (0 where it moved less than ``demand_m``). Any lock, rigid,
+      compliant or holding by friction, turns a change of the demand into a force change of the
+      same sign, in both directions of travel and whether or not the rod gives a little; a
+      free rod turns it into motion. Needs no anchor, so a lock that gives is not re-anchored
+      away.
 
     Parameters
     ----------
@@ -232,12 +238,18 @@ class StallMonitor:
         Fraction of the reference's travel the rod must follow to re-anchor.
     force_samples : int
         Span of the push's force difference [samples].
+    demand_m : float
+        Least move of the lagged reference over ``force_samples`` that signs the demand push [m].
     """
 
-    def __init__(self, lag_samples: int, band_m: float, follow_ratio: float, force_samples: int):
+    def __init__(self, lag_samples: int, band_m: float, follow_ratio: float, force_samples: int,
+                 demand_m: float):
         self.band = band_m
         self.ratio = follow_ratio
-        self._refs = [0.0] * (lag_samples + 1)
+        self.demand = demand_m
+        self._lag = lag_samples
+        # the lagged reference now and force_samples before: lag + force_samples + 1 references
+        self._refs = [0.0] * (lag_samples + force_samples + 1)
         self._forces = [0.0] * (force_samples + 1)
         self.reset()
 
@@ -250,7 +262,7 @@ class StallMonitor:
         self._refs[:] = [reference_m] * len(self._refs)
         self._forces[:] = [disturbance_n] * len(self._forces)
 
-    def step(self, reference_m: float, position_m: float, disturbance_n: float) -> tuple[float, float]:
+    def step(self, reference_m: float, position_m: float, disturbance_n: float) -> tuple[float, float, float]:
         """One sample.
 
         Parameters
@@ -266,18 +278,22 @@ class StallMonitor:
             [m]
         push : float
             [N]
+        demand_push : float
+            [N]
         """
         self._k += 1
         refs, forces = self._refs, self._forces
         if self._k == 0:
             self._start(reference_m, disturbance_n)
-        i, j = self._k % len(refs), self._k % len(forces)
+        n = len(refs)
+        i, j = self._k % n, self._k % len(forces)
         refs[i], forces[j] = reference_m, disturbance_n
-        lagged = refs[(i + 1) % len(refs)]
-        push = disturbance_n - forces[(j + 1) % len(forces)]
-        if lagged < position_m:
-            push = -push
-        return self.travel(position_m, lagged), push
+        lagged = refs[(i - self._lag) % n]
+        moved = lagged - refs[(i + 1) % n]        # the lagged reference's move over the force window
+        change = disturbance_n - forces[(j + 1) % len(forces)]
+        push = -change if lagged < position_m else change
+        demand_push = 0.0 if abs(moved) <= self.demand else (change if moved > 0.0 else -change)
+        return self.travel(position_m, lagged), push, demand_push
 
     def travel(self, position_m: float, lagged_reference_m: float) -> float:
         """The anchor decision for one sample (re-anchor, or keep and update the closest gap).
@@ -306,7 +322,7 @@ class StallMonitor:
     def run(self, reference: np.ndarray, position: np.ndarray, disturbance: np.ndarray):
         """``step`` over consecutive samples, bit for bit, leaving the same state.
 
-        The push is a lagged difference, on arrays; the anchor is a sequential decision, made
+        The pushes are lagged differences, on arrays; the anchor is a sequential decision, made
         by ``travel`` sample by sample.
 
         Parameters
@@ -318,26 +334,87 @@ class StallMonitor:
 
         Returns
         -------
-        travel : ndarray, shape (N,)
-            [m]
-        push : ndarray, shape (N,)
-            [N]
+        travel, push, demand_push : ndarray, shape (N,)
+            [m, N, N]
         """
         n = len(reference)
         if n and self._k < 0:
             self._start(float(reference[0]), float(disturbance[0]))
-        lag, window = len(self._refs) - 1, len(self._forces) - 1
-        refs = np.concatenate([_ring_history(self._refs, self._k, lag), reference])
+        span, window = len(self._refs) - 1, len(self._forces) - 1
+        refs = np.concatenate([_ring_history(self._refs, self._k, span), reference])
         forces = np.concatenate([_ring_history(self._forces, self._k, window), disturbance])
-        lagged = refs[:n]
-        push = disturbance - forces[:n]
-        np.negative(push, out=push, where=lagged < position)
+        lagged = refs[span - self._lag:span - self._lag + n]
+        moved = lagged - refs[:n]
+        change = disturbance - forces[:n]
+        push = np.where(lagged < position, -change, change)
+        demand_push = np.where(np.abs(moved) <= self.demand, 0.0, np.where(moved > 0.0, change, -change))
         travel = np.fromiter(map(self.travel, position.tolist(), lagged.tolist()), dtype=float, count=n)
         if n:
             self._k += n
             _ring_store(self._refs, self._k, refs)
             _ring_store(self._forces, self._k, forces)
-        return travel, push
+        return travel, push, demand_push
+
+
+class Cusum:
+    """Page's CUSUM of a per-sample evidence x against a drift nu (Basseville & Nikiforov, Sec. 2.2):
+    g_k = max(0, g_{k-1} + (x_k - nu) T), in x's unit times seconds.
+
+    With nu halfway between the evidence's free mean (0) and the smallest change worth a quick
+    alarm, g stays near 0 on a free rod and grows at (x - nu) per second once a lock holds.
+
+    Parameters
+    ----------
+    drift : float
+        nu, in x's unit.
+    sample_time_s : float
+        T [s].
+    """
+
+    def __init__(self, drift: float, sample_time_s: float):
+        self.drift = drift
+        self.t = sample_time_s
+        self.reset()
+
+    def reset(self) -> None:
+        self.g = 0.0
+
+    def step(self, x: float) -> float:
+        """One sample.
+
+        Parameters
+        ----------
+        x : float
+            The evidence (the demand push [N]).
+
+        Returns
+        -------
+        float
+            g after it [x's unit * s].
+        """
+        self.g = max(0.0, self.g + (x - self.drift) * self.t)
+        return self.g
+
+    def run(self, x: np.ndarray) -> np.ndarray:
+        """``step`` over consecutive samples, vectorised (equal within rounding), leaving the same state.
+
+        Lindley's recursion solved in closed form: with S_k = g_0 + sum_{i<=k} (x_i - nu) T,
+        g_k = S_k - min(0, min_{j<=k} S_j).
+
+        Parameters
+        ----------
+        x : ndarray, shape (N,)
+
+        Returns
+        -------
+        ndarray, shape (N,)
+        """
+        if not len(x):
+            return np.empty(0)
+        s = self.g + np.cumsum((x - self.drift) * self.t)
+        g = np.maximum(s - np.minimum(np.minimum.accumulate(s), 0.0), 0.0)
+        self.g = float(g[-1])
+        return g
 
 
 def _low_pass(alpha: float, x: np.ndarray, previous: float) -> np.ndarray:
