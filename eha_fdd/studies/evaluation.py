@@ -57,17 +57,21 @@ class RunResult:
         return self.flag_s is not None and (not self.jammed or self.flag_s < self.jam_s)
 
 
+def first_demand(t: np.ndarray, reference_m: np.ndarray, jam_s: float) -> float | None:
+    """The first stamp within ``DEMAND_HORIZON_S`` after the lock with the reference
+    ``DETECTABLE_DEMAND_M`` from its value at the lock; None: the jam is not detectable."""
+    after = np.flatnonzero((t >= jam_s) & (t <= jam_s + DEMAND_HORIZON_S))
+    moved = np.abs(reference_m[after] - reference_m[after[0]]) >= DETECTABLE_DEMAND_M
+    return float(t[after[np.argmax(moved)]]) if moved.any() else None
+
+
 def run_one(job) -> dict[str, RunResult]:
     """Simulate one seeded scenario once; evaluate every method on it."""
     seed, jammed, methods, bench_params = job
     scenario, plant = random_scenario(seed, jammed, bench_params)
     sig = simulate(scenario, plant)
     t = sig["t"]
-    demand = None
-    if jammed:
-        after = np.flatnonzero((t >= scenario.jam_s) & (t <= scenario.jam_s + DEMAND_HORIZON_S))
-        moved = np.abs(sig["reference_m"][after] - sig["reference_m"][after[0]]) >= DETECTABLE_DEMAND_M
-        demand = float(t[after[np.argmax(moved)]]) if moved.any() else None
+    demand = first_demand(t, sig["reference_m"], scenario.jam_s) if jammed else None
     results = {}
     for name, det_params in methods.items():
         out = detect(sig, det_params)

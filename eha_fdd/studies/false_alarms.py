@@ -1,0 +1,106 @@
+"""The CUSUM's false-alarm rate: from its excursions on nominal runs to a threshold for a target
+mean time between false alarms, and back.
+
+A CUSUM g restarts from 0 after every excursion; a false alarm at threshold h is an excursion
+whose maximum reaches h, so the false-alarm rate at h is the rate of such excursions per hour
+of nominal operation. Where they are counted often enough that rate is measured; beyond, the
+excursion maxima's tail is extrapolated as exponential: Siegmund's approximation of the
+average run length (Basseville & Nikiforov, Eq. 5.2.44; Siegmund 1985) makes the CUSUM's
+tail P(max > h) ~ C exp(-theta h) for any increment law with a finite moment generating
+function, the Cramer-Lundberg form. theta is not computed from i.i.d. theory: the demand
+push is filtered and serially correlated, so the exponential's scale is fitted to the
+largest excursions (a generalised Pareto tail with shape 0; its maximum-likelihood scale is
+their mean excess over the tail's start). The fitted shape of a free generalised Pareto is
+reported beside it: near 0 supports the extrapolation, negative means the tail ends sooner
+(the stated rate is then conservative).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy.stats import genpareto
+
+# the largest excursions the tail is fitted to: enough for a 15 % scale error (1/sqrt(n)),
+# few enough to stay in the tail
+TAIL_EXCURSIONS = 40
+
+
+def excursion_maxima(g: np.ndarray) -> np.ndarray:
+    """The maximum of every excursion of a CUSUM away from 0.
+
+    Parameters
+    ----------
+    g : ndarray, shape (N,)
+        The CUSUM over one stretch of consecutive samples [any unit].
+
+    Returns
+    -------
+    ndarray
+        One maximum per excursion, in time order (an excursion still open at the end counts).
+    """
+    g = np.asarray(g, dtype=float)
+    up = g > 0.0
+    if not up.any():
+        return np.zeros(0)
+    # label each run of positive samples, take its maximum
+    starts = np.flatnonzero(up & ~np.concatenate([[False], up[:-1]]))
+    label = np.cumsum(up & ~np.concatenate([[False], up[:-1]]))[up] - 1
+    out = np.full(len(starts), -np.inf)
+    np.maximum.at(out, label, g[up])
+    return out
+
+
+@dataclass
+class TailFit:
+    """False-alarm rate against threshold, from nominal excursion maxima.
+
+    Attributes
+    ----------
+    hours : float
+        Nominal operation the maxima come from [h].
+    start_n_s : float
+        Where the fitted tail starts [N*s]: the smallest of the ``TAIL_EXCURSIONS`` largest maxima.
+    start_rate_per_h : float
+        Excursions per hour reaching ``start_n_s`` [1/h].
+    scale_n_s : float
+        The exponential tail's scale 1/theta [N*s].
+    shape : float
+        A free generalised Pareto's fitted shape over the same excursions (diagnostic only).
+    """
+
+    hours: float
+    start_n_s: float
+    start_rate_per_h: float
+    scale_n_s: float
+    shape: float
+
+    @classmethod
+    def fit(cls, maxima: np.ndarray, hours: float, tail: int = TAIL_EXCURSIONS) -> "TailFit":
+        """Fit the tail of ``maxima`` (every excursion of ``hours`` of nominal runs)."""
+        top = np.sort(np.asarray(maxima, dtype=float))[::-1][:tail]
+        if len(top) < 5:
+            raise ValueError(f"{len(top)} CUSUM excursions: too few nominal data to fit a tail")
+        start = float(top[-1])
+        excess = top[:-1] - start
+        shape = float(genpareto.fit(excess, floc=0.0)[0]) if np.ptp(excess) > 0 else math.nan
+        return cls(hours=hours, start_n_s=start, start_rate_per_h=len(top) / hours,
+                   scale_n_s=float(np.mean(excess)), shape=shape)
+
+    def rate_per_hour(self, h):
+        """Predicted false alarms per hour at threshold ``h`` [N*s] (h >= the tail's start)."""
+        return self.start_rate_per_h * np.exp(-(np.asarray(h, dtype=float) - self.start_n_s) / self.scale_n_s)
+
+    def threshold(self, mean_hours_between: float) -> float:
+        """The threshold [N*s] for one false alarm per ``mean_hours_between`` hours."""
+        return self.start_n_s + self.scale_n_s * math.log(self.start_rate_per_h * mean_hours_between)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def observed_rate_per_hour(maxima: np.ndarray, hours: float, h) -> np.ndarray:
+    """Counted false alarms per hour at thresholds ``h``: excursions reaching each."""
+    m = np.sort(np.asarray(maxima, dtype=float))
+    return (len(m) - np.searchsorted(m, np.asarray(h, dtype=float), side="left")) / hours
