@@ -10,12 +10,12 @@ import sys
 
 from ..core.spec import ParameterError
 from ..io.recordings import RecordingError
-from . import (calibrate, demo, evaluate, params, plot, record, replay, run, simulate, table, validate_observers,
-               worst_case)
+from . import (calibrate, demo, evaluate, operating, params, plot, record, replay, run, simulate, table,
+               validate_observers, worst_case)
 
 # in the order of ``eha-fdd --help``
 COMMANDS = (demo, params, simulate, replay, record, table, plot, validate_observers, calibrate, run, evaluate,
-            worst_case)
+            worst_case, operating)
 # commands that take no parameter file: they only move messages
 WITHOUT_PARAMS = (record,)
 

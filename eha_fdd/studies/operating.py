@@ -27,7 +27,7 @@ from ..core.params import DetectorParams
 from ..core.pipeline import LATCH_INPUTS, Detector
 from ..io.progress import bar
 from .evaluation import DEMAND_HORIZON_S, first_demand
-from .false_alarms import excursion_maxima
+from .false_alarms import TailFit, excursion_maxima, observed_rate_per_hour
 
 INPUTS = ("torque_n_m", "position_m", "speed_rad_per_s", "reference_m")
 # the demand comes within evaluation.DEMAND_HORIZON_S of the lock; delays beyond 1 s after it are misses here
@@ -160,3 +160,171 @@ def evaluate_cache(paths: list[Path], methods: dict[str, DetectorParams], scales
 
 def with_method(det_params: DetectorParams, method: str) -> DetectorParams:
     return replace(det_params, detection=replace(det_params.detection, method=method))
+
+
+# thresholds scaled by these factors: the operating characteristic's points (1: as configured)
+SCALES = np.unique(np.concatenate([np.geomspace(0.2, 5.0, 57), [1.0]]))
+KINDS = ("rigid", "compliant", "friction")
+
+
+def calibrate_cusum(results: list[dict], target_hours: float) -> tuple[float, TailFit]:
+    """The CUSUM threshold for ``target_hours`` between false alarms, from nominal runs' excursions."""
+    maxima = np.concatenate([r["methods"]["cusum"]["excursions_n_s"] for r in results])
+    fit = TailFit.fit(maxima, sum(r["hours"] for r in results))
+    return fit.threshold(target_hours), fit
+
+
+def free_hours(results: list[dict]) -> float:
+    """Nominal operation in ``results``: free runs whole, jammed runs up to their lock [h]."""
+    return sum(r["hours"] if not r["facts"]["jammed"] else (r["facts"]["jam_s"] - r["facts"]["start_s"]) / 3600.0
+               for r in results)
+
+
+def summarise(results: list[dict], name: str) -> dict:
+    """One method at its configured thresholds (scale 1) and across scales."""
+    i1 = int(np.flatnonzero(SCALES == 1.0)[0])
+    free = [r for r in results if not r["facts"]["jammed"]]
+    jammed = [r for r in results if r["facts"]["jammed"]]
+    hours = free_hours(results)
+    early = np.array([r["methods"][name]["max_margin_before_lock"] for r in jammed])
+    free_max = np.array([r["methods"][name]["max_margin"] for r in free])
+    detectable = [r for r in jammed if r["facts"]["demand_s"] is not None]
+
+    def delays(i):
+        out = []
+        for r in detectable:
+            flag = r["methods"][name]["flag_s"][i]
+            ok = flag is not None and r["methods"][name]["max_margin_before_lock"] < SCALES[i]
+            out.append(flag - r["facts"]["demand_s"] if ok else math.inf)
+        return np.array(out)
+
+    d1 = delays(i1)
+    hit = np.isfinite(d1)
+    by_kind = {k: (int(np.sum(hit[[r["facts"]["kind"] == k for r in detectable]])),
+                   sum(r["facts"]["kind"] == k for r in detectable)) for k in KINDS}
+    curve = []
+    for i, c in enumerate(SCALES):
+        d = delays(i)
+        alarms = int(np.sum(free_max >= c) + np.sum(early >= c))
+        curve.append(dict(scale=float(c), false_alarms=alarms, per_hour=alarms / hours,
+                          detected=float(np.mean(np.isfinite(d))), p50=_pct(d, 50), p95=_pct(d, 95), max=_pct(d, 100)))
+    return dict(free_runs=len(free), jammed_runs=len(jammed), detectable=len(detectable), hours=hours,
+                detection=float(np.mean(hit)), by_kind=by_kind,
+                missed=[r["facts"]["seed"] for r, h in zip(detectable, hit) if not h],
+                false_alarms=int(np.sum(free_max >= 1.0) + np.sum(early >= 1.0)),
+                largest_free_margin=float(max(free_max.max(), early.max())),
+                p50=_pct(d1, 50), p95=_pct(d1, 95), max=_pct(d1, 100), delays=d1.tolist(),
+                floors=[(r["facts"]["floor_s"] - r["facts"]["demand_s"]) if r["facts"]["floor_s"] is not None
+                        else math.inf for r in detectable],
+                curve=curve)
+
+
+def _pct(x: np.ndarray, q: float) -> float:
+    """Percentile with misses as +inf (a p95 over runs of which more than 5 % are missed is inf)."""
+    return float(np.percentile(x, q, method="higher")) if len(x) else math.nan
+
+
+def cusum_rates(calibration: TailFit, results: list[dict], threshold: float) -> dict:
+    """Stated against observed: the calibration's tail against the held-out excursions, counted
+    where they reach, extrapolated by their own tail fit beyond."""
+    maxima = np.concatenate([r["methods"]["cusum"]["excursions_n_s"] for r in results
+                             if not r["facts"]["jammed"]])
+    hours = sum(r["hours"] for r in results if not r["facts"]["jammed"])
+    try:
+        held = TailFit.fit(maxima, hours)
+    except ValueError:      # too few held-out excursions for a tail: counts only
+        held = None
+    grid = np.linspace(calibration.start_n_s, max(threshold, float(maxima.max(initial=0.0))) * 1.05, 80)
+    return dict(threshold_n_s=threshold, calibration=calibration.as_dict(),
+                held_out=held.as_dict() if held else None,
+                stated_per_h=float(calibration.rate_per_hour(threshold)),
+                observed_extrapolated_per_h=float(held.rate_per_hour(threshold)) if held else math.nan,
+                observed_count=int(np.sum(maxima >= threshold)), observed_hours=hours,
+                grid_n_s=grid.tolist(), predicted_per_h=calibration.rate_per_hour(grid).tolist(),
+                observed_per_h=observed_rate_per_hour(maxima, hours, grid).tolist(),
+                held_out_fit_per_h=held.rate_per_hour(grid).tolist() if held else [math.nan] * len(grid))
+
+
+def markdown(summaries: dict[str, dict], rates: dict | None, target_hours: float) -> str:
+    rows = ["| method | detected (rigid / compliant / friction) | false alarms (free runs, hours) "
+            "| delay after the demand p50 / p95 / max [s] | stated / observed false-alarm rate [1/h] |",
+            "|---|---|---|---|---|"]
+    for name, s in summaries.items():
+        kinds = " / ".join(f"{h}/{n}" for h, n in (s["by_kind"][k] for k in KINDS))
+        rate = ("none stated" if name != "cusum" or rates is None else
+                f"{1 / target_hours:.2g} / {rates['observed_extrapolated_per_h']:.2g} (extrapolated; "
+                f"{rates['observed_count']} counted in {rates['observed_hours']:.2f} h)")
+        rows.append(f"| {name} | {100 * s['detection']:.1f} % ({kinds}) | {s['false_alarms']} "
+                    f"({s['free_runs']}, {s['hours']:.2f} h) | {s['p50']:.3f} / {s['p95']:.3f} / {s['max']:.3f} | {rate} |")
+    return "\n".join(rows) + "\n"
+
+
+def plot(summaries: dict[str, dict], rates: dict | None, out_dir: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(18, 5))
+    for name, s in summaries.items():
+        c = [p for p in s["curve"] if p["per_hour"] > 0 or True]
+        x = [max(p["per_hour"], 1e-2) for p in c]
+        line, = ax[0].plot(x, [p["p95"] for p in c], "-", label=f"{name} p95")
+        ax[0].plot(x, [p["p50"] for p in c], ":", color=line.get_color(), label=f"{name} p50")
+        one = next(p for p in c if p["scale"] == 1.0)
+        ax[0].plot([max(one["per_hour"], 1e-2)], [one["p95"]], "o", color=line.get_color())
+        fl = np.array(s["floors"])
+        d = np.array(s["delays"])
+        ax[2].scatter(np.clip(fl, -1.0, 1.0), np.clip(d, -0.2, 1.05), s=10, color=line.get_color(), label=name)
+    floors = np.array(next(iter(summaries.values()))["floors"])
+    for q, ls in ((50, ":"), (95, "-")):
+        ax[0].axhline(np.percentile(floors, q), color="k", ls=ls, lw=1, label=f"floor p{q}")
+    ax[0].set_xscale("log")
+    ax[0].set_ylim(-0.3, 1.05)
+    ax[0].set_xlabel("false alarms per hour (held-out free operation; 1e-2: none)")
+    ax[0].set_ylabel("delay after the first demand [s] (1: missed)")
+    ax[0].set_title("operating characteristic: thresholds x 0.2 .. 5 (dot: configured)")
+    ax[0].legend(fontsize=7)
+    lim = [-1.0, 1.05]
+    ax[2].plot(lim, lim, "k--", lw=1, label="delay = floor")
+    ax[2].set_xlabel("floor: the free rod leaves the locked one by z sigma, after the demand [s]")
+    ax[2].set_ylabel("method's delay after the demand [s] (1.05: missed)")
+    ax[2].set_title("run by run, configured thresholds")
+    ax[2].legend(fontsize=7)
+    if rates is not None:
+        g = np.array(rates["grid_n_s"])
+        ax[1].semilogy(g, rates["predicted_per_h"], "b-", label="stated: calibration runs' tail fit")
+        ax[1].semilogy(g, rates["held_out_fit_per_h"], "g--", label="held-out runs' tail fit")
+        obs = np.array(rates["observed_per_h"])
+        ax[1].semilogy(g[obs > 0], obs[obs > 0], "r.", label="held-out: counted")
+        ax[1].axvline(rates["threshold_n_s"], color="k", ls=":", label="threshold for the target")
+        ax[1].set_xlabel("CUSUM threshold h [N*s]")
+        ax[1].set_ylabel("false alarms per hour")
+        ax[1].set_title("cusum: stated against observed false-alarm rate")
+        ax[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out_dir / "operating.png", dpi=90)
+    plt.close(fig)
+
+
+def study(det_params: DetectorParams, cache: Path, out_dir: Path, names: list[str], calibration_seeds,
+          free_seeds, jammed_seeds, free_end_s: float, target_hours: float, workers: int = 2) -> str:
+    """Simulate what is not cached, calibrate the CUSUM on the calibration runs, evaluate every
+    method on the held-out runs; write operating.json and operating.png; return the Markdown table."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cal = simulate_runs(calibration_seeds, False, cache / "calibration", target_hours, workers=workers)
+    jammed = simulate_runs(jammed_seeds, True, cache / "held-out", target_hours, workers=workers)
+    free = simulate_runs(free_seeds, False, cache / "held-out", target_hours, free_end_s, workers=workers)
+    methods = {m: with_method(det_params, m) for m in names}
+    rates = None
+    if "cusum" in methods:
+        h, fit = calibrate_cusum(evaluate_cache(cal, {"cusum": methods["cusum"]}, SCALES, workers), target_hours)
+        methods["cusum"] = replace(methods["cusum"], detection=replace(methods["cusum"].detection,
+                                                                      cusum_threshold_n_s=h))
+    results = evaluate_cache(jammed + free, methods, SCALES, workers)
+    summaries = {m: summarise(results, m) for m in methods}
+    if "cusum" in methods:
+        rates = cusum_rates(fit, results, methods["cusum"].detection.cusum_threshold_n_s)
+    (out_dir / "operating.json").write_text(json.dumps(dict(summaries=summaries, cusum_rates=rates,
+                                                            target_hours=target_hours), indent=1) + "\n")
+    plot(summaries, rates, out_dir)
+    return markdown(summaries, rates, target_hours)

@@ -1,0 +1,40 @@
+"""eha-fdd operating: delay against false-alarm rate for every method, the floor, and the CUSUM's stated rate."""
+from __future__ import annotations
+
+from pathlib import Path
+
+NAME = "operating"
+HELP = "operating characteristic: delay vs false-alarm rate per method, the physical floor, stated vs observed rate"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--calibration-runs", type=int, default=200,
+                        help="free runs from seed 0 the CUSUM threshold is calibrated on (default 200)")
+    parser.add_argument("--free-runs", type=int, default=1000, help="held-out free runs (default 1000)")
+    parser.add_argument("--jammed-runs", type=int, default=200, help="held-out jammed runs (default 200)")
+    parser.add_argument("--seed", type=int, default=1000, help="first held-out seed (default 1000)")
+    parser.add_argument("--free-end-s", type=float, default=24.0,
+                        help="held-out free runs end at this stamp: 4 s of motion after the load (default 24)")
+    parser.add_argument("--target-hours", type=float, default=1000.0,
+                        help="target mean time between false alarms the CUSUM threshold is set for (default 1000 h)")
+    parser.add_argument("--method", action="append", choices=("thesis", "flow", "stall", "cusum"),
+                        help="methods to compare (default thesis, stall, cusum)")
+    parser.add_argument("--cache", default="out/operating/cache", metavar="DIR",
+                        help="simulated runs, kept: a second call re-evaluates without simulating")
+    parser.add_argument("--out", default="out/operating", metavar="DIR")
+    parser.add_argument("--workers", type=int, default=2)
+
+
+def main(args) -> int:
+    from ..io import param_file
+    from ..studies import operating
+
+    det_params, _ = param_file.load(args.params_file)
+    cache = Path(args.cache)
+    report = operating.study(det_params, cache, Path(args.out), args.method or ["thesis", "stall", "cusum"],
+                             range(args.calibration_runs), range(args.seed, args.seed + args.free_runs),
+                             range(args.seed, args.seed + args.jammed_runs), args.free_end_s, args.target_hours,
+                             args.workers)
+    print(report, end="")
+    print(f"\nfigures and operating.json in {args.out}/")
+    return 0
