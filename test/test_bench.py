@@ -211,6 +211,29 @@ def test_rig_pressure_limits_under_saturated_torque():
     assert x[0] == 0.05
 
 
+def test_friction_lock_holds_below_its_breakaway_then_slips_at_the_kinetic_force():
+    """A constant torque ramps the piston force against the lock: the rod stays within the
+    contact's give until the breakaway, then slides with the lock carrying the kinetic force."""
+    from eha_fdd.bench.params import RigParams
+    k, breakaway, ratio = 3e8, 8e3, 0.6
+    rig = Rig(replace(P, rig=RigParams(lock_stiffness_n_per_m=k, lock_breakaway_n=breakaway, lock_slip_ratio=ratio)))
+    x = rig.equilibrium(0.05, 0.0)
+    rig.engage_lock(x)
+    held, slid = [], []
+    for _ in range(3000):
+        x = rig.step(x, 3.0, 0.0)
+        lock_force = k * (x[0] - rig.lock_position_m)
+        (slid if rig.slipping else held).append((x[0] - 0.05, lock_force))
+    held, slid = np.array(held), np.array(slid)
+    assert len(held) and len(slid)                         # it held first, then slipped
+    assert held[:, 1].max() <= breakaway * 1.05           # held: the contact's give, up to breakaway / k
+    assert held[0, 0] < breakaway / k * 1.05
+    np.testing.assert_allclose(slid[:, 1], ratio * breakaway, rtol=1e-9)   # sliding: the kinetic force
+    assert x[0] - 0.05 > 10 * breakaway / k                 # and the rod moved on past the contact's give
+    with pytest.raises(ValueError, match="contact stiffness"):
+        Rig(replace(P, rig=RigParams(lock_breakaway_n=1e3)))
+
+
 def test_pressure_never_negative_with_a_low_accumulator():
     p = BenchParams(plant=EhaPlantParams(accumulator_pressure_pa=0.2e6))
     rig = Rig(p)

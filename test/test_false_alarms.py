@@ -1,0 +1,61 @@
+"""The CUSUM's false-alarm arithmetic: excursions, the exponential tail, threshold <-> rate."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from eha_fdd.core.residuals import Cusum
+from eha_fdd.studies.false_alarms import TailFit, excursion_maxima, observed_rate_per_hour
+from eha_fdd.studies.operating import separation_z
+
+
+def test_excursion_maxima_one_per_excursion_including_an_open_one():
+    g = np.array([0.0, 1.0, 2.0, 0.5, 0.0, 0.0, 3.0, 1.0, 0.0, 5.0])
+    assert excursion_maxima(g).tolist() == [2.0, 3.0, 5.0]
+    assert excursion_maxima(np.zeros(5)).size == 0
+
+
+def test_tail_fit_recovers_an_exponential_tail_and_inverts():
+    """Siegmund: CUSUM excursion maxima have an exponential tail. Drawn from one, the fit's
+    predicted rate at a far threshold is within the sampling error of the truth."""
+    rng = np.random.default_rng(1)
+    hours, scale = 10.0, 7.0
+    maxima = rng.exponential(scale, 20000)            # 2000 excursions per hour
+    fit = TailFit.fit(maxima, hours, tail=400)
+    assert fit.scale_n_s == pytest.approx(scale, rel=0.15)
+    h = fit.threshold(1000.0)
+    assert fit.rate_per_hour(h) == pytest.approx(1e-3, rel=1e-9)
+    truth = 2000.0 * math.exp(-h / scale)
+    assert fit.rate_per_hour(h) == pytest.approx(truth, rel=1.0)   # within a factor 2 over 6 decades
+    assert abs(fit.shape) < 0.2
+    # counted where the data reach: the fit agrees with the counts at the tail's start
+    assert observed_rate_per_hour(maxima, hours, fit.start_n_s) == pytest.approx(fit.start_rate_per_h, rel=1e-9)
+
+
+def test_cusum_of_iid_gaussian_increments_matches_the_counted_rate():
+    """On a stationary Gaussian evidence the fitted tail, from one stretch, predicts the
+    alarms counted on another at thresholds above where it was fitted."""
+    rng = np.random.default_rng(4)
+    n = 2_000_000
+    c = Cusum(1.0, 1.0)
+    cal = excursion_maxima(c.run(rng.normal(0.0, 1.0, n)))
+    c.reset()
+    held = excursion_maxima(c.run(rng.normal(0.0, 1.0, n)))
+    hours = n / 3600.0
+    fit = TailFit.fit(cal, hours, tail=200)
+    h = fit.start_n_s + fit.scale_n_s * np.array([0.5, 1.5])     # ~120 and ~45 alarms expected
+    counted = observed_rate_per_hour(held, hours, h)
+    assert np.all(counted > 0)
+    np.testing.assert_allclose(fit.rate_per_hour(h), counted, rtol=0.5)
+
+
+def test_too_few_excursions_refuse_a_fit():
+    with pytest.raises(ValueError, match="too few"):
+        TailFit.fit(np.array([1.0, 2.0]), 1.0)
+
+
+def test_separation_z_is_the_per_sample_quantile_of_the_target():
+    # one sample in 1000 h at 1 kHz: p = 2.8e-10, z = 6.20
+    assert separation_z(1000.0, 1e-3) == pytest.approx(6.2025, abs=1e-3)
