@@ -31,7 +31,7 @@
       variance_threshold_n2_per_s2: 560000000.0  # [(N/s)^2] threshold on the variance of the disturbance rate; Eq. 5.20 tau (not printed): 3x the max over the 12 free bench runs (Table 5.1 even cases at 4 kN + odd counterparts at 14 kN; README, Calibration)
       error_threshold_m: 9.8e-05  # [m] threshold on the moving average of |reference - position|; Eq. 5.25 tau_j (not printed): 1.25x the max over the same 12 free bench runs
       warmup_s: 0.5  # [s] time after the first sample before a jam may be raised; chosen: observer transient after start-up
-      method: stall  # [-] thesis: variance of the disturbance rate AND moving average of |e|; flow: RMS of the pump/rod flow mismatch AND moving average of |e|; stall: reference travel while the rod stays put AND the drive pushing towards it; thesis: Sec. 5.1.4; flow, stall: project; stall the default as it beats thesis on held-out randomized runs (README, Detection methods)
+      method: stall  # [-] thesis: variance of the disturbance rate AND moving average of |e|; flow: RMS of the pump/rod flow mismatch AND moving average of |e|; stall: reference travel while the rod stays put AND the drive pushing towards it; cusum: CUSUM of the force change along the demand's change; thesis: Sec. 5.1.4; flow, stall, cusum: project; stall the default as it beats thesis on held-out randomized runs (README, Detection methods)
       flow_cutoff_hz: 10.0  # [Hz] low-pass of both velocities in the flow mismatch; chosen: above the 0.2-3 Hz demands, below quantization noise
       flow_leak_time_constant_s: 1.0  # [s] high-pass time constant removing the leakage flow from the flow mismatch; chosen: loads change over seconds; the jam signature within 0.2 s
       flow_window: 100  # [samples] window of the RMS flow mismatch; chosen: 0.1 s
@@ -42,6 +42,9 @@
       stall_travel_threshold_m: 0.0001  # [m] reference travel while the rod stays put that confirms a stall (method stall); chosen: above the ~65 um a rod sticks by friction on the randomized bench
       stall_force_window_s: 0.1  # [s] horizon of the push (method stall); chosen: a lock builds kN within 0.1 s, a 2 kN 2 Hz load sine changes < 2.5 kN
       stall_push_threshold_n: 5000.0  # [N] increase of the disturbance towards the reference over the force window (method stall); chosen: 0 false alarms on 200 randomized free runs, seeds 0-199; held out: seeds 1000-1199 and the worst-case search (README, Detection methods)
+      cusum_demand_m: 5.0e-06  # [m] least move of the lagged reference over the force window that gives the demand push a sign (method cusum); chosen: the encoder step (Section 4.2: 5 um)
+      cusum_drift_n: 2500.0  # [N] drift nu subtracted from the demand push before it is accumulated (method cusum); chosen: half the 5 kN a rigid lock builds within 0.1 s of a 50 um demand (Basseville & Nikiforov: nu = (mu0 + mu1) / 2 with mu0 = 0); above the 2.35 kN a 2 kN 2 Hz load sine changes by in 0.1 s
+      cusum_threshold_n_s: 157.0  # [N*s] threshold h on the CUSUM of the demand push (method cusum); eha-fdd calibrate sets it from nominal recordings for a target mean time between false alarms; eha-fdd calibrate's rule (studies.false_alarms: exponential tail of the CUSUM excursions) on 100 free randomized bench runs, seeds 0-99 (0.31 h, 79 excursions, largest 52 N*s): one false alarm per 1000 h (README, Detection methods)
     service:  # Live-service behaviour of the nodes (no effect on the numbers).
       stale_timeout_s: 0.5  # [s] no input for this long -> STALE; chosen: 500 missed samples
       status_period_s: 1.0  # [s] period of /diagnostics and of the jam re-publication; interface contract (jam at >= 1 Hz)
@@ -110,6 +113,8 @@
         valve_max_v: 10.0  # [V] valve command saturation; chosen: +-10 V valve input, normalised on /load_sim/valve_command
         lock_stiffness_n_per_m: 0.0  # [N/m] stiffness of the lock once engaged (0: rigid); > 0 models a compliant jam; chosen: 0 = rigid (the thesis's bronze-bush lock, Fig. 5.18)
         lock_damping_n_s_per_m: 20000.0  # [N*s/m] damping of a compliant lock; chosen: ~0.3 of critical at 1e8 N/m and 10 kg
+        lock_breakaway_n: 0.0  # [N] force change on an engaged lock beyond which it slips (needs lock_stiffness_n_per_m > 0: its contact stiffness); chosen: 0 = the lock never slips; > 0 a friction lock (a seized bush that holds more than the demand asks, then gives)
+        lock_slip_ratio: 0.7  # [1] force a slipping friction lock carries, as a fraction of its breakaway; chosen: kinetic friction below static, as for a dry contact
       controller:  # Position loop (P + velocity feed-forward) around the drive's PI speed loop; load-sim force PI.
         position_gain_rad_per_s_per_m: 67000.0  # [(rad/s)/m] P gain, position error -> speed command; chosen: ~30 rad/s position bandwidth
         feedforward: 1.0  # [1] fraction of the reference velocity fed forward; chosen: Section 4.1 (feedback + feed-forward)

@@ -207,7 +207,9 @@ class DetectionParams:
         "drift nu subtracted from the demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_threshold_n_s: float = spec(
-        100.0, "N*s", "placeholder until calibrated",
+        157.0, "N*s", "eha-fdd calibrate's rule (studies.false_alarms: exponential tail of the CUSUM excursions) "
+        "on 100 free randomized bench runs, seeds 0-99 (0.31 h, 79 excursions, largest 52 N*s): one false alarm "
+        "per 1000 h (README, Detection methods)",
         "threshold h on the CUSUM of the demand push (method cusum); eha-fdd calibrate sets it from nominal "
         "recordings for a target mean time between false alarms", 0.0, low_open=True, mutable=("evaluator",))
 

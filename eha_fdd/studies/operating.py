@@ -212,7 +212,7 @@ def summarise(results: list[dict], name: str) -> dict:
                 detection=float(np.mean(hit)), by_kind=by_kind,
                 missed=[r["facts"]["seed"] for r, h in zip(detectable, hit) if not h],
                 false_alarms=int(np.sum(free_max >= 1.0) + np.sum(early >= 1.0)),
-                largest_free_margin=float(max(free_max.max(), early.max())),
+                largest_free_margin=float(max(np.max(free_max, initial=-np.inf), np.max(early, initial=-np.inf))),
                 p50=_pct(d1, 50), p95=_pct(d1, 95), max=_pct(d1, 100), delays=d1.tolist(),
                 floors=[(r["facts"]["floor_s"] - r["facts"]["demand_s"]) if r["facts"]["floor_s"] is not None
                         else math.inf for r in detectable],
