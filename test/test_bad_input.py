@@ -312,6 +312,24 @@ def test_evaluator_keeps_its_windows_when_an_update_is_rejected(live_node):
     assert node.params.values["detection"].variance_threshold_n2_per_s2 == 5.6e8
 
 
+def test_evaluator_refuses_a_method_the_live_message_cannot_feed(live_node):
+    """method cusum needs the demand push, which the disturbance message does not carry: refused in one
+    line at run time (the old method stays) and at start-up, never evaluated on zeros."""
+    from rclpy.parameter import Parameter
+
+    from eha_fdd.core.params import DetectionParams
+    from eha_fdd.core.spec import ParameterError
+    from eha_fdd.ros.evaluator import EvaluatorNode, live_detection
+
+    node = live_node(EvaluatorNode)
+    res = node.set_parameters([Parameter("detection.method", value="cusum")])[0]
+    assert not res.successful and "'cusum' runs offline only" in res.reason and "demand_push_n" in res.reason
+    assert node.evaluator.method == "stall"
+    assert node.set_parameters([Parameter("detection.method", value="thesis")])[0].successful
+    with pytest.raises(ParameterError, match="detection.method"):
+        live_detection(DetectionParams(method="cusum"))
+
+
 # ----------------------------------------------------------------------------- samples
 # input topic -> its JointState field, in the contract's sample order
 INPUTS = {topic.name: topic.field for topic in contract.INPUTS}

@@ -30,13 +30,26 @@ from std_srvs.srv import Trigger
 from .. import contract
 from ..core.params import DetectorParams
 from ..core.pairing import GapWatch
-from ..core.pipeline import Evaluator
+from ..core.pipeline import METHOD_INPUTS, Evaluator
+from ..core.spec import ParameterError
 from ..io.cdr import PATHS, MessageDecoder
 from .common import (LATCHED_QOS, STATUS_QOS, ParameterBinding, QosEndpoints, drain, finite, publish_status, run_node,
                      sensor_qos, set_stamp)
 
 # the evaluator's inputs in the disturbance message (all its fields but the disturbance itself)
 INPUT_FIELDS = tuple(PATHS[contract.WRENCH_STAMPED].index(f) for f, _, _, _ in contract.DISTURBANCE_FIELDS[1:])
+CARRIED = {name for _, name, _, _ in contract.DISTURBANCE_FIELDS}
+
+
+def live_detection(detection):
+    """``detection``, if the disturbance message carries what its method needs; a one-line
+    ParameterError otherwise (method cusum: its demand push has no field yet), never a silent
+    evaluation on zeros."""
+    missing = [name for name in METHOD_INPUTS[detection.method] if name not in CARRIED]
+    if missing:
+        raise ParameterError(f"parameter 'detection.method': '{detection.method}' runs offline only (replay, "
+                             f"evaluate, operating): the live detector does not send {', '.join(missing)}")
+    return detection
 
 
 class EvaluatorNode(Node):
@@ -45,8 +58,8 @@ class EvaluatorNode(Node):
         defaults = DetectorParams()
         self.params = ParameterBinding(
             self, "evaluator", {"detection": defaults.detection, "service": defaults.service},
-            on_change=lambda v: self.evaluator.configure(v["detection"]))
-        self.evaluator = Evaluator(self.params.values["detection"])
+            on_change=lambda v: self.evaluator.configure(live_detection(v["detection"])))
+        self.evaluator = Evaluator(live_detection(self.params.values["detection"]))
         self.gaps = GapWatch(int(round(self.params.values["service"].max_gap_s * 1e9)))
         self._step_ns = int(round(self.params.values["detection"].sample_time_s * 1e9))  # not run-time mutable
         svc = self.params.values["service"]

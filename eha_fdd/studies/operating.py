@@ -1,0 +1,330 @@
+"""Operating characteristic of every method on the randomized bench: detection delay against
+false-alarm rate across thresholds, beside the physical floor, and the CUSUM's stated
+false-alarm rate against the rate observed on held-out free runs.
+
+Runs are simulated once (``simulate_runs``: the detector's four inputs of each run, cached as
+``.npz`` with its scenario's facts) and every method is evaluated on the cache, at every
+threshold at once: a method's thresholds scaled by c raise the flag at the first sample whose
+margin (``pipeline.jam_margin``'s per-sample ratio) reaches c, so the first crossing of the
+running maximum of the margin gives the delay at every c, and a free run's largest margin
+says below which c it would have raised a false alarm.
+"""
+from __future__ import annotations
+
+import json
+import math
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import norm
+
+from ..bench.params import BenchParams
+from ..bench.scenarios import random_scenario
+from ..bench.simulate import simulate
+from ..core.params import DetectorParams
+from ..core.pipeline import LATCH_INPUTS, Detector
+from ..io.progress import bar
+from .evaluation import DEMAND_HORIZON_S, first_demand
+from .false_alarms import TailFit, excursion_maxima, observed_rate_per_hour
+
+INPUTS = ("torque_n_m", "position_m", "speed_rad_per_s", "reference_m")
+# the demand comes within evaluation.DEMAND_HORIZON_S of the lock; delays beyond 1 s after it are misses here
+JAMMED_AFTER_LOCK_S = DEMAND_HORIZON_S + 1.0
+
+
+def lock_kind(rig) -> str:
+    """rigid, compliant or friction (``bench.params.RigParams``)."""
+    return "friction" if rig.lock_breakaway_n > 0 else "compliant" if rig.lock_stiffness_n_per_m > 0 else "rigid"
+
+
+def floor_delay(t: np.ndarray, reference: np.ndarray, bench: BenchParams, jam_s: float, z: float) -> float | None:
+    """The earliest stamp after the lock at which any detector could tell the locked rod from a free one.
+
+    Until then the free rod's expected position has not left the locked one's by z position-noise
+    standard deviations, so the measured positions -- and the controller's torque and speed,
+    which follow from them and the reference -- are alike under both: no evidence, kinematic or
+    force, exists yet. The free rod's expected motion is the position loop's: velocity
+    feed-forward ff of the reference plus a first-order lag at lambda = K_p D_p / A_p (the P loop
+    through the drive's speed loop, taken as ideal). Position noise: quantization q / sqrt(12)
+    and the sensor's noise, combined. A lock that gives moves the rod too, so this floor, taken
+    for a rigid lock, bounds every kind from below.
+
+    Returns
+    -------
+    float or None
+        The stamp [s], None if the separation never reaches it in the run.
+    """
+    c, e, s = bench.controller, bench.plant, bench.sensors
+    lam = c.position_gain_rad_per_s_per_m * e.pump_displacement_m3_per_rad / e.piston_area_m2
+    dt = float(t[1] - t[0])
+    k0 = int(np.searchsorted(t, jam_s))
+    r = reference[k0:]
+    y = np.empty_like(r)
+    y[0] = r[0]
+    a = math.exp(-lam * dt)
+    for k in range(1, len(r)):    # y' = ff r' + lam (r - y): the feed-forward step, then the lag's decay
+        fed = y[k - 1] + c.feedforward * (r[k] - r[k - 1])
+        y[k] = r[k] + a * (fed - r[k])
+    sigma = math.sqrt(s.position_resolution_m ** 2 / 12.0 + s.position_noise_m ** 2)
+    apart = np.flatnonzero(np.abs(y - y[0]) >= z * sigma)
+    return float(t[k0 + apart[0]]) if apart.size else None
+
+
+def separation_z(target_hours: float, sample_time_s: float) -> float:
+    """The one-sided Gaussian quantile whose per-sample tail is one false alarm in ``target_hours``."""
+    return float(norm.isf(sample_time_s / (target_hours * 3600.0)))
+
+
+def _simulate_one(job) -> str:
+    seed, jammed, out_dir, z, end_s = job
+    path = Path(out_dir) / f"{'jammed' if jammed else 'free'}-{seed}.npz"
+    if path.exists():
+        return str(path)
+    scenario, bench = random_scenario(seed, jammed)
+    # cut: a jammed run past the demand horizon and the slowest delay of interest; a free run
+    # as long as asked (false alarms are counted per hour)
+    scenario = replace(scenario, end_s=min(scenario.end_s, scenario.jam_s + JAMMED_AFTER_LOCK_S if jammed else end_s))
+    sig = simulate(scenario, bench)
+    t = sig["t"]
+    facts = dict(seed=seed, jammed=jammed, reference=scenario.reference, amplitude_m=scenario.amplitude_m,
+                 frequency_hz=scenario.frequency_hz, load_n=scenario.load_n, load_sine_n=scenario.load_sine_n,
+                 load_sine_hz=scenario.load_sine_hz, jam_s=scenario.jam_s, kind=lock_kind(bench.rig) if jammed else "free",
+                 lock_stiffness_n_per_m=bench.rig.lock_stiffness_n_per_m, lock_breakaway_n=bench.rig.lock_breakaway_n,
+                 position_resolution_m=bench.sensors.position_resolution_m, start_s=float(t[0]))
+    if jammed:
+        facts["demand_s"] = first_demand(t, sig["reference_m"], scenario.jam_s)
+        facts["floor_s"] = floor_delay(t, sig["reference_m"], bench, scenario.jam_s, z)
+    np.savez(path, **{k: sig[k] for k in INPUTS}, facts=json.dumps(facts))
+    return str(path)
+
+
+def simulate_runs(seeds, jammed: bool, out_dir: Path, target_hours: float, free_end_s: float = 28.0,
+                  workers: int = 2) -> list[Path]:
+    """Simulate the seeded random runs not yet in ``out_dir``; return every run's cache file.
+
+    Free runs end at ``free_end_s`` (``random_scenario``'s 28 s at most), jammed runs
+    ``JAMMED_AFTER_LOCK_S`` after their lock."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    z = separation_z(target_hours, DetectorParams().detection.sample_time_s)
+    jobs = [(s, jammed, str(out_dir), z, free_end_s) for s in seeds]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        return [Path(p) for p in bar(pool.map(_simulate_one, jobs, chunksize=2), total=len(jobs),
+                                     desc="simulate " + ("jammed" if jammed else "free"), unit="run")]
+
+
+def load_run(path: Path) -> tuple[dict, list[np.ndarray]]:
+    with np.load(path) as z:
+        return json.loads(str(z["facts"])), [z[k] for k in INPUTS]
+
+
+def margins(out: dict, det_params: DetectorParams) -> np.ndarray:
+    """Per-sample margin the latch would compare with 1 (``pipeline.jam_margin`` before its max):
+    -inf where not armed or nan."""
+    first, first_tau, second, second_tau = LATCH_INPUTS[det_params.detection.method]
+    d = det_params.detection
+    with np.errstate(invalid="ignore"):
+        ratio = np.minimum(out[first] / getattr(d, first_tau), out[second] / getattr(d, second_tau))
+    return np.where(out["armed"] & ~np.isnan(ratio), ratio, -np.inf)
+
+
+def _evaluate_one(job) -> dict:
+    """Every method on one cached run: what the operating characteristic needs of it."""
+    path, methods, scales = job
+    facts, cols = load_run(Path(path))
+    t = facts["start_s"] + 1e-3 * np.arange(len(cols[0]))
+    result = dict(facts=facts, hours=(len(t) * 1e-3) / 3600.0, methods={})
+    for name, det_params in methods.items():
+        out = Detector(det_params).run(*cols, fast=True)
+        m = margins(out, det_params)
+        r = dict(max_margin=float(m.max()))
+        if facts["jammed"]:
+            lock = int(np.searchsorted(t, facts["jam_s"]))
+            r["max_margin_before_lock"] = float(m[:lock].max(initial=-np.inf))
+            run_max = np.maximum.accumulate(m[lock:])
+            first = np.searchsorted(run_max, scales)          # first sample with the running max >= c
+            r["flag_s"] = [float(t[lock + k]) if k < len(run_max) else None for k in first.tolist()]
+        elif det_params.detection.method == "cusum":
+            r["excursions_n_s"] = excursion_maxima(out["cusum_n_s"][out["armed"]]).tolist()
+        result["methods"][name] = r
+    return result
+
+
+def evaluate_cache(paths: list[Path], methods: dict[str, DetectorParams], scales: np.ndarray,
+                   workers: int = 2) -> list[dict]:
+    jobs = [(str(p), methods, scales) for p in paths]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        return list(bar(pool.map(_evaluate_one, jobs, chunksize=4), total=len(jobs), desc="evaluate", unit="run"))
+
+
+def with_method(det_params: DetectorParams, method: str) -> DetectorParams:
+    return replace(det_params, detection=replace(det_params.detection, method=method))
+
+
+# thresholds scaled by these factors: the operating characteristic's points (1: as configured)
+SCALES = np.unique(np.concatenate([np.geomspace(0.2, 5.0, 57), [1.0]]))
+KINDS = ("rigid", "compliant", "friction")
+
+
+def calibrate_cusum(results: list[dict], target_hours: float) -> tuple[float, TailFit]:
+    """The CUSUM threshold for ``target_hours`` between false alarms, from nominal runs' excursions."""
+    maxima = np.concatenate([r["methods"]["cusum"]["excursions_n_s"] for r in results])
+    fit = TailFit.fit(maxima, sum(r["hours"] for r in results))
+    return fit.threshold(target_hours), fit
+
+
+def free_hours(results: list[dict]) -> float:
+    """Nominal operation in ``results``: free runs whole, jammed runs up to their lock [h]."""
+    return sum(r["hours"] if not r["facts"]["jammed"] else (r["facts"]["jam_s"] - r["facts"]["start_s"]) / 3600.0
+               for r in results)
+
+
+def summarise(results: list[dict], name: str) -> dict:
+    """One method at its configured thresholds (scale 1) and across scales."""
+    i1 = int(np.flatnonzero(SCALES == 1.0)[0])
+    free = [r for r in results if not r["facts"]["jammed"]]
+    jammed = [r for r in results if r["facts"]["jammed"]]
+    hours = free_hours(results)
+    early = np.array([r["methods"][name]["max_margin_before_lock"] for r in jammed])
+    free_max = np.array([r["methods"][name]["max_margin"] for r in free])
+    detectable = [r for r in jammed if r["facts"]["demand_s"] is not None]
+
+    def delays(i):
+        out = []
+        for r in detectable:
+            flag = r["methods"][name]["flag_s"][i]
+            ok = flag is not None and r["methods"][name]["max_margin_before_lock"] < SCALES[i]
+            out.append(flag - r["facts"]["demand_s"] if ok else math.inf)
+        return np.array(out)
+
+    d1 = delays(i1)
+    hit = np.isfinite(d1)
+    by_kind = {k: (int(np.sum(hit[[r["facts"]["kind"] == k for r in detectable]])),
+                   sum(r["facts"]["kind"] == k for r in detectable)) for k in KINDS}
+    curve = []
+    for i, c in enumerate(SCALES):
+        d = delays(i)
+        alarms = int(np.sum(free_max >= c) + np.sum(early >= c))
+        curve.append(dict(scale=float(c), false_alarms=alarms, per_hour=alarms / hours,
+                          detected=float(np.mean(np.isfinite(d))), p50=_pct(d, 50), p95=_pct(d, 95), max=_pct(d, 100)))
+    return dict(free_runs=len(free), jammed_runs=len(jammed), detectable=len(detectable), hours=hours,
+                detection=float(np.mean(hit)), by_kind=by_kind,
+                missed=[r["facts"]["seed"] for r, h in zip(detectable, hit) if not h],
+                false_alarms=int(np.sum(free_max >= 1.0) + np.sum(early >= 1.0)),
+                largest_free_margin=float(max(np.max(free_max, initial=-np.inf), np.max(early, initial=-np.inf))),
+                p50=_pct(d1, 50), p95=_pct(d1, 95), max=_pct(d1, 100), delays=d1.tolist(),
+                floors=[(r["facts"]["floor_s"] - r["facts"]["demand_s"]) if r["facts"]["floor_s"] is not None
+                        else math.inf for r in detectable],
+                curve=curve)
+
+
+def _pct(x: np.ndarray, q: float) -> float:
+    """Percentile with misses as +inf (a p95 over runs of which more than 5 % are missed is inf)."""
+    return float(np.percentile(x, q, method="higher")) if len(x) else math.nan
+
+
+def cusum_rates(calibration: TailFit, results: list[dict], threshold: float) -> dict:
+    """Stated against observed: the calibration's tail against the held-out excursions, counted
+    where they reach, extrapolated by their own tail fit beyond."""
+    maxima = np.concatenate([r["methods"]["cusum"]["excursions_n_s"] for r in results
+                             if not r["facts"]["jammed"]])
+    hours = sum(r["hours"] for r in results if not r["facts"]["jammed"])
+    try:
+        held = TailFit.fit(maxima, hours)
+    except ValueError:      # too few held-out excursions for a tail: counts only
+        held = None
+    grid = np.linspace(calibration.start_n_s, max(threshold, float(maxima.max(initial=0.0))) * 1.05, 80)
+    return dict(threshold_n_s=threshold, calibration=calibration.as_dict(),
+                held_out=held.as_dict() if held else None,
+                stated_per_h=float(calibration.rate_per_hour(threshold)),
+                observed_extrapolated_per_h=float(held.rate_per_hour(threshold)) if held else math.nan,
+                observed_count=int(np.sum(maxima >= threshold)), observed_hours=hours,
+                grid_n_s=grid.tolist(), predicted_per_h=calibration.rate_per_hour(grid).tolist(),
+                observed_per_h=observed_rate_per_hour(maxima, hours, grid).tolist(),
+                held_out_fit_per_h=held.rate_per_hour(grid).tolist() if held else [math.nan] * len(grid))
+
+
+def markdown(summaries: dict[str, dict], rates: dict | None, target_hours: float) -> str:
+    rows = ["| method | detected (rigid / compliant / friction) | false alarms (free runs, hours) "
+            "| delay after the demand p50 / p95 / max [s] | stated / observed false-alarm rate [1/h] |",
+            "|---|---|---|---|---|"]
+    for name, s in summaries.items():
+        kinds = " / ".join(f"{h}/{n}" for h, n in (s["by_kind"][k] for k in KINDS))
+        rate = ("none stated" if name != "cusum" or rates is None else
+                f"{1 / target_hours:.2g} / {rates['observed_extrapolated_per_h']:.2g} (extrapolated; "
+                f"{rates['observed_count']} counted in {rates['observed_hours']:.2f} h)")
+        rows.append(f"| {name} | {100 * s['detection']:.1f} % ({kinds}) | {s['false_alarms']} "
+                    f"({s['free_runs']}, {s['hours']:.2f} h) | {s['p50']:.3f} / {s['p95']:.3f} / {s['max']:.3f} | {rate} |")
+    return "\n".join(rows) + "\n"
+
+
+def plot(summaries: dict[str, dict], rates: dict | None, out_dir: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(18, 5))
+    for name, s in summaries.items():
+        c = [p for p in s["curve"] if p["per_hour"] > 0 or True]
+        x = [max(p["per_hour"], 1e-2) for p in c]
+        line, = ax[0].plot(x, [p["p95"] for p in c], "-", label=f"{name} p95")
+        ax[0].plot(x, [p["p50"] for p in c], ":", color=line.get_color(), label=f"{name} p50")
+        one = next(p for p in c if p["scale"] == 1.0)
+        ax[0].plot([max(one["per_hour"], 1e-2)], [one["p95"]], "o", color=line.get_color())
+        fl = np.array(s["floors"])
+        d = np.array(s["delays"])
+        ax[2].scatter(np.clip(fl, -1.0, 1.0), np.clip(d, -0.2, 1.05), s=10, color=line.get_color(), label=name)
+    floors = np.array(next(iter(summaries.values()))["floors"])
+    for q, ls in ((50, ":"), (95, "-")):
+        ax[0].axhline(np.percentile(floors, q), color="k", ls=ls, lw=1, label=f"floor p{q}")
+    ax[0].set_xscale("log")
+    ax[0].set_ylim(-0.3, 1.05)
+    ax[0].set_xlabel("false alarms per hour (held-out free operation; 1e-2: none)")
+    ax[0].set_ylabel("delay after the first demand [s] (1: missed)")
+    ax[0].set_title("operating characteristic: thresholds x 0.2 .. 5 (dot: configured)")
+    ax[0].legend(fontsize=7)
+    lim = [-1.0, 1.05]
+    ax[2].plot(lim, lim, "k--", lw=1, label="delay = floor")
+    ax[2].set_xlabel("floor: the free rod leaves the locked one by z sigma, after the demand [s]")
+    ax[2].set_ylabel("method's delay after the demand [s] (1.05: missed)")
+    ax[2].set_title("run by run, configured thresholds")
+    ax[2].legend(fontsize=7)
+    if rates is not None:
+        g = np.array(rates["grid_n_s"])
+        ax[1].semilogy(g, rates["predicted_per_h"], "b-", label="stated: calibration runs' tail fit")
+        ax[1].semilogy(g, rates["held_out_fit_per_h"], "g--", label="held-out runs' tail fit")
+        obs = np.array(rates["observed_per_h"])
+        ax[1].semilogy(g[obs > 0], obs[obs > 0], "r.", label="held-out: counted")
+        ax[1].axvline(rates["threshold_n_s"], color="k", ls=":", label="threshold for the target")
+        ax[1].set_xlabel("CUSUM threshold h [N*s]")
+        ax[1].set_ylabel("false alarms per hour")
+        ax[1].set_title("cusum: stated against observed false-alarm rate")
+        ax[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out_dir / "operating.png", dpi=90)
+    plt.close(fig)
+
+
+def study(det_params: DetectorParams, cache: Path, out_dir: Path, names: list[str], calibration_seeds,
+          free_seeds, jammed_seeds, free_end_s: float, target_hours: float, workers: int = 2) -> str:
+    """Simulate what is not cached, calibrate the CUSUM on the calibration runs, evaluate every
+    method on the held-out runs; write operating.json and operating.png; return the Markdown table."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cal = simulate_runs(calibration_seeds, False, cache / "calibration", target_hours, workers=workers)
+    jammed = simulate_runs(jammed_seeds, True, cache / "held-out", target_hours, workers=workers)
+    free = simulate_runs(free_seeds, False, cache / "held-out", target_hours, free_end_s, workers=workers)
+    methods = {m: with_method(det_params, m) for m in names}
+    rates = None
+    if "cusum" in methods:
+        h, fit = calibrate_cusum(evaluate_cache(cal, {"cusum": methods["cusum"]}, SCALES, workers), target_hours)
+        methods["cusum"] = replace(methods["cusum"], detection=replace(methods["cusum"].detection,
+                                                                      cusum_threshold_n_s=h))
+    results = evaluate_cache(jammed + free, methods, SCALES, workers)
+    summaries = {m: summarise(results, m) for m in methods}
+    if "cusum" in methods:
+        rates = cusum_rates(fit, results, methods["cusum"].detection.cusum_threshold_n_s)
+    (out_dir / "operating.json").write_text(json.dumps(dict(summaries=summaries, cusum_rates=rates,
+                                                            target_hours=target_hours), indent=1) + "\n")
+    plot(summaries, rates, out_dir)
+    return markdown(summaries, rates, target_hours)
