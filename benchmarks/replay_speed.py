@@ -1,14 +1,20 @@
 """Offline replay speed as a multiple of real time, beside plain rosbags decoding of the same bag.
 
-    python benchmarks/replay_speed.py [MINUTES]     (default 10: a 10-minute 1 kHz 4-topic recording)
+    python benchmarks/replay_speed.py [MINUTES] [--before TREE] [--repeat N] [--no-record]
 
-For MCAP and SQLite3 storage, measured in one run: the baseline (rosbags ``deserialize_cdr`` of
+MINUTES (default 10) of 1 kHz recordings: the project's own (``synthetic_bag.contract_bag``, MCAP
+and SQLite3) and recordings as a rig's recorder writes them (``synthetic_bag.field_bag``: per-topic
+latency, seven publishers interleaved, rosbag2's chunk size; MCAP and SQLite3, each with and
+without zstd). Measured in one run per recording: the baseline (rosbags ``deserialize_cdr`` of
 every message of the four input topics, nothing else), ``eha-fdd replay --json`` end to end (a
-fresh process: start-up, reading, pairing, detection), and, in this process, where its time
-goes: reading (decode + pairing, ``stream_recording``) and ``Detector.run`` over the batches.
-Each as CPU time of its process and as wall time: the machine is shared (2 cores, often a load
-of 10), so wall time mostly measures the neighbours; the CPU figures are the comparable ones.
+fresh ``python -m eha_fdd.app.cli`` process running this checkout: start-up, reading, pairing,
+detection; best of N), and, in this process, where its time goes: reading (decode + pairing,
+``stream_recording``) and ``Detector.run`` over the batches. ``--before TREE`` also runs the
+end-to-end replay of another checkout (e.g. a worktree of the base commit), alternating with this
+one so both see the same load. CPU time of the process is the figure; wall time is printed (the
+machine is shared: it mostly measures the neighbours).
 """
+import argparse
 import json
 import os
 import subprocess
@@ -19,14 +25,14 @@ from pathlib import Path
 from rosbags.rosbag2 import Reader
 
 from results import record
-from synthetic_bag import contract_bag
+from synthetic_bag import contract_bag, field_bag
 
 from eha_fdd.core.params import DetectorParams
 from eha_fdd.core.pipeline import Detector
 from eha_fdd.io.recordings import REQUIRED, _typestore, stream_recording
 
 TARGET_X = 200
-EHA_FDD = Path(sys.executable).with_name("eha-fdd")
+HERE_TREE = Path(__file__).resolve().parent.parent
 
 
 def clocks() -> tuple[float, float]:
@@ -67,40 +73,63 @@ def split_s(bag: Path) -> tuple[tuple[float, float], tuple[float, float], int]:
     return (read[0] + last[0], read[1] + last[1]), tuple(detect), n
 
 
-def end_to_end_s(bag: Path) -> tuple[float, float, dict]:
-    """Wall and CPU seconds of ``eha-fdd replay BAG --json`` in its own process, and its verdict."""
+def end_to_end_s(bag: Path, tree: Path) -> tuple[float, float, dict]:
+    """Wall and CPU seconds of ``eha-fdd replay BAG --json`` in its own process running the code
+    of ``tree``, and its verdict."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen([str(EHA_FDD), "replay", str(bag), "--json"], stdout=subprocess.PIPE)
+    proc = subprocess.Popen([sys.executable, "-m", "eha_fdd.app.cli", "replay", str(bag), "--json"],
+                            stdout=subprocess.PIPE, cwd=tree, env=dict(os.environ, PYTHONPATH=str(tree)))
     out = proc.stdout.read()
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
     if status:
-        raise SystemExit(f"eha-fdd replay {bag} failed")
+        raise SystemExit(f"eha-fdd replay {bag} ({tree}) failed")
     return wall, usage.ru_utime + usage.ru_stime, json.loads(out)
 
 
-def main(minutes: float) -> None:
+def best_end_to_end(bag: Path, trees: list[Path], repeat: int) -> list[tuple[float, float, dict]]:
+    """Per tree, the run of least CPU time among ``repeat``, the trees alternating."""
+    runs = [[end_to_end_s(bag, tree) for tree in trees] for _ in range(repeat)]
+    return [min((r[i] for r in runs), key=lambda r: r[1]) for i in range(len(trees))]
+
+
+def recordings(minutes: float) -> dict[str, Path]:
+    bags = {f"project {st}": contract_bag(minutes, st) for st in ("mcap", "sqlite3")}
+    for st in ("mcap", "sqlite3"):
+        for compressed in (False, True):
+            bags[f"field {st}{' zstd' if compressed else ''}"] = field_bag(minutes, st, compressed)
+    return bags
+
+
+def main(minutes: float, before: Path | None, repeat: int, save: bool) -> None:
     span = minutes * 60.0
-    for storage in ("mcap", "sqlite3"):
-        bag = contract_bag(minutes, storage)
+    trees = [HERE_TREE] + ([before] if before else [])
+    for name, bag in recordings(minutes).items():
         base = baseline_s(bag)
         read, detect, n = split_s(bag)
-        wall, cpu, verdict = end_to_end_s(bag)
-        assert verdict["samples"] == n == int(span * 1000), (verdict, n)
-        print(f"{storage}: {bag} ({span:g} s at 1 kHz, {n} samples); CPU s (wall s) = x real time on CPU (wall)")
-        for name, (c, w) in (("baseline rosbags deserialize_cdr", base), ("reading (decode + pairing)", read),
-                             ("Detector.run over the batches", detect), ("eha-fdd replay --json end to end", (cpu, wall))):
-            print(f"  {name:34s} {c:6.2f} s ({w:6.2f} s) = {span / c:4.0f}x ({span / w:4.0f}x); "
-                  f"{base[0] / c:.1f}x the baseline's speed on CPU")
-        tag = f"{minutes:g}-min {storage}"
+        ends = best_end_to_end(bag, trees, repeat)
+        wall, cpu, verdict = ends[0]
+        assert verdict["samples"] == n, (verdict, n)
         load = os.getloadavg()[0]
-        print(f"  load average {load:.1f} on {os.cpu_count()} cores")
-        baseline = (f"rosbags deserialize_cdr alone: {span / base[0]:.0f}x CPU, {span / base[1]:.0f}x wall "
-                    f"(load avg {load:.0f})")
+        print(f"{name}: {bag} ({span:g} s at 1 kHz, {n} samples); CPU s (wall s) = x real time on CPU (wall); "
+              f"load average {load:.1f} on {os.cpu_count()} cores")
+        rows = [("baseline rosbags deserialize_cdr", base), ("reading (decode + pairing)", read),
+                ("Detector.run over the batches", detect), ("eha-fdd replay --json end to end", (cpu, wall))]
+        if before:
+            rows.append((f"  the same, {before}", (ends[1][1], ends[1][0])))
+            assert ends[1][2] == verdict, (ends[1][2], verdict)
+        for label, (c, w) in rows:
+            print(f"  {label:34s} {c:6.2f} s ({w:6.2f} s) = {span / c:4.0f}x ({span / w:4.0f}x); "
+                  f"{base[0] / c:.1f}x the baseline's speed on CPU")
+        if not save:
+            continue
+        tag = f"{minutes:g}-min {name}"
+        baseline = f"rosbags deserialize_cdr alone: {span / base[0]:.0f}x CPU (load avg {load:.1f})"
+        ratio = f"{base[0] / cpu:.1f}x the baseline"
+        if before:
+            ratio += f"; before (base commit): {span / ends[1][1]:.0f}x, now {ends[1][1] / cpu:.2f}x faster"
         record("replay_speed", f"eha-fdd replay end to end, CPU time, {tag}", span / cpu, "x real time",
-               f"≥ {TARGET_X}x", baseline, f"{base[0] / cpu:.1f}x the baseline", span / cpu >= TARGET_X)
-        record("replay_speed", f"eha-fdd replay end to end, wall time, {tag}", span / wall, "x real time",
-               f"≥ {TARGET_X}x", baseline, f"{base[1] / wall:.1f}x the baseline", span / wall >= TARGET_X)
+               f"≥ {TARGET_X}x", baseline, ratio + f"; best of {repeat}", span / cpu >= TARGET_X)
         record("replay_speed", f"reading (decode + pairing), CPU time, {tag}", span / read[0], "x real time",
                "", baseline, f"{base[0] / read[0]:.1f}x the baseline")
         record("replay_speed", f"Detector.run share of replay, CPU time, {tag}", span / detect[0], "x real time",
@@ -108,4 +137,10 @@ def main(minutes: float) -> None:
 
 
 if __name__ == "__main__":
-    main(float(sys.argv[1]) if len(sys.argv) > 1 else 10.0)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("minutes", nargs="?", type=float, default=10.0)
+    ap.add_argument("--before", type=Path, metavar="TREE", help="another checkout to compare end to end")
+    ap.add_argument("--repeat", type=int, default=3, help="end-to-end runs per checkout; the best counts")
+    ap.add_argument("--no-record", action="store_true", help="print only, leave results.json alone")
+    a = ap.parse_args()
+    main(a.minutes, a.before, a.repeat, not a.no_record)
