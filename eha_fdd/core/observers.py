@@ -6,7 +6,7 @@ Both selectable structures reduce to one 5-state linear observer
     x_hat = z[:4],    d_hat = h . z
 
 discretised once for the fixed step. ``thesis`` is the printed method: a
-Luenberger observer with gain L (Eq. 5.13 poles, ``control.place``) fed with the
+Luenberger observer with gain L (Eq. 5.13 poles, ``place_checked``) fed with the
 disturbance estimate of the auxiliary-variable observer (Eq. 5.18-5.19), z = [x_hat, zeta].
 Substituting Eq. 5.18 into 5.19 gives d_hat' = -L_1 m L[1, :] (y - C x_hat): the
 joint observer is an augmented observer whose disturbance gain is forced to be
@@ -17,13 +17,18 @@ all five poles placed together, z = [x_hat, d_hat].
 Discretisation is exact zero-order hold of the whole observer (inputs held over
 the step), so the discrete error dynamics are exactly expm((A - L C) T): forward
 Euler is unstable at these pole magnitudes (|1 + lambda T| = 1.75 for -400+1647j at 1 ms).
+
+Gains are placed by ``scipy.signal.place_poles`` (method YT: what ``control.place`` wraps, called
+directly because importing python-control costs a fresh process ~0.5 s of CPU), and each design
+is kept per process by its parameters (``_kept``): a screening worker or a Monte-Carlo study
+builds thousands of detectors from a few parameter sets.
 """
 from __future__ import annotations
 
+import functools
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
-import control
 import numpy as np
 from scipy.linalg import expm
 
@@ -77,11 +82,14 @@ def place_checked(A: np.ndarray, C: np.ndarray, poles: np.ndarray, what: str) ->
     def listed(values) -> str:
         return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
 
+    from scipy.signal import place_poles
+
     try:
         with warnings.catch_warnings():   # non-convergence is caught by the check below, in one line
             warnings.simplefilter("ignore")
-            lt = control.place(A.T, C.T, poles)
-    except Exception as exc:  # python-control/scipy raise several types for unplaceable sets
+            lt = place_poles(np.asarray(A.T, dtype=float), np.asarray(C.T, dtype=float),
+                             np.atleast_1d(np.squeeze(np.asarray(poles))), method="YT").gain_matrix
+    except Exception as exc:  # scipy raises several types for unplaceable sets
         raise ParameterError(f"parameter '{what}': poles {listed(poles)} cannot be placed ({exc})") from None
     L = np.asarray(lt).T
     got = np.sort_complex(np.linalg.eigvals(A - L @ C))
@@ -118,6 +126,36 @@ def _discretise(F: np.ndarray, G: np.ndarray, T: float, state_scale: np.ndarray 
     return phi, gamma
 
 
+_KEPT_DESIGNS = 32     # parameter sets whose designs a process keeps (oldest dropped first)
+
+
+def _read_only(design):
+    """The design with its arrays (its model's too) made read-only: it is shared by every detector
+    built from the same parameters, so a mutation fails loudly rather than leaks."""
+    parts = [getattr(design, f.name) for f in fields(design)]
+    for value in parts + [x for v in parts if isinstance(v, tuple) for x in v]:
+        if isinstance(value, np.ndarray):
+            value.setflags(write=False)
+    return design
+
+
+def _kept(design):
+    """``design`` memoised by the repr of its arguments (parameter dataclasses: every field, floats
+    exactly); a ParameterError is raised again each time, never kept."""
+    kept: dict[str, object] = {}
+
+    @functools.wraps(design)
+    def memo(*args):
+        key = repr(args)
+        if key not in kept:
+            if len(kept) >= _KEPT_DESIGNS:
+                kept.pop(next(iter(kept)))
+            kept[key] = _read_only(design(*args))
+        return kept[key]
+    return memo
+
+
+@_kept
 def design_observer(eha: EhaParams, p: ObserverParams, sample_time_s: float) -> ObserverDesign:
     """Build the configured observer; ParameterError (naming the parameter) if it cannot be."""
     model = eha_model(eha)
@@ -179,11 +217,12 @@ def _stable(phi: np.ndarray, what: str) -> None:
         raise ParameterError(f"parameter '{what}': the discrete observer is unstable with these poles/gains")
 
 
+@_kept
 def design_pressure_observer(eha: EhaParams, p: ObserverParams, sample_time_s: float) -> FeedbackDesign:
     """EHA disturbance observer with pressure feedback: the force balance Eq. 3.57 alone, driven
     by the measured load pressure p_L = p_a - a p_b (the model's A_p p_L is the piston force
     A_p p_a - a A_p p_b), measured position as output, poles ``observer.pressure_poles_*``
-    placed with ``control.place``. z = [position, velocity, disturbance, disturbance rate]:
+    placed with ``place_checked``. z = [position, velocity, disturbance, disturbance rate]:
     the disturbance as an integrated random walk, because on a 9.6 kg piston a random-walk
     estimate's lag behind a 2 kN 2 Hz load (500 N) is 50 m/s^2 of velocity error (validation
     run: velocity RMS error 48 mm/s with 3 states, 7 mm/s with 4).
@@ -207,6 +246,7 @@ def design_pressure_observer(eha: EhaParams, p: ObserverParams, sample_time_s: f
                           ("load_pressure_pa", "position_m"))
 
 
+@_kept
 def design_load_sim_observer(ls: LoadSimParams, p: LoadSimObserverParams, sample_time_s: float) -> FeedbackDesign:
     """Load-simulator state + disturbance observer with pressure feedback (Sections 5.1.1, 5.1.3).
 
@@ -214,7 +254,7 @@ def design_load_sim_observer(ls: LoadSimParams, p: LoadSimObserverParams, sample
     velocity, p_L, spool) with the disturbance as a random-walk fifth state; outputs the
     measured extension and the measured p_L = p_A - a p_B ("the available pressure feedbacks
     are used", Section 5.1.2); poles Eq. 5.6 plus ``disturbance_pole_rad_per_s``, placed
-    together with ``control.place``. Why not the thesis's joint structure: the
+    together with ``place_checked``. Why not the thesis's joint structure: the
     auxiliary-variable observer of Eq. 5.18-5.19 fed back into an Eq. 5.6 state observer is
     unstable on the SI model for every L_1 (+40 +- 175j at 1 1/s, +359 +- 674j at 100): with SI
     friction (6.5 N*s/mm on 3 kg) Eq. 5.6's lightly damped pair needs a gain that undamps.
