@@ -6,10 +6,14 @@ incomplete, non-finite, duplicated or late samples.
 """
 from __future__ import annotations
 
+import contextlib
+import functools
 import itertools
 import json
 import math
 import operator
+import sqlite3
+import urllib.parse
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,9 +55,18 @@ def unreadable(path: Path, exc: Exception) -> RecordingError:
     return RecordingError(f"recording '{path}': cannot be read ({type(exc).__name__}: {first})")
 
 
+@functools.cache
 def _typestore():
     from rosbags.typesys import Stores, get_typestore
     return get_typestore(Stores.ROS2_JAZZY)
+
+
+class _LazyTypestore:
+    """The typestore, built (~0.3 s of CPU: hundreds of message classes) only when a message
+    needs ``rosbags``' own decoding, which a regular recording never does."""
+
+    def __getattr__(self, name):
+        return getattr(_typestore(), name)
 
 
 @dataclass
@@ -118,7 +131,7 @@ def _paired(path, service, plausibility, with_force):
     pairer = StampPairer(len(REQUIRED), int(round(svc.reorder_window_s * 1e9)), svc.pending_limit,
                          (plausibility or PlausibilityParams()).bounds(contract.INPUT_PARTS),
                          int(round(svc.max_gap_s * 1e9)))
-    store = _typestore()
+    store = _LazyTypestore()
     no_force = np.zeros(0, dtype=np.int64), np.zeros(0)
     try:
         with Reader(path) as reader:
@@ -171,8 +184,8 @@ def _paired(path, service, plausibility, with_force):
 def _decoded_batches(reader, wanted, fields, store):
     """(connection ids in log order, {id: (stamps, values) in that order}) per batch, in the
     order ``reader.messages`` yields them. MCAP chunks are read straight from their message
-    indexes, SQLite3 rows by rosbags' own query; message-compressed bags, and any chunk whose
-    index does not match its data, through ``rosbags``."""
+    indexes, SQLite3 rows in bulk through the standard library's sqlite3; message-compressed
+    bags, and any chunk whose index does not match its data, through ``rosbags``."""
     from rosbags.rosbag2.storage_mcap import McapReader
     from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
 
@@ -210,17 +223,21 @@ def _decode_batch(cids: np.ndarray, raws, fields, store):
 
 
 def _sqlite_batches(storage, own, fields, store):
-    """The rows of rosbags' ``Sqlite3Reader.messages`` query, same text and so the same order."""
+    """The rows rosbags' ``Sqlite3Reader.messages`` yields (by log time, ties in row order: the
+    timestamp index's own order), read in bulk through the standard library's sqlite3 with
+    ``fetchmany`` on a read-only connection of the file rosbags opened (a file-compressed bag's
+    decompressed copy): only the two columns used, no join (~2.5x rosbags' row loop)."""
     ids = tuple(set(own))
-    query = ("SELECT topics.id,messages.timestamp,messages.data FROM messages JOIN topics ON "
-             f"messages.topic_id=topics.id WHERE topics.id IN ({','.join('?' for _ in ids)}) ORDER BY timestamp")
     to_reader = np.zeros(max(own) + 1, dtype=np.int64)
     for x, c in own.items():
         to_reader[x] = c.id
-    rows = storage.dbconn.execute(query, ids)
-    while batch := list(itertools.islice(rows, BATCH_MESSAGES)):
-        cids, _, raws = zip(*batch)
-        yield _decode_batch(to_reader[np.array(cids, dtype=np.int64)], raws, fields, store)
+    uri = f"file:{urllib.parse.quote(str(storage.path))}?mode=ro&immutable=1"
+    with contextlib.closing(sqlite3.connect(uri, uri=True)) as db:
+        rows = db.execute(f"SELECT topic_id, data FROM messages WHERE topic_id IN ({','.join('?' * len(ids))}) "
+                          "ORDER BY timestamp, id", ids)
+        while batch := rows.fetchmany(BATCH_MESSAGES):
+            cids, raws = zip(*batch)
+            yield _decode_batch(to_reader[np.array(cids, dtype=np.int64)], raws, fields, store)
 
 
 def _mcap_batches(storage, own, fields, store):
