@@ -10,11 +10,11 @@ import sys
 
 from ..core.spec import ParameterError
 from ..io.recordings import RecordingError
-from . import (calibrate, demo, evaluate, params, plot, record, replay, run, simulate, table, validate_observers,
-               worst_case)
+from . import (calibrate, demo, evaluate, params, plot, record, replay, run, screen, simulate, table,
+               validate_observers, worst_case)
 
 # in the order of ``eha-fdd --help``
-COMMANDS = (demo, params, simulate, replay, record, table, plot, validate_observers, calibrate, run, evaluate,
+COMMANDS = (demo, params, simulate, replay, screen, record, table, plot, validate_observers, calibrate, run, evaluate,
             worst_case)
 # commands that take no parameter file: they only move messages
 WITHOUT_PARAMS = (record,)

@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..core.params import DetectorParams
-from ..core.pipeline import Detector
+from ..core.pipeline import Detector, jam_margin
 from .recordings import Samples, check_samples, has_pressures, read_pressures, read_recording, stream_recording
 
 
@@ -66,3 +66,20 @@ def verdict_of(batches, sample_time_s: float) -> dict:
 def replay_verdict(bag: str | Path, det_params: DetectorParams) -> dict:
     """The contract's JSON object for a recording, streamed where it can be (``_batches``)."""
     return verdict_of(_batches(bag, det_params), det_params.detection.sample_time_s)
+
+
+def replay_with_margin(bag: str | Path, det_params: DetectorParams) -> tuple[dict, float | None]:
+    """``replay_verdict``'s object, from the same batches, and the recording's jam margin
+    (``pipeline.jam_margin``: the largest over its armed samples, >= 1 where the flag rose;
+    None if never armed)."""
+    margins = []
+
+    def tapped(batches):
+        for s, out in batches:
+            if out is not None:
+                margins.append(jam_margin(out, det_params.detection))
+            yield s, out
+
+    verdict = verdict_of(tapped(_batches(bag, det_params)), det_params.detection.sample_time_s)
+    margin = max(margins, default=-float("inf"))
+    return verdict, margin if margin > -float("inf") else None
