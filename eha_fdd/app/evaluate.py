@@ -11,6 +11,8 @@ HELP = "Monte-Carlo verification on randomized bench runs"
 
 
 def add_arguments(parser) -> None:
+    from ..engine import add_arguments as engine_arguments
+
     parser.add_argument("--runs", type=int, default=200, help="jammed and as many free runs (default 200)")
     parser.add_argument("--seed", type=int, default=0, help="first seed (runs are reproducible from it)")
     parser.add_argument("--method", action="append", choices=METHODS,
@@ -18,7 +20,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--pressure-feedback", action="append", choices=("off", "on"),
                         help="observer.pressure_feedback; repeat to compare on the same runs (default: the file's)")
     parser.add_argument("--out", default="out/evaluation", metavar="DIR")
-    parser.add_argument("--workers", type=int, default=2)
+    engine_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print the summaries as one JSON object")
 
 
@@ -27,6 +29,7 @@ def main(args) -> int:
     import json
     from dataclasses import replace
 
+    from ..engine import from_args
     from ..io import param_file
     from ..studies.evaluation import evaluate, failure_features, write_report
 
@@ -36,7 +39,7 @@ def main(args) -> int:
     methods = {m if len(feedback) == 1 else f"{m}-pressure-{pf}": replace(
         det_params, detection=replace(det_params.detection, method=m),
         observer=replace(det_params.observer, pressure_feedback=pf)) for m in names for pf in feedback}
-    results = evaluate(args.runs, args.seed, methods, bench_params, workers=args.workers)
+    results = evaluate(args.runs, args.seed, methods, bench_params, engine=from_args(args))
     out = Path(args.out)
     summaries = {m: write_report(r, out / m, f"method {m}: {args.runs} jammed + {args.runs} free runs, "
                                  f"seeds {args.seed}-{args.seed + args.runs - 1}") for m, r in results.items()}

@@ -13,18 +13,21 @@ HELP = "search the free bench runs for the one closest to a false alarm"
 
 
 def add_arguments(parser) -> None:
+    from ..engine import add_arguments as engine_arguments
+
     parser.add_argument("--method", action="append", choices=METHODS,
                         help="method(s) to search for (default: the parameter file's)")
     parser.add_argument("--budget", type=int, default=200, help="simulated runs in all (default 200)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random stage (the search follows from it)")
     parser.add_argument("--out", default="out/worst-case", metavar="DIR")
-    parser.add_argument("--workers", type=int, default=2)
+    engine_arguments(parser)
 
 
 def main(args) -> int:
     """Worst-case search for false alarms over free bench runs, per method."""
     from dataclasses import replace
 
+    from ..engine import from_args
     from ..io import param_file
     from ..studies.worst_case import describe, search, write_report
 
@@ -34,7 +37,7 @@ def main(args) -> int:
     if args.budget < 1:
         raise ParameterError(f"--budget {args.budget}: needs at least one run")
     log = (lambda msg: print(f"  {msg}", file=sys.stderr, flush=True)) if sys.stderr.isatty() else None
-    records = search(methods, args.budget, args.seed, bench_params, workers=args.workers, log=log)
+    records = search(methods, args.budget, args.seed, bench_params, engine=from_args(args), log=log)
     out = Path(args.out)
     worst = write_report(records, methods, out, args.budget, args.seed)
     print("| method | worst margin | false alarm | worst scenario |")

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -19,6 +18,7 @@ from scipy.stats import chi2
 
 from ..core.params import DetectorParams
 from ..core.pipeline import jam_margin
+from ..engine import Engine
 from ..io.progress import bar
 from ..bench.params import BenchParams
 from ..bench.scenarios import random_scenario
@@ -91,14 +91,15 @@ def run_one(job) -> dict[str, RunResult]:
 
 
 def evaluate(runs: int, seed: int, methods: dict[str, DetectorParams], bench_params: BenchParams | None = None,
-             workers: int = 2) -> dict[str, list[RunResult]]:
+             engine: Engine | None = None) -> dict[str, list[RunResult]]:
     """``runs`` jammed and ``runs`` free scenarios from seeds ``seed .. seed + runs - 1``, each
-    simulated once and evaluated with every method of ``methods`` (name -> parameters)."""
+    simulated once and evaluated with every method of ``methods`` (name -> parameters), on
+    ``engine`` (default: local processes, one per core)."""
     bench_params = bench_params or BenchParams()
     jobs = [(seed + i, jammed, methods, bench_params) for i in range(runs) for jammed in (False, True)]
     results: dict[str, list[RunResult]] = {name: [] for name in methods}
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        for per_method in bar(pool.map(run_one, jobs, chunksize=2), total=len(jobs), desc="evaluate", unit="run"):
+    with engine or Engine() as pool:
+        for per_method in bar(pool.map(run_one, jobs), total=len(jobs), desc="evaluate", unit="run"):
             for name, r in per_method.items():
                 results[name].append(r)
     return results

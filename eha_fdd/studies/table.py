@@ -4,13 +4,13 @@ from __future__ import annotations
 import csv
 import io
 import math
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..core.params import DetectorParams
 from ..core.pipeline import Detector
+from ..engine import Engine
 from ..io.progress import bar
 from ..bench.params import BenchParams
 from ..bench.scenarios import Scenario, table_case
@@ -76,9 +76,7 @@ def run_table(det_params: DetectorParams, bench_params: BenchParams, counterpart
     if counterparts:
         scenarios += [table_case(n, counterpart=True) for n in range(1, 13)]
     jobs = [(s, det_params, bench_params) for s in scenarios]
-    if workers <= 1:
-        return [_evaluate(j) for j in bar(jobs, desc="table", unit="case")]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with Engine("local", workers) as pool:
         return list(bar(pool.map(_evaluate, jobs), total=len(jobs), desc="table", unit="case"))
 
 

@@ -18,13 +18,13 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from ..core.params import DetectorParams
 from ..core.pipeline import LATCH_INPUTS, jam_margin
+from ..engine import Engine
 from ..bench.params import BenchParams
 from ..bench.scenarios import (LOAD_RANGE_N, LOAD_SINE_RANGE_HZ, LOAD_SINE_RANGE_N, POSITION_RANGE_M, REFERENCE_KINDS,
                         RIG_SPREAD, Scenario, motion_ranges, spread_rig)
@@ -114,15 +114,15 @@ def _refine(job) -> list[dict]:
 
 
 def search(methods: dict[str, DetectorParams], budget: int, seed: int, base: BenchParams | None = None,
-           workers: int = 2, log: Callable[[str], None] | None = None) -> list[dict]:
+           engine: Engine | None = None, log: Callable[[str], None] | None = None) -> list[dict]:
     """At most ``budget`` simulated runs: half random, the rest split over the methods'
-    refinements. Returns every evaluated run ({stage, point, margins[, refined_for]}) in a
-    seed-determined order."""
+    refinements, on ``engine`` (default: local processes, one per core). Returns every evaluated
+    run ({stage, point, margins[, refined_for]}) in a seed-determined order."""
     base = base or BenchParams()
     n_random = max(1, budget // 2)
     per_method = (budget - n_random) // len(methods)
     starts = min(STARTS_PER_METHOD, per_method)
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with engine or Engine() as pool:
         if log:
             log(f"random stage: {n_random} runs")
         records = list(pool.map(_score, [(p, methods, base) for p in random_points(n_random, seed)]))
