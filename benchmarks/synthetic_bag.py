@@ -16,16 +16,20 @@ from __future__ import annotations
 
 import shutil
 import struct
+import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
-from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
+# this checkout's eha_fdd, not whichever one the environment installed (an editable install elsewhere)
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from eha_fdd import contract
-from eha_fdd.bench.scenarios import table_case, with_
-from eha_fdd.bench.simulate import REQUIRED_SIGNALS, simulate
-from eha_fdd.io.recordings import REQUIRED, _typestore, write_recording
+import numpy as np  # noqa: E402
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer  # noqa: E402
+
+from eha_fdd import contract  # noqa: E402
+from eha_fdd.bench.scenarios import table_case, with_  # noqa: E402
+from eha_fdd.bench.simulate import REQUIRED_SIGNALS, simulate  # noqa: E402
+from eha_fdd.io.recordings import REQUIRED, _typestore, write_recording  # noqa: E402
 
 ROOT = Path(tempfile.gettempdir()) / "eha_fdd_bench"
 TILE_S = 10
