@@ -6,8 +6,8 @@ incomplete, non-finite, duplicated or late samples.
 """
 from __future__ import annotations
 
-import contextlib
 import functools
+import gc
 import itertools
 import json
 import math
@@ -122,10 +122,62 @@ def _samples(stamps: np.ndarray, values: np.ndarray, dropped: int) -> Samples:
                    **{name: values[:, i] for i, name in enumerate(COLUMNS)})
 
 
+class _Sqlite3Storage:
+    """rosbags' storage-reader interface for one SQLite3 file, without the full scans of the
+    messages table that rosbags' ``Sqlite3Reader`` makes on opening (per-topic counts, time
+    range: 2-4 s of CPU for 10 minutes at 1 kHz) for figures metadata.yaml states and replay
+    never uses. Its connections are the topics table's; ``_LightReader`` gives them the
+    recording's QoS and format, so ``Reader.messages`` matches them as it matches rosbags' own."""
+
+    def __init__(self, path):
+        self.path, self.connections, self.db = path, [], None
+
+    def open(self) -> None:
+        from rosbags.interfaces import Connection, MessageDefinition, MessageDefinitionFormat
+
+        self.db = sqlite3.connect(f"file:{urllib.parse.quote(str(self.path))}?mode=ro&immutable=1", uri=True)
+        none = MessageDefinition(MessageDefinitionFormat.NONE, "")
+        self.connections = [Connection(id=i, topic=name, msgtype=msgtype, msgdef=none, digest="", msgcount=0,
+                                       ext=None, owner=self)
+                            for i, name, msgtype in self.db.execute("SELECT id, name, type FROM topics")]
+
+    def close(self) -> None:
+        self.db.close()
+
+    def messages(self, connections, start=None, stop=None):
+        """(connection, log time, bytes) of ``connections`` by log time (for message-compressed bags)."""
+        by_id = {c.id: c for c in connections}
+        rows = self.db.execute(f"SELECT topic_id, timestamp, data FROM messages WHERE topic_id IN "
+                               f"({','.join('?' * len(by_id))}) AND timestamp >= ? AND timestamp < ? "
+                               "ORDER BY timestamp, id", (*by_id, start or 0, stop or 2**63 - 1))
+        while batch := rows.fetchmany(BATCH_MESSAGES):
+            for cid, log_ns, data in batch:
+                yield by_id[cid], log_ns, data
+
+
+def _light_reader(path):
+    """rosbags' ``Reader`` of a recording, its SQLite3 files opened by ``_Sqlite3Storage``."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.rosbag2.reader import DirectoryReader
+
+    class Directory(DirectoryReader):
+        STORAGE_PLUGINS = {**DirectoryReader.STORAGE_PLUGINS, "sqlite3": _Sqlite3Storage}
+
+        def open(self) -> None:
+            super().open()
+            ext = {(c.topic, c.msgtype): c.ext for c in self.connections}
+            for storage in self.storages:
+                if isinstance(storage, _Sqlite3Storage):
+                    storage.connections = [x._replace(ext=ext.get((x.topic, x.msgtype))) for x in storage.connections]
+
+    class LightReader(Reader):
+        STORAGE_PLUGINS = {**Reader.STORAGE_PLUGINS, "dir": Directory}
+
+    return LightReader(path)
+
+
 def _paired(path, service, plausibility, with_force):
     """(stamps, values (k, 4), dropped so far, load-force stamps, load forces) per batch of messages."""
-    from rosbags.rosbag2 import Reader
-
     path = check_bag_dir(path)
     svc = service or ServiceParams()
     pairer = StampPairer(len(REQUIRED), int(round(svc.reorder_window_s * 1e9)), svc.pending_limit,
@@ -134,7 +186,7 @@ def _paired(path, service, plausibility, with_force):
     store = _LazyTypestore()
     no_force = np.zeros(0, dtype=np.int64), np.zeros(0)
     try:
-        with Reader(path) as reader:
+        with _light_reader(path) as reader:
             by_topic = {c.topic: c for c in reader.connections}
             # a wrong type first, as replay --publish reports it, then what is missing
             for topic, (msgtype, _) in REQUIRED.items():
@@ -187,7 +239,6 @@ def _decoded_batches(reader, wanted, fields, store):
     indexes, SQLite3 rows in bulk through the standard library's sqlite3; message-compressed
     bags, and any chunk whose index does not match its data, through ``rosbags``."""
     from rosbags.rosbag2.storage_mcap import McapReader
-    from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
 
     top = reader.storage
     if top.metadata.compression_mode == "message":
@@ -199,7 +250,7 @@ def _decoded_batches(reader, wanted, fields, store):
             continue
         if isinstance(storage, McapReader):
             yield from _mcap_batches(storage, own, fields, store)
-        elif isinstance(storage, Sqlite3Reader):
+        elif isinstance(storage, _Sqlite3Storage):
             yield from _sqlite_batches(storage, own, fields, store)
         else:
             raise RecordingError(f"storage '{storage.path}': not MCAP or SQLite3")
@@ -224,20 +275,31 @@ def _decode_batch(cids: np.ndarray, raws, fields, store):
 
 def _sqlite_batches(storage, own, fields, store):
     """The rows rosbags' ``Sqlite3Reader.messages`` yields (by log time, ties in row order: the
-    timestamp index's own order), read in bulk through the standard library's sqlite3 with
-    ``fetchmany`` on a read-only connection of the file rosbags opened (a file-compressed bag's
-    decompressed copy): only the two columns used, no join (~2.5x rosbags' row loop)."""
+    timestamp index's own order), read in bulk with ``fetchmany``: only the two columns used, no
+    join."""
     ids = tuple(set(own))
     to_reader = np.zeros(max(own) + 1, dtype=np.int64)
     for x, c in own.items():
         to_reader[x] = c.id
-    uri = f"file:{urllib.parse.quote(str(storage.path))}?mode=ro&immutable=1"
-    with contextlib.closing(sqlite3.connect(uri, uri=True)) as db:
-        rows = db.execute(f"SELECT topic_id, data FROM messages WHERE topic_id IN ({','.join('?' * len(ids))}) "
-                          "ORDER BY timestamp, id", ids)
-        while batch := rows.fetchmany(BATCH_MESSAGES):
+    rows = storage.db.execute(f"SELECT topic_id, data FROM messages WHERE topic_id IN ({','.join('?' * len(ids))}) "
+                              "ORDER BY timestamp, id", ids)
+    while True:
+        # the cyclic GC paused while rows are tuples: 40 000 new tuples (no cycles, freed by
+        # reference counting) would set off collections that scan them all, ~1.4 s of CPU per
+        # 10 minutes at 1 kHz; kept are the ids as an array and the bytes (not GC-tracked)
+        paused = gc.isenabled()
+        gc.disable()
+        try:
+            batch = rows.fetchmany(BATCH_MESSAGES)
+            if not batch:
+                return
             cids, raws = zip(*batch)
-            yield _decode_batch(to_reader[np.array(cids, dtype=np.int64)], raws, fields, store)
+            cids = to_reader[np.array(cids, dtype=np.int64)]
+            del batch
+        finally:
+            if paused:
+                gc.enable()
+        yield _decode_batch(cids, raws, fields, store)
 
 
 def _mcap_batches(storage, own, fields, store):
