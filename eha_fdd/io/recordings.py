@@ -207,7 +207,7 @@ def _paired(path, service, plausibility, with_force):
             for i, t in enumerate(REQUIRED):
                 part[by_topic[t].id] = i
             shown = bar(total=sum(c.msgcount for c in wanted), desc=f"read {path.name}", unit="msg")
-            for cids, decoded in _decoded_batches(reader, wanted, fields, store):
+            for cids, decoded in _coalesced(_decoded_batches(reader, wanted, fields, store)):
                 n = len(cids)
                 shown.update(n)
                 stamps, values = np.empty(n, dtype=np.int64), np.empty(n)
@@ -231,6 +231,30 @@ def _paired(path, service, plausibility, with_force):
     rows = pairer.finish()
     yield (np.array([r[0] for r in rows], dtype=np.int64),
            np.array([r[1] for r in rows], dtype=float).reshape(len(rows), len(REQUIRED)), pairer.dropped, *no_force)
+
+
+def _coalesced(batches):
+    """Consecutive decoded batches joined into batches of at least ``BATCH_MESSAGES`` messages: what
+    is paid per batch (pairing, the detector's vectorised run) is then paid per ~10 s of inputs,
+    not per MCAP chunk (a 768 KiB chunk of a seven-topic rig recording holds ~1 000 input messages)."""
+    pending, n = [], 0
+    for batch in batches:
+        pending.append(batch)
+        n += len(batch[0])
+        if n >= BATCH_MESSAGES:
+            yield _joined(pending)
+            pending, n = [], 0
+    if pending:
+        yield _joined(pending)
+
+
+def _joined(batches):
+    if len(batches) == 1:
+        return batches[0]
+    cids = np.concatenate([b[0] for b in batches])
+    decoded = {cid: tuple(np.concatenate([b[1][cid][k] for b in batches if cid in b[1]]) for k in range(2))
+               for cid in {c for b in batches for c in b[1]}}
+    return cids, decoded
 
 
 def _decoded_batches(reader, wanted, fields, store):
