@@ -10,11 +10,11 @@ import sys
 
 from ..core.spec import ParameterError
 from ..io.recordings import RecordingError
-from . import (calibrate, demo, evaluate, operating, params, plot, record, reindex, replay, run, simulate, table,
-               validate_observers, worst_case)
+from . import (calibrate, demo, evaluate, operating, params, plot, record, reindex, replay, run, screen, simulate,
+               table, validate_observers, worst_case)
 
 # in the order of ``eha-fdd --help``
-COMMANDS = (demo, params, simulate, replay, record, reindex, table, plot, validate_observers, calibrate, run,
+COMMANDS = (demo, params, simulate, replay, screen, record, reindex, table, plot, validate_observers, calibrate, run,
             evaluate, worst_case, operating)
 # commands that take no parameter file: they only move messages
 WITHOUT_PARAMS = (record, reindex)

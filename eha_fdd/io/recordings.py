@@ -6,10 +6,14 @@ incomplete, non-finite, duplicated or late samples.
 """
 from __future__ import annotations
 
+import functools
+import gc
 import itertools
 import json
 import math
 import operator
+import sqlite3
+import urllib.parse
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,9 +67,18 @@ def unreadable(path: Path, exc: Exception) -> RecordingError:
     return RecordingError(f"recording '{path}': cannot be read ({type(exc).__name__}: {first})")
 
 
+@functools.cache
 def _typestore():
     from rosbags.typesys import Stores, get_typestore
     return get_typestore(Stores.ROS2_JAZZY)
+
+
+class _LazyTypestore:
+    """The typestore, built (~0.3 s of CPU: hundreds of message classes) only when a message
+    needs ``rosbags``' own decoding, which a regular recording never does."""
+
+    def __getattr__(self, name):
+        return getattr(_typestore(), name)
 
 
 @dataclass
@@ -121,19 +134,71 @@ def _samples(stamps: np.ndarray, values: np.ndarray, dropped: int) -> Samples:
                    **{name: values[:, i] for i, name in enumerate(COLUMNS)})
 
 
+class _Sqlite3Storage:
+    """rosbags' storage-reader interface for one SQLite3 file, without the full scans of the
+    messages table that rosbags' ``Sqlite3Reader`` makes on opening (per-topic counts, time
+    range: 2-4 s of CPU for 10 minutes at 1 kHz) for figures metadata.yaml states and replay
+    never uses. Its connections are the topics table's; ``_LightReader`` gives them the
+    recording's QoS and format, so ``Reader.messages`` matches them as it matches rosbags' own."""
+
+    def __init__(self, path):
+        self.path, self.connections, self.db = path, [], None
+
+    def open(self) -> None:
+        from rosbags.interfaces import Connection, MessageDefinition, MessageDefinitionFormat
+
+        self.db = sqlite3.connect(f"file:{urllib.parse.quote(str(self.path))}?mode=ro&immutable=1", uri=True)
+        none = MessageDefinition(MessageDefinitionFormat.NONE, "")
+        self.connections = [Connection(id=i, topic=name, msgtype=msgtype, msgdef=none, digest="", msgcount=0,
+                                       ext=None, owner=self)
+                            for i, name, msgtype in self.db.execute("SELECT id, name, type FROM topics")]
+
+    def close(self) -> None:
+        self.db.close()
+
+    def messages(self, connections, start=None, stop=None):
+        """(connection, log time, bytes) of ``connections`` by log time (for message-compressed bags)."""
+        by_id = {c.id: c for c in connections}
+        rows = self.db.execute(f"SELECT topic_id, timestamp, data FROM messages WHERE topic_id IN "
+                               f"({','.join('?' * len(by_id))}) AND timestamp >= ? AND timestamp < ? "
+                               "ORDER BY timestamp, id", (*by_id, start or 0, stop or 2**63 - 1))
+        while batch := rows.fetchmany(BATCH_MESSAGES):
+            for cid, log_ns, data in batch:
+                yield by_id[cid], log_ns, data
+
+
+def _light_reader(path):
+    """rosbags' ``Reader`` of a recording, its SQLite3 files opened by ``_Sqlite3Storage``."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.rosbag2.reader import DirectoryReader
+
+    class Directory(DirectoryReader):
+        STORAGE_PLUGINS = {**DirectoryReader.STORAGE_PLUGINS, "sqlite3": _Sqlite3Storage}
+
+        def open(self) -> None:
+            super().open()
+            ext = {(c.topic, c.msgtype): c.ext for c in self.connections}
+            for storage in self.storages:
+                if isinstance(storage, _Sqlite3Storage):
+                    storage.connections = [x._replace(ext=ext.get((x.topic, x.msgtype))) for x in storage.connections]
+
+    class LightReader(Reader):
+        STORAGE_PLUGINS = {**Reader.STORAGE_PLUGINS, "dir": Directory}
+
+    return LightReader(path)
+
+
 def _paired(path, service, plausibility, with_force):
     """(stamps, values (k, 4), dropped so far, load-force stamps, load forces) per batch of messages."""
-    from rosbags.rosbag2 import Reader
-
     path = check_bag_dir(path)
     svc = service or ServiceParams()
     pairer = StampPairer(len(REQUIRED), int(round(svc.reorder_window_s * 1e9)), svc.pending_limit,
                          (plausibility or PlausibilityParams()).bounds(contract.INPUT_PARTS),
                          int(round(svc.max_gap_s * 1e9)))
-    store = _typestore()
+    store = _LazyTypestore()
     no_force = np.zeros(0, dtype=np.int64), np.zeros(0)
     try:
-        with Reader(path) as reader:
+        with _light_reader(path) as reader:
             by_topic = {c.topic: c for c in reader.connections}
             # a wrong type first, as replay --publish reports it, then what is missing
             for topic, (msgtype, _) in REQUIRED.items():
@@ -154,7 +219,7 @@ def _paired(path, service, plausibility, with_force):
             for i, t in enumerate(REQUIRED):
                 part[by_topic[t].id] = i
             shown = bar(total=sum(c.msgcount for c in wanted), desc=f"read {path.name}", unit="msg")
-            for cids, decoded in _decoded_batches(reader, wanted, fields, store):
+            for cids, decoded in _coalesced(_decoded_batches(reader, wanted, fields, store)):
                 n = len(cids)
                 shown.update(n)
                 stamps, values = np.empty(n, dtype=np.int64), np.empty(n)
@@ -180,13 +245,36 @@ def _paired(path, service, plausibility, with_force):
            np.array([r[1] for r in rows], dtype=float).reshape(len(rows), len(REQUIRED)), pairer.dropped, *no_force)
 
 
+def _coalesced(batches):
+    """Consecutive decoded batches joined into batches of at least ``BATCH_MESSAGES`` messages: what
+    is paid per batch (pairing, the detector's vectorised run) is then paid per ~10 s of inputs,
+    not per MCAP chunk (a 768 KiB chunk of a seven-topic rig recording holds ~1 000 input messages)."""
+    pending, n = [], 0
+    for batch in batches:
+        pending.append(batch)
+        n += len(batch[0])
+        if n >= BATCH_MESSAGES:
+            yield _joined(pending)
+            pending, n = [], 0
+    if pending:
+        yield _joined(pending)
+
+
+def _joined(batches):
+    if len(batches) == 1:
+        return batches[0]
+    cids = np.concatenate([b[0] for b in batches])
+    decoded = {cid: tuple(np.concatenate([b[1][cid][k] for b in batches if cid in b[1]]) for k in range(2))
+               for cid in {c for b in batches for c in b[1]}}
+    return cids, decoded
+
+
 def _decoded_batches(reader, wanted, fields, store):
     """(connection ids in log order, {id: (stamps, values) in that order}) per batch, in the
     order ``reader.messages`` yields them. MCAP chunks are read straight from their message
-    indexes, SQLite3 rows by rosbags' own query; message-compressed bags, and any chunk whose
-    index does not match its data, through ``rosbags``."""
+    indexes, SQLite3 rows in bulk through the standard library's sqlite3; message-compressed
+    bags, and any chunk whose index does not match its data, through ``rosbags``."""
     from rosbags.rosbag2.storage_mcap import McapReader
-    from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
 
     top = reader.storage
     if top.metadata.compression_mode == "message":
@@ -198,7 +286,7 @@ def _decoded_batches(reader, wanted, fields, store):
             continue
         if isinstance(storage, McapReader):
             yield from _mcap_batches(storage, own, fields, store)
-        elif isinstance(storage, Sqlite3Reader):
+        elif isinstance(storage, _Sqlite3Storage):
             yield from _sqlite_batches(storage, own, fields, store)
         else:
             raise RecordingError(f"storage '{storage.path}': not MCAP or SQLite3")
@@ -222,17 +310,32 @@ def _decode_batch(cids: np.ndarray, raws, fields, store):
 
 
 def _sqlite_batches(storage, own, fields, store):
-    """The rows of rosbags' ``Sqlite3Reader.messages`` query, same text and so the same order."""
+    """The rows rosbags' ``Sqlite3Reader.messages`` yields (by log time, ties in row order: the
+    timestamp index's own order), read in bulk with ``fetchmany``: only the two columns used, no
+    join."""
     ids = tuple(set(own))
-    query = ("SELECT topics.id,messages.timestamp,messages.data FROM messages JOIN topics ON "
-             f"messages.topic_id=topics.id WHERE topics.id IN ({','.join('?' for _ in ids)}) ORDER BY timestamp")
     to_reader = np.zeros(max(own) + 1, dtype=np.int64)
     for x, c in own.items():
         to_reader[x] = c.id
-    rows = storage.dbconn.execute(query, ids)
-    while batch := list(itertools.islice(rows, BATCH_MESSAGES)):
-        cids, _, raws = zip(*batch)
-        yield _decode_batch(to_reader[np.array(cids, dtype=np.int64)], raws, fields, store)
+    rows = storage.db.execute(f"SELECT topic_id, data FROM messages WHERE topic_id IN ({','.join('?' * len(ids))}) "
+                              "ORDER BY timestamp, id", ids)
+    while True:
+        # the cyclic GC paused while rows are tuples: 40 000 new tuples (no cycles, freed by
+        # reference counting) would set off collections that scan them all, ~1.4 s of CPU per
+        # 10 minutes at 1 kHz; kept are the ids as an array and the bytes (not GC-tracked)
+        paused = gc.isenabled()
+        gc.disable()
+        try:
+            batch = rows.fetchmany(BATCH_MESSAGES)
+            if not batch:
+                return
+            cids, raws = zip(*batch)
+            cids = to_reader[np.array(cids, dtype=np.int64)]
+            del batch
+        finally:
+            if paused:
+                gc.enable()
+        yield _decode_batch(cids, raws, fields, store)
 
 
 def _mcap_batches(storage, own, fields, store):
