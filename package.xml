@@ -22,7 +22,6 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <!-- no Debian/Ubuntu package: pip-type keys -->
-  <exec_depend>python-control-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
 
   <!-- Optional: `EHA_FDD_EXTRAS=1 rosdep install ...` installs them. The plots and the HTML
@@ -32,10 +31,14 @@
        (pip install foxglove-sdk). -->
   <exec_depend condition="$EHA_FDD_EXTRAS == 1">python3-matplotlib</exec_depend>
   <exec_depend condition="$EHA_FDD_EXTRAS == 1">rosidl_runtime_py</exec_depend>
+  <!-- eha-fdd screen/evaluate/worst-case/table with engine dask (Debian's name; it pulls in dask) -->
+  <exec_depend condition="$EHA_FDD_EXTRAS == 1">python3-distributed</exec_depend>
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <!-- the tests check the observer gains against python-control; the package places them with scipy -->
+  <test_depend>python-control-pip</test_depend>
   <test_depend>python3-hypothesis</test_depend>
   <test_depend>python3-catkin-pkg</test_depend>
   <test_depend>python3-matplotlib</test_depend>

@@ -10,6 +10,7 @@ from eha_fdd import contract
 REPO = Path(__file__).resolve().parents[1]
 # import name -> rosdep key (rosdistro: rosdep/python.yaml; pip-type keys where Debian has no package)
 KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "python3-yaml", "tqdm": "python3-tqdm",
+        "distributed": "python3-distributed",
         "control": "python-control-pip", "rosbags": "python3-rosbags-pip", "matplotlib": "python3-matplotlib",
         "catkin_pkg": "python3-catkin-pkg", "hypothesis": "python3-hypothesis", "pytest": "python3-pytest",
         "websockets": "python3-websockets", "mcap": "mcap-ros2-support", "mcap_ros2": "mcap-ros2-support",
@@ -18,7 +19,7 @@ KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "python3-yam
 ROS_PACKAGES = {"rclpy", "rcl_interfaces", "std_msgs", "sensor_msgs", "geometry_msgs", "diagnostic_msgs",
                 "std_srvs", "rosidl_runtime_py"}
 # imported only inside the feature that needs it: declared with the EHA_FDD_EXTRAS condition
-OPTIONAL = {"python3-matplotlib", "rosidl_runtime_py"}
+OPTIONAL = {"python3-matplotlib", "rosidl_runtime_py", "python3-distributed"}
 NO_ROSDEP_KEY = {"foxglove": "foxglove-sdk"}   # named in package.xml's comment instead
 # the test tree's own modules, the colcon build it drives, and the local helpers it imports
 TEST_LOCAL = {"conftest", "eha_fdd", "results", "synthetic_bag", "test_cli", "test_recordings"}
