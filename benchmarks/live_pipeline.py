@@ -173,7 +173,8 @@ TREE = HERE.parent
 
 def _serialized_inputs(samples) -> list[list[bytes]]:
     """Per sample, the four input messages as a rig driver publishes them (one joint named after
-    the topic, only the contract's field filled), serialized once before the playback."""
+    the topic, only the contract's field filled), serialized once before the playback.
+    """
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
@@ -248,8 +249,8 @@ def measure_playback(system: str, reliable: bool, inputs: list[list[bytes]], sta
     try:
         end = time.monotonic() + 30.0
         # subscribed (in the graph: an incompatible QoS never matches, and that is what is measured)
-        while not (all(node.count_subscribers(t.name) for t in contract.INPUTS) and node.count_publishers(contract.JAM.name)
-                   and node.count_publishers(contract.DISTURBANCE.name)):
+        while not (all(node.count_subscribers(t.name) for t in contract.INPUTS)
+                   and node.count_publishers(contract.JAM.name) and node.count_publishers(contract.DISTURBANCE.name)):
             if time.monotonic() > end or any(p.poll() is not None for _, p in procs):
                 raise RuntimeError(f"{system}: nodes not up within 30 s")
             time.sleep(0.05)

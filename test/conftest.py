@@ -187,7 +187,8 @@ def ros_client(monkeypatch, domain: int, name: str = "test_client"):
     procs = []
 
     def start(name, overrides=None, namespace=None, params_file=None):
-        procs.append(subprocess.Popen(node_command(name, params_file, overrides or {}, namespace), env=dict(os.environ)))
+        procs.append(subprocess.Popen(node_command(name, params_file, overrides or {}, namespace),
+                                      env=dict(os.environ)))
 
     yield node, start
     for p in procs:

@@ -70,7 +70,8 @@ def test_fast_equals_step_within_tolerance_with_gaps(case5, structure, method):
 
 def test_fast_restarts_on_a_stamp_jump_back_as_the_exact_path(case5):
     """Issue 13: a 5 s jump back restarts the exact path (``GapWatch.check`` takes |difference|)
-    and did not restart the fast one, whose armed mask then differed on 500 samples."""
+    and did not restart the fast one, whose armed mask then differed on 500 samples.
+    """
     cols, stamps = case5
     back = stamps.copy()
     back[GAP:] -= 5_000_000_000
@@ -106,7 +107,8 @@ def test_fast_in_chunks_continues_and_hands_over_to_step(case5, monkeypatch, met
 
 def test_fast_takes_over_from_the_pressure_feedback_observer_as_step():
     """A fast run after samples with chamber pressures starts the sensorless observer where
-    step() does (from the pressure-feedback estimate), not at equilibrium."""
+    step() does (from the pressure-feedback estimate), not at equilibrium.
+    """
     sig = simulate(with_(table_case(5), start_s=19.0, end_s=20.5))
     cols = [sig[k] for k in KEYS]
     p = DetectorParams(observer=ObserverParams(pressure_feedback="auto"), detection=DetectionParams(method="stall"))

@@ -183,7 +183,8 @@ def test_add_many_with_plausibility_bounds_and_a_restart(chunk):
 def test_live_decoder_equals_the_typed_path_and_the_encoder_rclpy():
     """``MessageDecoder`` (what the live nodes decode raw takes with) gives rclpy's typed values for the
     input messages as rclpy serializes them (trailing bytes after empty arrays included), and
-    ``encode_wrench_stamped`` is read back by rclpy as the message it stands for."""
+    ``encode_wrench_stamped`` is read back by rclpy as the message it stands for.
+    """
     pytest.importorskip("rclpy")
     from geometry_msgs.msg import WrenchStamped
     from rclpy.serialization import deserialize_message, serialize_message

@@ -1,7 +1,8 @@
 """Fast and exact ``Detector.run`` agree on any stamp sequence (issue 13): gaps forward, jumps back
 within and beyond ``service.max_gap_s`` (both edges), repeated stamps, small and large, with the
 fast run split in two calls at any sample. hypothesis, derandomized as in test_properties.py:
-every run checks the same examples and a failure reproduces."""
+every run checks the same examples and a failure reproduces.
+"""
 from __future__ import annotations
 
 import numpy as np
@@ -31,7 +32,8 @@ STEP = st.one_of(st.integers(MAX_GAP_NS + 1, 10_000_000_000), st.integers(-10_00
 def detection(method: str) -> DetectionParams:
     """Short windows and warm-up, so the detector re-arms tens of samples after a restart and
     restarts anywhere change decisions; thresholds at which every method raises the flag after
-    the lock, never before it, on the run without gaps (checked below)."""
+    the lock, never before it, on the run without gaps (checked below).
+    """
     return DetectionParams(method=method, variance_window=40, error_window=40, flow_window=20, warmup_s=0.04,
                            variance_threshold_n2_per_s2=3e7, flow_threshold_m_per_s=1.5e-3, error_threshold_m=3e-4)
 

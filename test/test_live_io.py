@@ -278,7 +278,8 @@ def _publish_until_killed(recorder: Background, deadline: Deadline, domain: int,
                           kill_after_s: float) -> tuple[int, list[tuple[int, int]]]:
     """Publish the four inputs at 1 kHz stamps (in 10 ms bursts) from this process, SIGKILL the
     recorder ``kill_after_s`` into it and go on until ``publish_s``. (kill time, ns since the
-    epoch; [(wall ns when a burst was out, samples published by then)])."""
+    epoch; [(wall ns when a burst was out, samples published by then)]).
+    """
     import rclpy
     from rclpy.context import Context
     from rclpy.qos import QoSProfile, ReliabilityPolicy

@@ -1,6 +1,7 @@
 """Input QoS of the live nodes (issue 18): a best-effort publisher (REP 2003's sensor data QoS) is
 heard, ``qos_overrides`` from a parameter file take effect per topic, and an incompatible QoS on a
-subscription or a publication is a /diagnostics WARN naming the topic and the policy."""
+subscription or a publication is a /diagnostics WARN naming the topic and the policy.
+"""
 import pytest
 
 rclpy = pytest.importorskip("rclpy")

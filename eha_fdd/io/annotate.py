@@ -51,15 +51,16 @@ def write_annotated(bag: str | Path, out_bag: str | Path, s: Samples, out: dict,
     Vector3Stamped, Bool = T["geometry_msgs/msg/Vector3Stamped"], T["std_msgs/msg/Bool"]
     row = {int(ns): k for k, ns in enumerate(s.stamp_ns.tolist())}
     carried = [name for _, name, _, _ in contract.DISTURBANCE_FIELDS]   # the disturbance message's fields
-    cols = {name: out[name].tolist() for name in (*carried, "variance_n2_per_s2", "error_mean_m", "flow_rms_m_per_s",
-                                                   "jam")}
+    cols = {name: out[name].tolist()
+            for name in (*carried, "variance_n2_per_s2", "error_mean_m", "flow_rms_m_per_s", "jam")}
     period_ns = int(round(status_period_s * 1e9))
     bit = {topic: 1 << i for i, topic in enumerate(REQUIRED)}
     parts: dict[int, int] = {}   # stamp -> topics seen (bit mask)
     last_jam = [None, None]      # value, stamp of the last /eha_fdd/jam
 
     def outputs(k: int, stamp: int):
-        header = Header(stamp=Time(sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000), frame_id=contract.FRAME_ID)
+        header = Header(stamp=Time(sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000),
+                        frame_id=contract.FRAME_ID)
         v = [cols[name][k] for name in carried]
         yield "disturbance", WrenchStamped(header=header, wrench=Wrench(force=Vector3(x=v[0], y=v[1], z=v[2]),
                                                                         torque=Vector3(x=v[3], y=v[4], z=v[5])))

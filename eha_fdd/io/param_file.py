@@ -78,7 +78,8 @@ QOS_SIDES = ("publisher", "subscription")
 def check_ros_parameters(raw: dict) -> None:
     """``qos_overrides: /topic: publisher|subscription: {policy: value}`` and ``use_sim_time``
     checked in shape and value, then taken out of ``raw`` (rclpy applies them, not the dataclasses).
-    A topic is absolute and ends in a contract topic (any namespace before it)."""
+    A topic is absolute and ends in a contract topic (any namespace before it).
+    """
     if "use_sim_time" in raw:
         if not isinstance(raw.pop("use_sim_time"), bool):
             raise ParameterError("parameter 'use_sim_time': expected true or false")

@@ -48,7 +48,8 @@ def resilient(writer) -> None:
 
 def make_durable(writer) -> None:
     """Make everything written so far survive a kill of this process (and a power cut, where the
-    disk honours fsync): SQLite3 commits, MCAP closes the open chunk and fsyncs."""
+    disk honours fsync): SQLite3 commits, MCAP closes the open chunk and fsyncs.
+    """
     storage = writer.storage
     conn = getattr(storage, "conn", None)
     try:
@@ -70,7 +71,8 @@ def make_durable(writer) -> None:
 
 def close(writer) -> None:
     """Close a ``resilient`` Writer; SQLite3 back in rollback-journal mode first, so the closed
-    bag is one file like any other."""
+    bag is one file like any other.
+    """
     conn = getattr(writer.storage, "conn", None)
     if conn is not None:
         conn.commit()
@@ -97,7 +99,8 @@ class Reindexed:
 
 def reindex(bag_dir: str | Path, force: bool = False) -> Reindexed:
     """Rebuild a recording's metadata.yaml and storage index from its storage file; see the module.
-    RecordingError (one line, naming the file) when it cannot or should not."""
+    RecordingError (one line, naming the file) when it cannot or should not.
+    """
     path = Path(bag_dir)
     if not path.is_dir():
         raise RecordingError(f"recording '{path}': no such directory")
@@ -145,7 +148,8 @@ def reindex(bag_dir: str | Path, force: bool = False) -> Reindexed:
 
 def _healthy(path: Path) -> str | None:
     """'metadata.yaml lists ...' when metadata.yaml opens with rosbags and agrees with the
-    storage's own counts, else None."""
+    storage's own counts, else None.
+    """
     from rosbags.rosbag2 import Reader
 
     if not (path / "metadata.yaml").is_file():
@@ -169,7 +173,8 @@ def _healthy(path: Path) -> str | None:
 class _Salvage:
     """("connection", key, topic, msgtype, msgdef, rihs01, serialization format, QoS list) and
     ("message", key, log time ns, raw) items in file order; ``dropped`` (bytes, why) per chunk
-    left out, filled as the items are read."""
+    left out, filled as the items are read.
+    """
 
     items: Iterator
     dropped: list = field(default_factory=list)
@@ -177,7 +182,8 @@ class _Salvage:
 
 def _rewrite(out: Path, storage_id: str, salvage: _Salvage, bag: Path) -> tuple[int, int, int, int]:
     """Write the salvaged connections and messages as a new bag with the recorder's Writer;
-    (messages, topics with messages, start ns, duration ns)."""
+    (messages, topics with messages, start ns, duration ns).
+    """
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     from .recordings import _typestore
@@ -225,7 +231,8 @@ def _string(buf, at: int) -> tuple[str, int]:
 def _mcap_salvage(path: Path) -> _Salvage:
     """Every schema, channel and message of an MCAP file up to its end or its summary: the
     records of each complete chunk and those outside chunks. A chunk cut short by the end of
-    the file, or whose data does not decompress or parse, is dropped and counted."""
+    the file, or whose data does not decompress or parse, is dropped and counted.
+    """
     import mmap
 
     from rosbags.rosbag2.storage_mcap import decompress, get_qos
@@ -244,7 +251,8 @@ def _mcap_salvage(path: Path) -> _Salvage:
 
     def records(buf, end: int, top: bool):
         """(offset, opcode, body) of each record in buf[:end]; at the top level a record that
-        runs past the end stops the scan (counted as dropped when it is a chunk)."""
+        runs past the end stops the scan (counted as dropped when it is a chunk).
+        """
         at = len(_MAGIC) if top else 0
         while at + 9 <= end:
             op, size = buf[at], _u(buf, at + 1, 8)
@@ -301,7 +309,8 @@ def _mcap_salvage(path: Path) -> _Salvage:
 
 def _sqlite_salvage(original: Path, sidecars: list[Path], work: Path) -> _Salvage:
     """The committed rows of a SQLite3 bag: a copy (with its WAL or journal) opened by SQLite,
-    which merges the WAL and rolls a hot journal back, then read by rosbags in insertion order."""
+    which merges the WAL and rolls a hot journal back, then read by rosbags in insertion order.
+    """
     from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
 
     copy = work / "recovered.db3"

@@ -157,7 +157,8 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
                                           env=env))
             print(f"Foxglove live view: ws://127.0.0.1:{foxglove_port} (layout: config/foxglove_layout.json)",
                   file=out, flush=True)
-        while not (node.count_publishers(contract.DISTURBANCE.name) and node.count_subscribers(contract.DISTURBANCE.name)
+        while not (node.count_publishers(contract.DISTURBANCE.name)
+                   and node.count_subscribers(contract.DISTURBANCE.name)
                    and node.count_subscribers(contract.POSITION.name)):
             executor.spin_once(timeout_sec=0.05)
             _check_alive(procs)
