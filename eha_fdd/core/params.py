@@ -245,6 +245,11 @@ class ServiceParams:
                             "hardware_id of the node's /diagnostics tasks; empty: the node's namespace without "
                             "the leading '/', or 'eha' in the root namespace")
 
+    autostart: bool = spec(True, "-", "ROS 2 managed nodes (lifecycle); ros2 run, eha-fdd run and the demo "
+                           "need no lifecycle manager", "configure and activate at start-up (a bad parameter "
+                           "ends the process); false: wait unconfigured for a lifecycle manager "
+                           "(lifecycle_msgs/srv/ChangeState)")
+
     def hardware(self, namespace: str) -> str:
         """The hardware_id to report for a node in ``namespace``."""
         return self.hardware_id or namespace.strip("/") or "eha"

@@ -1,9 +1,10 @@
 """The project's parameter file: one ROS 2 YAML for the detector, evaluator and bench nodes.
 
-Read as ROS 2 reads it (``node_name: ros__parameters:``, ``/**`` first, YAML numbers typed as
-rclpy types them) into the dataclass trees of ``core.params`` and ``bench.params``, with one-line
-errors naming the file or the parameter. ``config/eha_fdd.yaml`` is generated from the
-declarations (units and sources as comments) by ``eha-fdd params --write``; a test keeps it in sync.
+Read as ROS 2 reads it (``node_name: ros__parameters:``, fully qualified and wildcard section names
+matched against the node's namespace, YAML numbers typed as rclpy types them) into the dataclass trees
+of ``core.params`` and ``bench.params``, with one-line errors naming the file or the parameter.
+``config/eha_fdd.yaml`` is generated from the declarations (units and sources as comments) by
+``eha-fdd params --write``; a test keeps it in sync.
 """
 from __future__ import annotations
 
@@ -31,8 +32,33 @@ _RosYamlLoader.add_implicit_resolver(
     list("-+0123456789"))
 
 
-def read_parameter_file(path: str | Path, node_names: tuple[str, ...]) -> dict:
-    """The merged ``ros__parameters`` for ``node_names`` (``/**`` first, then each node in order).
+def section_matches(key: str, fqn: str) -> bool:
+    """Whether parameter-file section ``key`` applies to the node of fully qualified name ``fqn``, as rclpy
+    matches them: a name without a leading ``/`` is absolute all the same, ``*`` stands for one name and
+    ``**`` for any number of them (``/**``, ``/**/detector``, ``/left/*``).
+    """
+    pattern = "".join("(?:/[^/]+)*" if token == "**" else "/[^/]+" if token == "*" else "/" + re.escape(token)
+                      for token in key.strip("/").split("/"))
+    return re.fullmatch(pattern, fqn) is not None
+
+
+def _node_sections(doc: dict, path: Path, prefix: str = ""):
+    """(section name, its ros__parameters) in file order; ``left: detector: ros__parameters:`` (a
+    namespace level around node names, as rcl reads it) is ``/left/detector``.
+    """
+    for key, section in doc.items():
+        name = f"{prefix}/{str(key).strip('/')}"
+        if isinstance(section, dict) and "ros__parameters" not in section and section:
+            yield from _node_sections(section, path, name)
+        elif isinstance(section, dict) and isinstance(section.get("ros__parameters"), dict):
+            yield name, section["ros__parameters"]
+        else:
+            raise ParameterError(f"parameter file '{path}': section '{name}' has no 'ros__parameters' mapping")
+
+
+def read_parameter_file(path: str | Path, node_names: tuple[str, ...], namespace: str = "/") -> dict:
+    """The merged ``ros__parameters`` of the sections that apply to any of ``node_names`` in
+    ``namespace`` (``section_matches``), in file order, a later one overriding an earlier one as in rclpy.
 
     Sections for other nodes are ignored, as ROS 2 does. Raises ParameterError with
     the file name on anything malformed.
@@ -47,14 +73,11 @@ def read_parameter_file(path: str | Path, node_names: tuple[str, ...]) -> dict:
         raise ParameterError(f"parameter file '{path}': unreadable ({first})") from None
     if not isinstance(doc, dict):
         raise ParameterError(f"parameter file '{path}': expected 'node_name: ros__parameters: ...'")
+    fqns = [f"/{namespace.strip('/')}/{name}".replace("//", "/") for name in node_names]
     merged: dict = {}
-    for key in ("/**", *node_names, *(f"/{n}" for n in node_names)):
-        section = doc.get(key)
-        if section is None:
-            continue
-        if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
-            raise ParameterError(f"parameter file '{path}': section '{key}' has no 'ros__parameters' mapping")
-        _deep_merge(merged, section["ros__parameters"])
+    for key, params in _node_sections(doc, path):
+        if any(section_matches(key, fqn) for fqn in fqns):
+            _deep_merge(merged, params)
     return merged
 
 
@@ -110,22 +133,25 @@ def check_ros_parameters(raw: dict) -> None:
                     raise ParameterError(f"parameter '{name}': expected one of {', '.join(choices)}, got {value!r}")
 
 
-def load_detector_params(path: str | Path | None = None, extra_sections: dict[str, type] | None = None):
-    """The DetectorParams of a parameter file (defaults when ``path`` is None).
+def load_detector_params(path: str | Path | None = None, extra_sections: dict[str, type] | None = None,
+                         namespace: str = "/", node_names: tuple[str, ...] = contract.NODES):
+    """The DetectorParams of a parameter file (defaults when ``path`` is None), from the sections for
+    ``node_names`` in ``namespace`` (the ``eha-fdd`` commands: the project's nodes in the root one).
 
     ``extra_sections`` names further top-level sections the file may hold (e.g. the
     bench's), which are returned alongside: ``(DetectorParams, {section: obj})``.
     """
     own = {f.name: f.default_factory for f in dataclasses.fields(DetectorParams)}
-    raw = read_parameter_file(path, contract.NODES) if path else {}
+    raw = read_parameter_file(path, node_names, namespace) if path else {}
     check_ros_parameters(raw)
     parts = split_sections(raw, {**own, **(extra_sections or {})})
     return DetectorParams(**{k: parts.pop(k) for k in own}), parts
 
 
-def load(path: str | Path | None) -> tuple[DetectorParams, BenchParams]:
+def load(path: str | Path | None, namespace: str = "/",
+         node_names: tuple[str, ...] = contract.NODES) -> tuple[DetectorParams, BenchParams]:
     """Detector and bench parameters from one parameter file (defaults for None)."""
-    det, extra = load_detector_params(path, SECTIONS)
+    det, extra = load_detector_params(path, SECTIONS, namespace, node_names)
     return det, extra["bench"]
 
 

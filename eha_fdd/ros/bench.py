@@ -10,6 +10,8 @@ Parameters  scenario.* (bench.params.ScenarioParams; changeable at run time exce
             service.* (core.params.ServiceParams: hardware_id of the status, executor)
 Stamps are scenario time (first sample at 17.000 s, as ``eha-fdd simulate``), 1 ms apart; a
 late timer catches up by publishing every sample that is due, so the rate stays 1 kHz on average.
+A managed node (common.ManagedNode): the rig runs while active (deactivate pauses it, activate goes on
+from the same sample), cleanup drops it; its timers run on the steady clock.
 """
 from __future__ import annotations
 
@@ -19,7 +21,6 @@ from dataclasses import replace
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
-from rclpy.node import Node
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
@@ -29,46 +30,47 @@ from ..bench.params import BenchParams, LiveBenchParams, ScenarioParams
 from ..bench.scenarios import from_params
 from ..bench.simulate import OPTIONAL_SIGNALS, REQUIRED_SIGNALS, SIGNALS, BenchRun
 from ..core.params import ServiceParams
-from .common import LATCHED_QOS, SENSOR_QOS, STATUS_QOS, ParameterBinding, publish_status, run_node
+from .common import LATCHED_QOS, SENSOR_QOS, STATUS_QOS, ManagedNode, publish_status, run_node
 
 _I = {name: i for i, name in enumerate(SIGNALS)}
 
 
-class BenchNode(Node):
+class BenchNode(ManagedNode):
     def __init__(self):
-        super().__init__("bench")
-        self.params = ParameterBinding(
-            self, "bench", {"bench": BenchParams(), "scenario": ScenarioParams(), "live": LiveBenchParams(),
-                            "service": ServiceParams()}, on_change=self._on_change)
-        v = self.params.values
+        super().__init__("bench", "bench", {"bench": BenchParams(), "scenario": ScenarioParams(),
+                                            "live": LiveBenchParams(), "service": ServiceParams()})
+
+    def build(self, v: dict) -> None:
         self.run = BenchRun(from_params(v["scenario"]), v["bench"])
         self.T = self.run.T
         optional = v["live"].publish_optional
         signals = {**REQUIRED_SIGNALS, **(OPTIONAL_SIGNALS if optional else {})}
         # messages are built once and refilled per sample: construction costs as much as publishing
-        self.pubs = {t: self.create_publisher(JointState if t.msgtype == contract.JOINT_STATE else FluidPressure,
-                                              t.name, SENSOR_QOS) for t in signals}
+        self.pubs = {t: self.create_lifecycle_publisher(
+            JointState if t.msgtype == contract.JOINT_STATE else FluidPressure, t.name, SENSOR_QOS) for t in signals}
         self._joint_msgs = [(self.pubs[t], JointState(name=["eha"]), t.field, _I[k])
                             for t, k in signals.items() if t.msgtype == contract.JOINT_STATE]
-        self.pub_force = self.create_publisher(WrenchStamped, contract.LOAD_FORCE.name, SENSOR_QOS)
+        self.pub_force = self.create_lifecycle_publisher(WrenchStamped, contract.LOAD_FORCE.name, SENSOR_QOS)
         self._force = WrenchStamped()
         self._pressure_msgs = [(self.pubs[t], FluidPressure(), _I[k])
                                for t, k in signals.items() if t.msgtype == contract.FLUID_PRESSURE]
         for msg in [m for _, m, *_ in self._joint_msgs + self._pressure_msgs] + [self._force]:
             msg.header.frame_id = "eha"
-        self.pub_locked = self.create_publisher(Bool, contract.LOCKED.name, LATCHED_QOS)
-        self.pub_diag = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS.name, STATUS_QOS)
+        self.pub_locked = self.create_lifecycle_publisher(Bool, contract.LOCKED.name, LATCHED_QOS)
+        self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, contract.DIAGNOSTICS.name, STATUS_QOS)
         self.create_service(SetBool, "bench/lock", self._on_lock)
         self._locked = None
-        self._t0 = time.monotonic()
-        self._waiting = True
         self._ticks: list[float] = []
         self._late = 0
         self._behind_max = 0
-        self.create_timer(self.T, self._tick)
-        self.create_timer(1.0, self._status)
+        self.steady_timer(self.T, self._tick)
+        self.steady_timer(1.0, self._status)
 
-    def _on_change(self, values: dict) -> None:
+    def activated(self) -> None:
+        self._t0 = time.monotonic()
+        self._waiting = True
+
+    def on_change(self, values: dict) -> None:
         self.run.set_scenario(from_params(values["scenario"]))
 
     def _on_lock(self, request, response):
@@ -89,7 +91,7 @@ class BenchNode(Node):
             if not matched and now - self._t0 < self.params.values["live"].wait_for_subscribers_s:
                 return
             self._waiting = False
-            self._t0 = now
+            self._t0 = now - self.run.k * self.T   # after a deactivation: on from the same sample
         self._ticks.append(now)
         if self.run.time_s() >= self.run.scenario.end_s:
             return
@@ -128,8 +130,7 @@ class BenchNode(Node):
         lag = self._behind_max
         self._behind_max = 0
         level = DiagnosticStatus.WARN if lag > 20 else DiagnosticStatus.OK
-        hardware = self.params.values["service"].hardware(self.get_namespace())
-        publish_status(self, self.pub_diag, "timer", hardware, level,
+        publish_status(self, self.pub_diag, "timer", self.hardware_id, level,
                        f"timer period p50 {p50:.3f} ms, p99 {p99:.3f} ms", (
                            ("period p50 [ms]", f"{p50:.3f}"), ("period p99 [ms]", f"{p99:.3f}"),
                            ("period max [ms]", f"{mx:.3f}"), ("samples behind max", str(lag)),

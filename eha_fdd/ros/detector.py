@@ -16,6 +16,9 @@ Publishes   eha_fdd/disturbance  geometry_msgs/WrenchStamped, one per sample: fo
                                  them), STALE naming the silent topics, WARN while pressure feedback is
                                  configured but its topics are missing or a topic's QoS is incompatible
 
+A managed node (common.ManagedNode): configure checks the parameters and designs the observers, inputs
+are processed and outputs published only while active, cleanup drops the estimators. The status timer
+runs on the steady clock, with or without use_sim_time and /clock.
 A sample is processed as soon as it is complete; what has arrived meanwhile (the node was behind)
 is taken at once and processed as one block by the vectorised path (``Detector.run(fast=True)``).
 """
@@ -26,7 +29,6 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
-from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import FluidPressure, JointState
 
@@ -35,8 +37,7 @@ from ..core.pairing import GapWatch, OptionalJoin, StampPairer
 from ..core.params import DetectorParams
 from ..core.pipeline import Detector, Estimate, LoadSimEstimator
 from ..io.cdr import FIELDS, MessageDecoder, encode_wrench_stamped
-from .common import (STATUS_QOS, ParameterBinding, QosEndpoints, drain, input_qos, publish_status, run_node,
-                     sensor_qos)
+from .common import STATUS_QOS, ManagedNode, drain, input_qos, publish_status, run_node, sensor_qos
 
 # Estimate positions of the disturbance message's fields, in its order
 OUT = tuple(Estimate._fields.index(name) for _, name, _, _ in contract.DISTURBANCE_FIELDS)
@@ -51,26 +52,26 @@ def decoder(topic: contract.Topic, cls) -> MessageDecoder:
                           lambda raw: deserialize_message(raw, cls))
 
 
-class DetectorNode(Node):
+class DetectorNode(ManagedNode):
     def __init__(self):
-        super().__init__("detector")
         defaults = DetectorParams()
-        self.params = ParameterBinding(
-            self, "detector", {"eha": defaults.eha, "observer": defaults.observer, "detection": defaults.detection,
-                   "service": defaults.service, "plausibility": defaults.plausibility,
-                   "load_sim": defaults.load_sim, "load_sim_observer": defaults.load_sim_observer},
-            on_change=self._rebuild)
-        self._rebuild(self.params.values)
-        svc = self.params.values["service"]
-        self.qos = QosEndpoints(self)
+        super().__init__("detector", "detector", {
+            "eha": defaults.eha, "observer": defaults.observer, "detection": defaults.detection,
+            "service": defaults.service, "plausibility": defaults.plausibility, "load_sim": defaults.load_sim,
+            "load_sim_observer": defaults.load_sim_observer})
+
+    def build(self, values: dict) -> None:
+        self.detector = None   # the estimators of an earlier configuration are gone (cleanup)
+        self._rebuild(values)
+        svc = values["service"]
         out_qos, in_qos = sensor_qos(svc.qos_depth), input_qos(svc.qos_depth)
         self._drain_limit = svc.qos_depth
         window = int(round(svc.reorder_window_s * 1e9))
-        self.pairer = StampPairer(4, window, svc.pending_limit,
-                                  self.params.values["plausibility"].bounds(contract.INPUT_PARTS), int(round(svc.max_gap_s * 1e9)))
-        self.pressures = OptionalJoin(2, window, int(round(self.params.values["observer"].pressure_timeout_s * 1e9)))
+        self.pairer = StampPairer(4, window, svc.pending_limit, values["plausibility"].bounds(contract.INPUT_PARTS),
+                                  int(round(svc.max_gap_s * 1e9)))
+        self.pressures = OptionalJoin(2, window, int(round(values["observer"].pressure_timeout_s * 1e9)))
         self.pub_dist = self.qos.publisher(WrenchStamped, contract.DISTURBANCE.name, out_qos)
-        self.pub_diag = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS.name, STATUS_QOS)
+        self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, contract.DIAGNOSTICS.name, STATUS_QOS)
         self._ready: list[tuple[int, list, list | None]] = []   # released samples not yet processed
         self._inputs = []   # (subscription, part index, topic, decoder), in the sample's order
         for index, topic in enumerate(contract.INPUTS):
@@ -81,7 +82,7 @@ class DetectorNode(Node):
         for index, topic in enumerate(contract.PRESSURES):
             self.qos.subscription(FluidPressure, topic.name, self._on_pressure(index, decoder(topic, FluidPressure)),
                                   in_qos, raw=True)
-        if self.params.values["load_sim_observer"].enabled:
+        if values["load_sim_observer"].enabled:
             self.load_sim_pairer = StampPairer(4, window, svc.pending_limit)
             self.load_sim_gaps = GapWatch(int(round(svc.max_gap_s * 1e9)))
             self.pub_load_sim = self.qos.publisher(WrenchStamped, contract.LOAD_SIM_FORCE.name, out_qos)
@@ -92,19 +93,21 @@ class DetectorNode(Node):
         self._feedback_level = DiagnosticStatus.OK
         self._window = (time.monotonic(), 0, 0, 0)
         self._steps: list[int] = []   # stamp steps [ns] between processed samples since the last status
-        self._step_ns = int(round(self.params.values["detection"].sample_time_s * 1e9))  # not run-time mutable
-        self.create_timer(self.params.values["service"].status_period_s, self._status)
+        self._step_ns = int(round(values["detection"].sample_time_s * 1e9))  # not run-time mutable
+        self.steady_timer(svc.status_period_s, self._status)
+
+    def on_change(self, values: dict) -> None:
+        self._rebuild(values)
+        self.pressures.timeout = int(round(values["observer"].pressure_timeout_s * 1e9))
 
     def _rebuild(self, values: dict) -> None:
         """New model/observer parameters: design first (may reject), then restart the estimators."""
         detector = Detector(DetectorParams(**values))
         load_sim = LoadSimEstimator.from_params(values["load_sim"], values["load_sim_observer"],
                                                 values["detection"].sample_time_s)
-        if hasattr(self, "detector"):
+        if self.detector is not None:
             detector.gaps = self.detector.gaps    # the restart count and the last stamp carry on
         self.detector, self.load_sim = detector, load_sim
-        if hasattr(self, "pressures"):
-            self.pressures.timeout = int(round(values["observer"].pressure_timeout_s * 1e9))
 
     def _take(self, index: int, topic: str, decode: MessageDecoder, raw: bytes, now: float) -> None:
         self._last_input[topic] = now
@@ -114,6 +117,8 @@ class DetectorNode(Node):
 
     def _on_input(self, index: int, topic: str, decode: MessageDecoder):
         def on_message(raw: bytes) -> None:
+            if not self.active:
+                return
             now = time.monotonic()
             self._take(index, topic, decode, raw, now)
             if self._ready:   # a sample is complete: take what else has arrived, then process them all
@@ -125,6 +130,8 @@ class DetectorNode(Node):
 
     def _on_pressure(self, index: int, decode: MessageDecoder):
         def on_message(raw: bytes) -> None:
+            if not self.active:
+                return
             stamp, (value,) = decode(raw)
             self._ready += self.pressures.add_part(stamp, index, value, int(time.monotonic() * 1e9))
             self._process_ready()
@@ -132,6 +139,8 @@ class DetectorNode(Node):
 
     def _on_load_sim(self, index: int, decode: MessageDecoder):
         def on_message(raw: bytes) -> None:
+            if not self.active:
+                return
             stamp, (value,) = decode(raw)
             for done, sample in self.load_sim_pairer.add(stamp, index, value):
                 if self.load_sim_gaps.check(done):
@@ -169,7 +178,8 @@ class DetectorNode(Node):
 
     def _feedback(self, now_ns: int) -> tuple[int, str]:
         """Pressure-feedback state: (level, text). WARN when configured and its topics are missing:
-        with ``on`` always, with ``auto`` once they have been seen (they stopped)."""
+        with ``on`` always, with ``auto`` once they have been seen (they stopped).
+        """
         mode = self.params.values["observer"].pressure_feedback
         if mode == "off":
             return DiagnosticStatus.OK, "off"
@@ -181,8 +191,8 @@ class DetectorNode(Node):
 
     def _status(self) -> None:
         now = time.monotonic()
-        for ready in self.pressures.flush(int(now * 1e9)):   # pressure streams time out without a message
-            self._process(*ready)
+        self._ready += self.pressures.flush(int(now * 1e9))   # pressure streams time out without a message
+        self._process_ready()
         t0, done0, drop0, gaps0 = self._window
         done, drop, gaps = self.pairer.released, self.pairer.dropped, self.detector.gaps.gaps
         rate = (done - done0) / max(now - t0, 1e-9)
@@ -209,12 +219,12 @@ class DetectorNode(Node):
             level, message = DiagnosticStatus.WARN, "; ".join(warnings)
         else:
             level, message = DiagnosticStatus.OK, "inputs complete"
-        publish_status(self, self.pub_diag, "inputs", "eha", level, message, (
+        publish_status(self, self.pub_diag, "inputs", self.hardware_id, level, message, (
             ("sample rate [Hz]", f"{rate:.1f}"), ("samples", str(done)), ("dropped", str(drop)),
             ("implausible", str(self.pairer.implausible)), ("pending", str(len(self.pairer.pending))),
             ("restarts after gaps", str(self.detector.gaps.gaps)), ("stamp restarts", str(self.pairer.restarts)),
             ("pressure feedback", feedback), ("samples with pressures", str(self.pressures.joined))))
-        self.qos.publish_status(self.pub_diag)
+        self.qos.publish_status(self.pub_diag, self.hardware_id)
 
 
 def main(args=None) -> int:

@@ -13,6 +13,9 @@ Publishes   eha_fdd/jam          std_msgs/Bool, reliable + transient_local depth
                                  incompatible QoS) / ERROR (jam) / STALE (no residuals), values as key/values
 Service     eha_fdd/reset        std_srvs/Trigger: clear the latch
 
+A managed node (common.ManagedNode): configure builds the windows and the latch, nothing is published
+while inactive, deactivate and activate keep the latch, cleanup drops it. The status and the 1 Hz
+re-publication run on the steady clock, with or without use_sim_time and /clock.
 The flag leaves as soon as the sample that raises it has been stepped: published before anything else
 is done for that sample (the first log call of a process alone took 20 ms, issue 18).
 """
@@ -22,7 +25,6 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
-from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Bool, Header
 from std_srvs.srv import Trigger
@@ -32,30 +34,30 @@ from ..core.params import DetectorParams
 from ..core.pairing import GapWatch
 from ..core.pipeline import Evaluator
 from ..io.cdr import PATHS, MessageDecoder
-from .common import (LATCHED_QOS, STATUS_QOS, ParameterBinding, QosEndpoints, drain, finite, publish_status, run_node,
-                     sensor_qos, set_stamp)
+from .common import LATCHED_QOS, STATUS_QOS, ManagedNode, drain, finite, publish_status, run_node, sensor_qos, set_stamp
 
 # the evaluator's inputs in the disturbance message (all its fields but the disturbance itself)
 INPUT_FIELDS = tuple(PATHS[contract.WRENCH_STAMPED].index(f) for f, _, _, _ in contract.DISTURBANCE_FIELDS[1:])
 
 
-class EvaluatorNode(Node):
+class EvaluatorNode(ManagedNode):
     def __init__(self):
-        super().__init__("evaluator")
         defaults = DetectorParams()
-        self.params = ParameterBinding(
-            self, "evaluator", {"detection": defaults.detection, "service": defaults.service},
-            on_change=lambda v: self.evaluator.configure(v["detection"]))
-        self.evaluator = Evaluator(self.params.values["detection"])
-        self.gaps = GapWatch(int(round(self.params.values["service"].max_gap_s * 1e9)))
-        self._step_ns = int(round(self.params.values["detection"].sample_time_s * 1e9))  # not run-time mutable
-        svc = self.params.values["service"]
+        super().__init__("evaluator", "evaluator", {"detection": defaults.detection, "service": defaults.service})
+
+    def on_change(self, values: dict) -> None:
+        self.evaluator.configure(values["detection"])
+
+    def build(self, values: dict) -> None:
+        self.evaluator = Evaluator(values["detection"])
+        self.gaps = GapWatch(int(round(values["service"].max_gap_s * 1e9)))
+        self._step_ns = int(round(values["detection"].sample_time_s * 1e9))  # not run-time mutable
+        svc = values["service"]
         qos = sensor_qos(svc.qos_depth)
-        self.qos = QosEndpoints(self)
         self.pub_jam = self.qos.publisher(Bool, contract.JAM.name, LATCHED_QOS)
         self.pub_jam_stamp = self.qos.publisher(Header, contract.JAM_STAMP.name, LATCHED_QOS)
         self.pub_ind = self.qos.publisher(Vector3Stamped, contract.INDICATORS.name, qos)
-        self.pub_diag = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS.name, STATUS_QOS)
+        self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, contract.DIAGNOSTICS.name, STATUS_QOS)
         self._decimation = svc.indicator_decimation
         self._drain_limit = svc.qos_depth
         self._decode = MessageDecoder(contract.WRENCH_STAMPED, INPUT_FIELDS,
@@ -69,10 +71,14 @@ class EvaluatorNode(Node):
         self._last_input = None
         self._missing_reported = 0
         self._gaps_reported = 0
+        self.steady_timer(svc.status_period_s, self._status)
+
+    def activated(self) -> None:
         self._publish_jam()
-        self.create_timer(self.params.values["service"].status_period_s, self._status)
 
     def _on_disturbance(self, raw: bytes) -> None:
+        if not self.active:
+            return
         self._last_input = time.monotonic()
         self._on_sample(*self._decode(raw))
         for more in drain(self.sub, self._drain_limit):   # behind: what else has arrived, now
@@ -156,8 +162,8 @@ class EvaluatorNode(Node):
                   ("samples", str(self.samples)), ("dropped", str(self.dropped)),
                   ("missing", str(self.missing)),
                   ("restarts after gaps", str(self.gaps.gaps))]
-        publish_status(self, self.pub_diag, "jam", "eha", level, message, values)
-        self.qos.publish_status(self.pub_diag)
+        publish_status(self, self.pub_diag, "jam", self.hardware_id, level, message, values)
+        self.qos.publish_status(self.pub_diag, self.hardware_id)
 
 
 def main(args=None) -> int:

@@ -59,7 +59,8 @@ def _qos(topic: str):
 def _bag_qos(topic: str) -> list:
     """offered_qos_profiles for metadata.yaml: the contract's latched QoS on the latched topics
     (jam, bench lock), so a ``ros2 bag play`` elsewhere also publishes them transient_local; the
-    default for the rest."""
+    default for the rest.
+    """
     t = contract.by_path().get(topic)
     if t is None or not t.qos.transient_local:
         return []
