@@ -171,8 +171,8 @@ def dds_domain(n: int) -> int:
 
 def ros_client(monkeypatch, domain: int, name: str = "test_client"):
     """Generator behind the live-node fixtures: an rclpy client node on DDS domain ``domain``
-    (loopback only) and ``start(node, overrides, namespace, params_file)`` for node processes, all ended
-    after.
+    (loopback only) and ``start(node, overrides, namespace, params_file)`` for node processes (it returns
+    the process), all ended after.
     """
     import subprocess
 
@@ -189,10 +189,12 @@ def ros_client(monkeypatch, domain: int, name: str = "test_client"):
     def start(name, overrides=None, namespace=None, params_file=None):
         procs.append(subprocess.Popen(node_command(name, params_file, overrides or {}, namespace),
                                       env=dict(os.environ)))
+        return procs[-1]
 
     yield node, start
     for p in procs:
-        p.terminate()
+        if p.poll() is None:
+            p.terminate()
         p.wait(timeout=10)
     node.destroy_node()
     rclpy.shutdown()
@@ -210,3 +212,40 @@ def spin_until(node, predicate, timeout: float) -> bool:
         if predicate():
             return True
     return False
+
+
+def call_service(node, client, request, timeout: float = 15.0):
+    """The response of ``client`` (on ``node``) to ``request``, spinning ``node`` until it comes."""
+    assert client.wait_for_service(timeout_sec=timeout), client.srv_name
+    future = client.call_async(request)
+    assert spin_until(node, future.done, timeout)
+    return future.result()
+
+
+class DisturbanceFeed:
+    """The evaluator's inputs from a client node: the detector's one message per sample on
+    eha_fdd/disturbance (rate in force.y, abs(e) in force.z), stamps 1 ms apart from 1 ms on.
+    """
+
+    def __init__(self, node):
+        from geometry_msgs.msg import WrenchStamped
+
+        from eha_fdd import contract
+        from eha_fdd.ros.common import SENSOR_QOS
+
+        self.node, self.msg_type, self.stamp = node, WrenchStamped, 0
+        self.pub = node.create_publisher(WrenchStamped, contract.DISTURBANCE.name, SENSOR_QOS)
+
+    def __call__(self, n: int, rate_amplitude: float, error_m: float) -> None:
+        """``n`` samples of a rate alternating +-``rate_amplitude`` (variance ~ amplitude^2) and ``error_m``."""
+        import rclpy
+
+        for k in range(n):
+            self.stamp += 1_000_000
+            m = self.msg_type()
+            m.header.stamp.sec, m.header.stamp.nanosec = divmod(self.stamp, 1_000_000_000)
+            m.wrench.force.y = rate_amplitude * (1 if k % 2 else -1)
+            m.wrench.force.z = error_m
+            self.pub.publish(m)
+            if k % 50 == 0:
+                rclpy.spin_once(self.node, timeout_sec=0.0)

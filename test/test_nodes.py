@@ -3,15 +3,14 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
-from conftest import dds_domain, ros_client, spin_until as _spin_until  # noqa: E402
+from conftest import DisturbanceFeed, call_service, dds_domain, ros_client, spin_until as _spin_until  # noqa: E402
 
-from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue  # noqa: E402
 from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
 from std_msgs.msg import Bool  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from eha_fdd.ros.common import LATCHED_QOS, SENSOR_QOS  # noqa: E402
+from eha_fdd.ros.common import LATCHED_QOS  # noqa: E402
 
 DOMAIN = dds_domain(61)
 
@@ -19,13 +18,6 @@ DOMAIN = dds_domain(61)
 @pytest.fixture
 def ros(monkeypatch):
     yield from ros_client(monkeypatch, DOMAIN)
-
-
-def _call(node, client, request, timeout=15.0):
-    assert client.wait_for_service(timeout_sec=timeout), client.srv_name
-    future = client.call_async(request)
-    assert _spin_until(node, future.done, timeout)
-    return future.result()
 
 
 def _double(name, value):
@@ -37,37 +29,25 @@ def test_runtime_threshold_change_reset_and_rejection(ros):
     start("evaluator", {"detection.warmup_s": 0.0, "detection.method": "thesis"})   # fed variance and |e|
     jam = []
     node.create_subscription(Bool, "eha_fdd/jam", lambda m: jam.append(m.data), LATCHED_QOS)
-    # one disturbance message per sample carries the evaluator's inputs (rate in force.y, |e| in force.z)
-    pub = node.create_publisher(WrenchStamped, "eha_fdd/disturbance", SENSOR_QOS)
-    assert _spin_until(node, lambda: pub.get_subscription_count() > 0 and jam, 20.0)
-    stamp = [0]
-
-    def feed(n, rate_amplitude, error_m):
-        for k in range(n):
-            stamp[0] += 1_000_000
-            m = WrenchStamped()
-            m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp[0], 1_000_000_000)
-            m.wrench.force.y = rate_amplitude * (1 if k % 2 else -1)   # variance ~ amplitude^2
-            m.wrench.force.z = error_m
-            pub.publish(m)
-            if k % 50 == 0:
-                rclpy.spin_once(node, timeout_sec=0.0)
-
+    feed = DisturbanceFeed(node)
+    assert _spin_until(node, lambda: feed.pub.get_subscription_count() > 0 and jam, 20.0)
     feed(400, 1e6, 1e-3)             # variance 1e12 >> 5.6e8, error 1 mm >> 0.098 mm
     assert _spin_until(node, lambda: jam[-1] is True, 10.0)
     _spin_until(node, lambda: False, 1.0)     # let the evaluator work through the rest of the feed
-    res = _call(node, node.create_client(Trigger, "eha_fdd/reset"), Trigger.Request())
+    res = call_service(node, node.create_client(Trigger, "eha_fdd/reset"), Trigger.Request())
     assert res.success
     assert _spin_until(node, lambda: jam[-1] is False, 5.0)
 
     set_client = node.create_client(SetParameters, "evaluator/set_parameters")
-    bad = _call(node, set_client, SetParameters.Request(parameters=[_double("detection.error_threshold_m", -1.0)]))
+    bad = call_service(node, set_client,
+                       SetParameters.Request(parameters=[_double("detection.error_threshold_m", -1.0)]))
     assert not bad.results[0].successful and "detection.error_threshold_m" in bad.results[0].reason
-    good = _call(node, set_client, SetParameters.Request(
+    good = call_service(node, set_client, SetParameters.Request(
         parameters=[_double("detection.variance_threshold_n2_per_s2", 1e13)]))
     assert good.results[0].successful, good.results[0].reason
-    get = _call(node, node.create_client(GetParameters, "evaluator/get_parameters"),
-                GetParameters.Request(names=["detection.error_threshold_m", "detection.variance_threshold_n2_per_s2"]))
+    get = call_service(node, node.create_client(GetParameters, "evaluator/get_parameters"),
+                       GetParameters.Request(names=["detection.error_threshold_m",
+                                                    "detection.variance_threshold_n2_per_s2"]))
     assert [v.double_value for v in get.values] == [9.8e-05, 1e13]   # rejected value left the old one
     feed(400, 1e6, 1e-3)             # same input, threshold now above it: no new jam
     _spin_until(node, lambda: False, 1.0)
