@@ -1,6 +1,7 @@
 # diagnostic_aggregator configuration for eha_fdd: one analyzer per actuator, holding its three
 # nodes' /diagnostics tasks (status names "<node's full name>: <task>"):
 #   detector: inputs   evaluator: jam   bench: timer (the simulated rig only)
+#   detector: qos      evaluator: qos   (WARN naming a topic whose QoS never matches)
 #
 #   ros2 run diagnostic_aggregator aggregator_node --ros-args \
 #     --params-file $(ros2 pkg prefix eha_fdd)/share/eha_fdd/config/diagnostic_aggregator.yaml
@@ -17,7 +18,7 @@ analyzers:
       path: eha (root namespace)
       # expected: shown as missing (ERROR) while the node is not running
       expected: ["/detector: inputs", "/evaluator: jam"]
-      name: ["/bench: timer"]
+      name: ["/bench: timer", "/detector: qos", "/evaluator: qos"]
       timeout: 5.0
     left:
       type: diagnostic_aggregator/GenericAnalyzer

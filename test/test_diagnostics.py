@@ -11,6 +11,8 @@ from eha_fdd.core.params import ServiceParams
 AGGREGATOR = Path(__file__).resolve().parents[1] / "config" / "diagnostic_aggregator.yaml"
 # each node's /diagnostics task (the nodes' publish_status calls)
 TASKS = {"detector": "inputs", "evaluator": "jam", "bench": "timer"}
+# (node, task) of every status the nodes send: the main ones and the incompatible-QoS one (QosEndpoints)
+STATUSES = (*TASKS.items(), ("detector", "qos"), ("evaluator", "qos"))
 
 
 def test_hardware_id_is_the_parameter_else_the_namespace_else_eha():
@@ -40,7 +42,7 @@ def test_aggregator_puts_each_actuators_tasks_in_its_own_analyzer():
     analyzers = _analyzers()
     assert all(a["type"] == "diagnostic_aggregator/GenericAnalyzer" for a in analyzers.values())
     for namespace in ("", "/left", "/right"):
-        for node, task in TASKS.items():
+        for node, task in STATUSES:
             name = f"{namespace}/{node}: {task}"
             assert _owner(name) == [ServiceParams().hardware(namespace or "/")], name
     assert _owner("/other_node: status") == []
@@ -52,7 +54,10 @@ def client(monkeypatch):
     yield from ros_client(monkeypatch, dds_domain(67), "diagnostics_client")
 
 
-def test_bench_status_carries_the_namespace_or_the_parameter_as_hardware_id(client):
+def test_every_nodes_status_carries_the_namespace_or_the_parameter_as_hardware_id(client):
+    """Each task of the three nodes (and the detector's and evaluator's qos task): the namespace in /left,
+    service.hardware_id in /right; the aggregator files them by status name, under the namespace.
+    """
     from diagnostic_msgs.msg import DiagnosticArray
 
     from eha_fdd import contract
@@ -62,9 +67,13 @@ def test_bench_status_carries_the_namespace_or_the_parameter_as_hardware_id(clie
     seen = {}
     node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS.name,
                              lambda msg: seen.update({s.name: s.hardware_id for s in msg.status}), STATUS_QOS)
-    start("bench", {"live.wait_for_subscribers_s": 0.0, "scenario.duration_s": 1.0}, "/left")
-    start("bench", {"live.wait_for_subscribers_s": 0.0, "scenario.duration_s": 1.0,
-                    "service.hardware_id": "rig-7"}, "/right")
-    assert spin_until(node, lambda: {"/left/bench: timer", "/right/bench: timer"} <= set(seen), 60.0), seen
-    assert seen["/left/bench: timer"] == "left" and seen["/right/bench: timer"] == "rig-7"
-    assert _owner("/left/bench: timer") == ["left"] and _owner("/right/bench: timer") == ["right"]
+    bench = {"live.wait_for_subscribers_s": 0.0, "scenario.duration_s": 1.0}
+    for namespace, overrides in (("/left", {}), ("/right", {"service.hardware_id": "rig-7"})):
+        for name in TASKS:
+            start(name, {**(bench if name == "bench" else {}), **overrides}, namespace)
+    names = {f"{ns}/{name}: {task}" for ns in ("/left", "/right") for name, task in STATUSES}
+    assert spin_until(node, lambda: names <= set(seen), 90.0), sorted(names - set(seen))
+    assert {seen[n] for n in names if n.startswith("/left/")} == {"left"}
+    assert {seen[n] for n in names if n.startswith("/right/")} == {"rig-7"}
+    for name in names:
+        assert _owner(name) == [name.split("/")[1]], name
