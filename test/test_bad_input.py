@@ -240,21 +240,26 @@ def test_bad_parameter_file_is_refused_at_start_naming_the_parameter(cases, bad_
 NODE_START = {"detector": ("unknown-key", "repeated-poles", "model-off-bench"), "evaluator": ("zero-window",)}
 
 
-def test_nodes_refuse_bad_parameters_at_start(bad_params_files, monkeypatch):
+def test_nodes_refuse_bad_parameters_at_start(bad_params_files, tmp_path, monkeypatch):
     """A node given a bad parameter file exits 2 with the same one line (unknown keys included,
-    which rclpy itself would ignore).
+    which rclpy itself would ignore), also in the section of its own namespace.
     """
     pytest.importorskip("rclpy")
     from eha_fdd.ros.run import node_command
 
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("ROS_DOMAIN_ID", str(dds_domain(63)))
-    procs = {(node, name): subprocess.Popen(node_command(node, bad_params_files[name], {}), text=True,
-                                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-             for node, names in NODE_START.items() for name in names}
+    own = tmp_path / "left.yaml"
+    own.write_text(yaml.safe_dump({"/left/detector": {"ros__parameters": BAD_START_PARAMS["unknown-key"][0]}}))
+    starts = {(node, name): (bad_params_files[name], None) for node, names in NODE_START.items() for name in names}
+    starts[("detector", "unknown-key in /left/detector")] = (own, "/left")
+    procs = {key: subprocess.Popen(node_command(key[0], path, {}, namespace), text=True,
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+             for key, (path, namespace) in starts.items()}
     for (node, name), p in procs.items():
         out, err = p.communicate(timeout=60)
-        assert_one_line_error(subprocess.CompletedProcess(p.args, p.returncode, out, err), BAD_START_PARAMS[name][1])
+        needle = BAD_START_PARAMS[name.split()[0]][1]
+        assert_one_line_error(subprocess.CompletedProcess(p.args, p.returncode, out, err), needle)
 
 
 @pytest.fixture

@@ -10,7 +10,7 @@ import yaml
 
 from eha_fdd.core.params import DetectionParams, DetectorParams, EhaParams, LoadSimParams, ObserverParams
 from eha_fdd.core.spec import ParameterError, flat_dict, iter_fields, to_dict
-from eha_fdd.io.param_file import load_detector_params
+from eha_fdd.io.param_file import load_detector_params, section_matches
 
 
 def write(tmp_path, doc, name="params.yaml"):
@@ -91,6 +91,58 @@ def test_node_section_overrides_wildcard_and_other_nodes_are_ignored(tmp_path):
     # the same with the fully qualified node name
     doc["/detector"] = doc.pop("detector")
     assert load(write(tmp_path, doc)).eha.mass_kg == 11.0
+
+
+SECTION_KEYS = ("/**", "/**/detector", "/left/detector", "/left/*", "/*/detector", "detector", "left/detector",
+                "/**/left/detector", "/*", "/**/*", "/detector", "/left/**", "/rig/left/detector", "/*/*",
+                "/rig/**/detector", "/*/left/*", "/right/detector", "/**/evaluator")
+
+
+def test_sections_apply_to_the_nodes_rclpy_gives_them_to(tmp_path, monkeypatch):
+    """section_matches against rclpy itself: a parameter in a section of each name, read by a node of
+    each namespace.
+    """
+    rclpy = pytest.importorskip("rclpy")
+    from rclpy.node import Node
+
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    for key in SECTION_KEYS:
+        path = write(tmp_path, ros_file({"x": 1}, key))
+        rclpy.init(args=["--ros-args", "--params-file", str(path)])
+        try:
+            for namespace in ("/", "/left", "/rig/left"):
+                node = Node("detector", namespace=namespace)
+                applied = node.declare_parameter("x", 0).value == 1
+                assert section_matches(key, node.get_fully_qualified_name()) == applied, (key, namespace)
+                node.destroy_node()
+        finally:
+            rclpy.shutdown()
+
+
+def test_fully_qualified_sections_are_read_for_their_namespace_in_file_order(tmp_path):
+    doc = {"/**": {"ros__parameters": {"eha": {"mass_kg": 10.0}}},
+           "/left/detector": {"ros__parameters": {"eha": {"mass_kg": 11.0}}},
+           "/**/detector": {"ros__parameters": {"eha": {"area_ratio": 0.5}}},
+           "left": {"evaluator": {"ros__parameters": {"detection": {"variance_window": 300}}}},   # nested form
+           "/right/detector": {"ros__parameters": {"eha": {"mass_kg": 12.0}}},
+           "/**/bench": {"ros__parameters": {"eha": {"mass_kg": 13.0}}}}
+    path = write(tmp_path, doc)
+    left, _ = load_detector_params(path, namespace="/left", node_names=("detector", "evaluator"))
+    assert (left.eha.mass_kg, left.eha.area_ratio, left.detection.variance_window) == (11.0, 0.5, 300)
+    root = load(path)                            # the eha-fdd commands: the root namespace
+    assert (root.eha.mass_kg, root.eha.area_ratio, root.detection.variance_window) == (13.0, 0.5, 200)
+    doc["/left/detector"] = doc.pop("/left/detector")   # now after /**/bench: later sections win
+    left, _ = load_detector_params(write(tmp_path, doc), namespace="/left", node_names=("detector", "bench"))
+    assert left.eha.mass_kg == 11.0
+
+
+@pytest.mark.parametrize("key", ["/left/detector", "/**/detector", "/left/*"])
+def test_misspelt_parameter_in_a_fully_qualified_section_is_refused(tmp_path, key):
+    path = write(tmp_path, ros_file({"eha": {"mass_kgs": 9.6}}, key))
+    with pytest.raises(ParameterError, match=re.escape("unknown parameter 'eha.mass_kgs'")):
+        load_detector_params(path, namespace="/left")
+    if key == "/left/detector":   # another actuator's section is not this one's business
+        assert load(path) == DetectorParams()
 
 
 # --- errors: the message must name the parameter (or the file) -------------------------------
