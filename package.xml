@@ -33,6 +33,8 @@
   <exec_depend condition="$EHA_FDD_EXTRAS == 1">python3-matplotlib</exec_depend>
   <exec_depend condition="$EHA_FDD_EXTRAS == 1">rosidl_runtime_py</exec_depend>
 
+  <!-- the lifecycle services a manager calls (rclpy.lifecycle depends on it too) -->
+  <test_depend>lifecycle_msgs</test_depend>
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
