@@ -15,14 +15,13 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.lifecycle import LifecycleNode, LifecyclePublisher, TransitionCallbackReturn
-from rclpy.publisher import Publisher
-from rclpy.service import Service
-from rclpy.subscription import Subscription
-from rclpy.timer import Timer
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSPolicyKind, QoSProfile, ReliabilityPolicy, \
     qos_policy_name_from_kind
 from rclpy.qos_overriding_options import QoSOverridingOptions
+from rclpy.service import Service
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer
 
 from .. import contract
 from ..core.spec import ParameterError, check_value, from_dict, iter_fields, unflatten
@@ -255,12 +254,12 @@ class ManagedNode(LifecycleNode):
         self.failure: str | None = None   # why the last configure failed
         self.hardware_id = ""
         self._built: list = []
-        self._autostart = bool(self.get_parameter("service.autostart").value)
-        if self._autostart:   # as without a manager: a bad parameter ends the process (run_node)
+        self._autostarting = bool(self.get_parameter("service.autostart").value)
+        if self._autostarting:   # as without a manager: a bad parameter ends the process (run_node)
             if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
                 raise ParameterError(self.failure or f"node '{name}': configure failed")
             self.trigger_activate()
-            self._autostart = False
+            self._autostarting = False
 
     def build(self, values: dict) -> None:
         """Configure: the node's core, topics, services and timers from the checked parameters."""
@@ -298,7 +297,7 @@ class ManagedNode(LifecycleNode):
             self.failure, result = traceback.format_exc(), TransitionCallbackReturn.ERROR
         self._built = [e for e in self._entities() if id(e) not in before]
         if result != TransitionCallbackReturn.SUCCESS:
-            if not self._autostart:   # autostart: run_node prints the one line
+            if not self._autostarting:   # run_node prints the one line
                 self.get_logger().error(f"configure failed: {self.failure}")
             self._destroy_built()
             self.params.values = None
@@ -333,16 +332,14 @@ class ManagedNode(LifecycleNode):
 
     def _destroy_built(self) -> None:
         for entity in self._built:
-            if isinstance(entity, LifecyclePublisher):
-                self.destroy_lifecycle_publisher(entity)
-            elif isinstance(entity, Publisher):
-                self.destroy_publisher(entity)
-            elif isinstance(entity, Subscription):
+            if isinstance(entity, Subscription):
                 self.destroy_subscription(entity)
             elif isinstance(entity, Service):
                 self.destroy_service(entity)
             elif isinstance(entity, Timer):
                 self.destroy_timer(entity)
+            else:   # build creates LifecyclePublishers only
+                self.destroy_lifecycle_publisher(entity)
         self._built = []
 
 
