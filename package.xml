@@ -34,6 +34,8 @@
   <!-- eha-fdd screen/evaluate/worst-case/table with engine dask (Debian's name; it pulls in dask) -->
   <exec_depend condition="$EHA_FDD_EXTRAS == 1">python3-distributed</exec_depend>
 
+  <!-- the lifecycle services a manager calls (rclpy.lifecycle depends on it too) -->
+  <test_depend>lifecycle_msgs</test_depend>
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
