@@ -75,7 +75,8 @@ def split_s(bag: Path) -> tuple[tuple[float, float], tuple[float, float], int]:
 
 def end_to_end_s(bag: Path, tree: Path) -> tuple[float, float, dict]:
     """Wall and CPU seconds of ``eha-fdd replay BAG --json`` in its own process running the code
-    of ``tree``, and its verdict."""
+    of ``tree``, and its verdict.
+    """
     t0 = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-m", "eha_fdd.app.cli", "replay", str(bag), "--json"],
                             stdout=subprocess.PIPE, cwd=tree, env=dict(os.environ, PYTHONPATH=str(tree)))

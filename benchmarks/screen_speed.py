@@ -70,7 +70,8 @@ def main(recordings: int, minutes: float, workers: int, save: bool) -> None:
         print(f"  {name:30s} {wall:6.1f} s wall ({cpu:6.1f} s CPU, command and workers): "
               f"{recordings / wall:.2f} recordings/s, {hours * 3600 / wall:.0f}x real time, {speedup:.2f}x one process")
         if save and name != "one process":
-            record("screen_speed", f"eha-fdd screen throughput, {name}, {recordings} x {minutes:g}-min field recordings",
+            record("screen_speed",
+                   f"eha-fdd screen throughput, {name}, {recordings} x {minutes:g}-min field recordings",
                    recordings / wall, "recordings/s", f"≥ {TARGET}x one process",
                    f"one process: {recordings / one_wall:.2f} recordings/s", f"{speedup:.2f}x one process; "
                    f"lines identical; load avg {load:.1f}", speedup >= TARGET)

@@ -25,7 +25,8 @@ SNIPPETS = {
     "import numpy": "import numpy",
     "from scipy.signal import lfilter (core/batch.py)": "from scipy.signal import lfilter",
     "import control (the old observer design)": "import control",
-    "rosbags typestore ROS2_JAZZY": "from rosbags.typesys import Stores, get_typestore; get_typestore(Stores.ROS2_JAZZY)",
+    "rosbags typestore ROS2_JAZZY":
+        "from rosbags.typesys import Stores, get_typestore; get_typestore(Stores.ROS2_JAZZY)",
 }
 
 
@@ -79,7 +80,7 @@ def main(before: Path | None, repeat: int, save: bool) -> None:
     for label, c, r in rows:
         record("startup", f"fresh process CPU: {label}", c, "s", "", "", (r + "; " if r else "")
                + f"best of {repeat}, load avg {load:.1f}")
-    record("startup", "observer design (place + exact ZOH), kept per process", kept * 1e6, "µs", "", 
+    record("startup", "observer design (place + exact ZOH), kept per process", kept * 1e6, "µs", "",
            f"made: {made * 1e3:.2f} ms", f"{made / kept:.0f}x faster from the cache")
 
 

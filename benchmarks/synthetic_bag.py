@@ -104,7 +104,8 @@ def field_bag(minutes: float, storage: str, compressed: bool) -> Path:
                 msg = T[topic.msgtype](header=header, fluid_pressure=v, variance=0.0)
             raws.append(store.serialize_cdr(msg, topic.msgtype))
         tile.append(raws)
-    writer = Writer(path, version=9, storage_plugin={"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage])
+    plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
+    writer = Writer(path, version=9, storage_plugin=plugin)
     if compressed:
         writer.set_compression(CompressionMode.STORAGE if storage == "mcap" else CompressionMode.FILE,
                                CompressionFormat.ZSTD)
@@ -113,7 +114,8 @@ def field_bag(minutes: float, storage: str, compressed: bool) -> Path:
     tile_ns = TILE_S * 1_000_000_000
     with writer:
         conns = [writer.add_connection(t.path, t.msgtype, typestore=store) for t in FIELD_TOPICS]
-        carry: list[tuple[int, int, int, int]] = []   # (log time, topic, sample, shift) arriving after the next tile starts
+        # (log time, topic, sample, shift) arriving after the next tile starts
+        carry: list[tuple[int, int, int, int]] = []
         for k in range(n_tiles + 1):
             msgs = carry
             if k < n_tiles:

@@ -76,7 +76,7 @@ class Engine:
                 part.close()
         self._pool = self._client = self._cluster = None
 
-    def map(self, fn: Callable, jobs: Iterable) -> Iterator:
+    def map(self, fn: Callable, jobs: Iterable) -> Iterator:  # noqa: A003 (the executors' own name)
         """``fn(job)`` of every job, in job order."""
         jobs = list(jobs)
         if self._client is not None:
@@ -91,7 +91,8 @@ class Engine:
 
     def as_completed(self, fn: Callable, jobs: Iterable) -> Iterator[tuple[int, object]]:
         """(index of the job, ``fn(job)``) as each finishes: a consumer can keep every result
-        as soon as it exists."""
+        as soon as it exists.
+        """
         jobs = list(jobs)
         if self._client is not None:
             from distributed import as_completed

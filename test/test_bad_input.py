@@ -318,8 +318,9 @@ def test_evaluator_keeps_its_windows_when_an_update_is_rejected(live_node):
 
 
 def test_evaluator_refuses_a_method_the_live_message_cannot_feed(live_node):
-    """method cusum needs the demand push, which the disturbance message does not carry: refused in one
-    line at run time (the old method stays) and at start-up, never evaluated on zeros."""
+    """Method cusum needs the demand push, which the disturbance message does not carry: refused in one
+    line at run time (the old method stays) and at start-up, never evaluated on zeros.
+    """
     from rclpy.parameter import Parameter
 
     from eha_fdd.core.params import DetectionParams

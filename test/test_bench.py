@@ -213,7 +213,8 @@ def test_rig_pressure_limits_under_saturated_torque():
 
 def test_friction_lock_holds_below_its_breakaway_then_slips_at_the_kinetic_force():
     """A constant torque ramps the piston force against the lock: the rod stays within the
-    contact's give until the breakaway, then slides with the lock carrying the kinetic force."""
+    contact's give until the breakaway, then slides with the lock carrying the kinetic force.
+    """
     from eha_fdd.bench.params import RigParams
     k, breakaway, ratio = 3e8, 8e3, 0.6
     rig = Rig(replace(P, rig=RigParams(lock_stiffness_n_per_m=k, lock_breakaway_n=breakaway, lock_slip_ratio=ratio)))

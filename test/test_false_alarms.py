@@ -19,7 +19,8 @@ def test_excursion_maxima_one_per_excursion_including_an_open_one():
 
 def test_tail_fit_recovers_an_exponential_tail_and_inverts():
     """Siegmund: CUSUM excursion maxima have an exponential tail. Drawn from one, the fit's
-    predicted rate at a far threshold is within the sampling error of the truth."""
+    predicted rate at a far threshold is within the sampling error of the truth.
+    """
     rng = np.random.default_rng(1)
     hours, scale = 10.0, 7.0
     maxima = rng.exponential(scale, 20000)            # 2000 excursions per hour
@@ -36,7 +37,8 @@ def test_tail_fit_recovers_an_exponential_tail_and_inverts():
 
 def test_cusum_of_iid_gaussian_increments_matches_the_counted_rate():
     """On a stationary Gaussian evidence the fitted tail, from one stretch, predicts the
-    alarms counted on another at thresholds above where it was fitted."""
+    alarms counted on another at thresholds above where it was fitted.
+    """
     rng = np.random.default_rng(4)
     n = 2_000_000
     c = Cusum(1.0, 1.0)

@@ -235,7 +235,8 @@ def test_stall_reset_forgets_the_anchor():
 
 def test_demand_push_is_the_force_change_along_the_lagged_reference_both_ways():
     """A lock turns the demand's change into force of its sign, out and back, whether the rod
-    gives (compliant) or not; a force change while the demand holds still is no evidence."""
+    gives (compliant) or not; a force change while the demand holds still is no evidence.
+    """
     k = np.arange(3000)
     ref = 0.05 + 0.5e-3 * np.sin(2 * np.pi * k / 1000)             # 0.5 mm, 1 Hz
     lagged = np.concatenate([np.full(30, ref[0]), ref[:-30]])

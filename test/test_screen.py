@@ -1,7 +1,8 @@
 """Fleet screening (eha-fdd screen) and the shared engine: every recording under the roots found once,
 each line identical to that recording's `eha-fdd replay --json` (a fresh process of this checkout),
 broken recordings reported with replay's one-line error while screening goes on, resumption, the
-local and dask engines giving the same lines, and the fleet summary."""
+local and dask engines giving the same lines, and the fleet summary.
+"""
 import csv
 import json
 import os
@@ -35,15 +36,16 @@ def cli(*args, timeout=300):
 @pytest.fixture(scope="module")
 def fleet(tmp_path_factory):
     """A fleet tree: the reference bags (through a symlink), two short synthetic recordings (MCAP
-    jammed, SQLite3 free), a broken one, a symlink loop and a second link to one recording."""
+    jammed, SQLite3 free), a broken one, a symlink loop and a second link to one recording.
+    """
     root = tmp_path_factory.mktemp("fleet")
     (root / "rig-a").mkdir()
     (root / "rig-a" / "reference").symlink_to(REPO / "bags", target_is_directory=True)
     (root / "rig-b" / "day1").mkdir(parents=True)
     write_recording(root / "rig-b" / "day1" / "jammed", simulate(with_(table_case(9), start_s=17.0, end_s=21.0)),
                     with_optional=False)
-    write_recording(root / "rig-b" / "day1" / "free", simulate(with_(table_case(9, counterpart=True), start_s=17.0,
-                                                                      end_s=21.0)), storage="sqlite3")
+    free = with_(table_case(9, counterpart=True), start_s=17.0, end_s=21.0)
+    write_recording(root / "rig-b" / "day1" / "free", simulate(free), storage="sqlite3")
     broken = root / "rig-b" / "broken"
     shutil.copytree(root / "rig-b" / "day1" / "jammed", broken)
     (mcap,) = broken.glob("*.mcap")
@@ -117,7 +119,8 @@ def test_engine_orders_and_indexes_results():
             assert sorted(engine.as_completed(abs, jobs)) == [(i, abs(j)) for i, j in enumerate(jobs)]
 
 
-@pytest.mark.parametrize("kw, word", [(dict(workers=0), "--workers"), (dict(scheduler="tcp://127.0.0.1:1"), "--scheduler"),
+@pytest.mark.parametrize("kw, word", [(dict(workers=0), "--workers"),
+                                      (dict(scheduler="tcp://127.0.0.1:1"), "--scheduler"),
                                       (dict(kind="spark"), "--engine")])
 def test_engine_refuses_bad_options(kw, word):
     with pytest.raises(ParameterError, match=word):

@@ -10,7 +10,8 @@ HELP = "screen every rosbag2 recording under ROOT...: one replay verdict per lin
 def add_arguments(parser) -> None:
     from ..engine import add_arguments as engine_arguments
 
-    parser.add_argument("roots", nargs="+", metavar="ROOT", help="directories searched for recordings (symlinks followed)")
+    parser.add_argument("roots", nargs="+", metavar="ROOT",
+                        help="directories searched for recordings (symlinks followed)")
     parser.add_argument("--out", required=True, metavar="FILE.jsonl",
                         help="one line per recording, appended; recordings already in it are skipped")
     parser.add_argument("--summary", metavar="DIR", help="also write DIR/fleet.md, fleet.csv, fleet.png over FILE")

@@ -46,7 +46,8 @@ class Rig:
         self.torque_limit = e.torque_limit_n_m
         self._lock = (rig.lock_stiffness_n_per_m, rig.lock_damping_n_s_per_m)
         if rig.lock_breakaway_n > 0.0 and rig.lock_stiffness_n_per_m == 0.0:
-            raise ValueError("a friction lock (lock_breakaway_n > 0) needs its contact stiffness lock_stiffness_n_per_m > 0")
+            raise ValueError("a friction lock (lock_breakaway_n > 0) needs its contact stiffness "
+                             "lock_stiffness_n_per_m > 0")
         self._slip = (rig.lock_breakaway_n, rig.lock_slip_ratio * rig.lock_breakaway_n)
         self.locked = False
         self.slipping = False
@@ -67,7 +68,8 @@ class Rig:
         """A friction lock's contact (a spring to an anchor on the frame) after a sub-step: it
         sticks until its force exceeds the breakaway, then the anchor slides so that the rod
         carries the kinetic force while it keeps moving against it, and sticks again once the
-        rod stops or turns back."""
+        rod stops or turns back.
+        """
         k = self._lock[0]
         breakaway, kinetic = self._slip
         force = k * (x[0] - self.lock_position_m)           # on the rod, opposing y - anchor

@@ -208,7 +208,8 @@ def random_scenario(seed: int, jammed: bool, base: BenchParams | None = None) ->
         end_s=end_s, seed=seed)
     bench = spread_rig(base, {name: float(rng.uniform(*bounds)) for name, bounds in RIG_SPREAD.items()})
     compliant = rng.random() < 1 / 3
-    rig = replace(bench.rig, lock_stiffness_n_per_m=float(10 ** rng.uniform(*COMPLIANT_LOG10_N_PER_M)) if compliant else 0.0)
+    stiffness_n_per_m = float(10 ** rng.uniform(*COMPLIANT_LOG10_N_PER_M)) if compliant else 0.0
+    rig = replace(bench.rig, lock_stiffness_n_per_m=stiffness_n_per_m)
     # drawn after everything else, so that the draws above stay those of the seeds before friction locks
     if not compliant and rng.random() < 0.5:
         rig = replace(rig, lock_stiffness_n_per_m=FRICTION_CONTACT_N_PER_M,

@@ -30,7 +30,8 @@ SUMMARY_COLUMNS = ("recordings", "jammed", "free", "errors", "samples", "dropped
 def find_recordings(roots: list[str | Path]) -> list[Path]:
     """Every directory holding a metadata.yaml under each root (a root may be one itself), following
     symbolic links; each real directory once (a link loop, or a second link to a recording, is not
-    screened twice); sorted by path within a root. A recording's own subdirectories are not searched."""
+    screened twice); sorted by path within a root. A recording's own subdirectories are not searched.
+    """
     found, seen = [], set()
     for root in map(Path, roots):
         if not root.is_dir():
@@ -60,7 +61,8 @@ def screen_one(job: tuple[str, DetectorParams]) -> dict:
 
 def read_lines(out_file: Path) -> list[dict]:
     """The screening lines of ``out_file`` (none if it does not exist yet). A line that is not a JSON
-    object with a "bag" (a run killed mid-write) is ignored: its recording is screened again."""
+    object with a "bag" (a run killed mid-write) is ignored: its recording is screened again.
+    """
     if not out_file.exists():
         return []
     lines = []
@@ -84,7 +86,8 @@ class Screened:
 def screen(roots: list[str | Path], out_file: str | Path, det_params: DetectorParams, engine: Engine,
            on_line: Callable[[dict], None] | None = None) -> Screened:
     """Screen every recording under ``roots`` not already in ``out_file`` (JSON lines, appended as
-    each finishes, in the order they finish) on ``engine``."""
+    each finishes, in the order they finish) on ``engine``.
+    """
     out_file = Path(out_file)
     bags = find_recordings(roots)
     if not bags:
@@ -122,7 +125,8 @@ def summarise(lines: list[dict]) -> dict:
 
 def write_summary(lines: list[dict], out_dir: str | Path, closest: int = 10) -> list[Path]:
     """``fleet.md`` (totals, the jammed recordings, the free ones closest to a jam flag, the errors),
-    ``fleet.csv`` (the totals) and ``fleet.png`` (jam stamps and margins across the recordings)."""
+    ``fleet.csv`` (the totals) and ``fleet.png`` (jam stamps and margins across the recordings).
+    """
     import csv
 
     out_dir = Path(out_dir)

@@ -45,7 +45,8 @@ CARRIED = {name for _, name, _, _ in contract.DISTURBANCE_FIELDS}
 def live_detection(detection):
     """``detection``, if the disturbance message carries what its method needs; a one-line
     ParameterError otherwise (method cusum: its demand push has no field yet), never a silent
-    evaluation on zeros."""
+    evaluation on zeros.
+    """
     missing = [name for name in METHOD_INPUTS[detection.method] if name not in CARRIED]
     if missing:
         raise ParameterError(f"parameter 'detection.method': '{detection.method}' runs offline only (replay, "

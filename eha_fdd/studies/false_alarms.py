@@ -39,6 +39,7 @@ def excursion_maxima(g: np.ndarray) -> np.ndarray:
     -------
     ndarray
         One maximum per excursion, in time order (an excursion still open at the end counts).
+
     """
     g = np.asarray(g, dtype=float)
     up = g > 0.0
@@ -68,6 +69,7 @@ class TailFit:
         The exponential tail's scale 1/theta [N*s].
     shape : float
         A free generalised Pareto's fitted shape over the same excursions (diagnostic only).
+
     """
 
     hours: float

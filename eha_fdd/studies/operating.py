@@ -55,6 +55,7 @@ def floor_delay(t: np.ndarray, reference: np.ndarray, bench: BenchParams, jam_s:
     -------
     float or None
         The stamp [s], None if the separation never reaches it in the run.
+
     """
     c, e, s = bench.controller, bench.plant, bench.sensors
     lam = c.position_gain_rad_per_s_per_m * e.pump_displacement_m3_per_rad / e.piston_area_m2
@@ -90,7 +91,8 @@ def _simulate_one(job) -> str:
     t = sig["t"]
     facts = dict(seed=seed, jammed=jammed, reference=scenario.reference, amplitude_m=scenario.amplitude_m,
                  frequency_hz=scenario.frequency_hz, load_n=scenario.load_n, load_sine_n=scenario.load_sine_n,
-                 load_sine_hz=scenario.load_sine_hz, jam_s=scenario.jam_s, kind=lock_kind(bench.rig) if jammed else "free",
+                 load_sine_hz=scenario.load_sine_hz, jam_s=scenario.jam_s,
+                 kind=lock_kind(bench.rig) if jammed else "free",
                  lock_stiffness_n_per_m=bench.rig.lock_stiffness_n_per_m, lock_breakaway_n=bench.rig.lock_breakaway_n,
                  position_resolution_m=bench.sensors.position_resolution_m, start_s=float(t[0]))
     if jammed:
@@ -105,7 +107,8 @@ def simulate_runs(seeds, jammed: bool, out_dir: Path, target_hours: float, free_
     """Simulate the seeded random runs not yet in ``out_dir``; return every run's cache file.
 
     Free runs end at ``free_end_s`` (``random_scenario``'s 28 s at most), jammed runs
-    ``JAMMED_AFTER_LOCK_S`` after their lock."""
+    ``JAMMED_AFTER_LOCK_S`` after their lock.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
     z = separation_z(target_hours, DetectorParams().detection.sample_time_s)
     jobs = [(s, jammed, str(out_dir), z, free_end_s) for s in seeds]
@@ -121,7 +124,8 @@ def load_run(path: Path) -> tuple[dict, list[np.ndarray]]:
 
 def margins(out: dict, det_params: DetectorParams) -> np.ndarray:
     """Per-sample margin the latch would compare with 1 (``pipeline.jam_margin`` before its max):
-    -inf where not armed or nan."""
+    -inf where not armed or nan.
+    """
     first, first_tau, second, second_tau = LATCH_INPUTS[det_params.detection.method]
     d = det_params.detection
     with np.errstate(invalid="ignore"):
@@ -226,7 +230,8 @@ def _pct(x: np.ndarray, q: float) -> float:
 
 def cusum_rates(calibration: TailFit, results: list[dict], threshold: float) -> dict:
     """Stated against observed: the calibration's tail against the held-out excursions, counted
-    where they reach, extrapolated by their own tail fit beyond."""
+    where they reach, extrapolated by their own tail fit beyond.
+    """
     maxima = np.concatenate([r["methods"]["cusum"]["excursions_n_s"] for r in results
                              if not r["facts"]["jammed"]])
     hours = sum(r["hours"] for r in results if not r["facts"]["jammed"])
@@ -255,7 +260,8 @@ def markdown(summaries: dict[str, dict], rates: dict | None, target_hours: float
                 f"{1 / target_hours:.2g} / {rates['observed_extrapolated_per_h']:.2g} (extrapolated; "
                 f"{rates['observed_count']} counted in {rates['observed_hours']:.2f} h)")
         rows.append(f"| {name} | {100 * s['detection']:.1f} % ({kinds}) | {s['false_alarms']} "
-                    f"({s['free_runs']}, {s['hours']:.2f} h) | {s['p50']:.3f} / {s['p95']:.3f} / {s['max']:.3f} | {rate} |")
+                    f"({s['free_runs']}, {s['hours']:.2f} h) | {s['p50']:.3f} / {s['p95']:.3f} / {s['max']:.3f} "
+                    f"| {rate} |")
     return "\n".join(rows) + "\n"
 
 
@@ -309,7 +315,8 @@ def plot(summaries: dict[str, dict], rates: dict | None, out_dir: Path) -> None:
 def study(det_params: DetectorParams, cache: Path, out_dir: Path, names: list[str], calibration_seeds,
           free_seeds, jammed_seeds, free_end_s: float, target_hours: float, workers: int = 2) -> str:
     """Simulate what is not cached, calibrate the CUSUM on the calibration runs, evaluate every
-    method on the held-out runs; write operating.json and operating.png; return the Markdown table."""
+    method on the held-out runs; write operating.json and operating.png; return the Markdown table.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
     cal = simulate_runs(calibration_seeds, False, cache / "calibration", target_hours, workers=workers)
     jammed = simulate_runs(jammed_seeds, True, cache / "held-out", target_hours, workers=workers)
@@ -318,8 +325,8 @@ def study(det_params: DetectorParams, cache: Path, out_dir: Path, names: list[st
     rates = None
     if "cusum" in methods:
         h, fit = calibrate_cusum(evaluate_cache(cal, {"cusum": methods["cusum"]}, SCALES, workers), target_hours)
-        methods["cusum"] = replace(methods["cusum"], detection=replace(methods["cusum"].detection,
-                                                                      cusum_threshold_n_s=h))
+        methods["cusum"] = replace(methods["cusum"],
+                                   detection=replace(methods["cusum"].detection, cusum_threshold_n_s=h))
     results = evaluate_cache(jammed + free, methods, SCALES, workers)
     summaries = {m: summarise(results, m) for m in methods}
     if "cusum" in methods:
