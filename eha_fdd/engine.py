@@ -33,6 +33,18 @@ def from_args(args) -> Engine:
     return Engine(args.engine, args.workers, args.scheduler)
 
 
+def process_pool(workers: int):
+    """Worker processes forked from a clean server process ("forkserver"), never from the caller:
+    a caller with threads running (rclpy's DDS threads, in tests or a node) would hand each
+    forked worker locks and objects in an undefined state (seen: a worker segfaulting in its
+    garbage collector after an in-process rclpy test).
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("forkserver"))
+
+
 class Engine:
     """A pool of workers for the time of a ``with`` block."""
 
@@ -64,8 +76,7 @@ class Engine:
                                              host="127.0.0.1", dashboard_address=None)
                 self._client = Client(self._cluster)
         elif self.workers > 1:
-            from concurrent.futures import ProcessPoolExecutor
-            self._pool = ProcessPoolExecutor(max_workers=self.workers)
+            self._pool = process_pool(self.workers)
         return self
 
     def __exit__(self, *exc) -> None:

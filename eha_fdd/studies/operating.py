@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import math
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -23,6 +22,7 @@ from scipy.stats import norm
 from ..bench.params import BenchParams
 from ..bench.scenarios import random_scenario
 from ..bench.simulate import simulate
+from ..engine import process_pool
 from ..core.params import DetectorParams
 from ..core.pipeline import LATCH_INPUTS, Detector
 from ..io.progress import bar
@@ -112,7 +112,7 @@ def simulate_runs(seeds, jammed: bool, out_dir: Path, target_hours: float, free_
     out_dir.mkdir(parents=True, exist_ok=True)
     z = separation_z(target_hours, DetectorParams().detection.sample_time_s)
     jobs = [(s, jammed, str(out_dir), z, free_end_s) for s in seeds]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with process_pool(workers) as pool:
         return [Path(p) for p in bar(pool.map(_simulate_one, jobs, chunksize=2), total=len(jobs),
                                      desc="simulate " + ("jammed" if jammed else "free"), unit="run")]
 
@@ -158,7 +158,7 @@ def _evaluate_one(job) -> dict:
 def evaluate_cache(paths: list[Path], methods: dict[str, DetectorParams], scales: np.ndarray,
                    workers: int = 2) -> list[dict]:
     jobs = [(str(p), methods, scales) for p in paths]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with process_pool(workers) as pool:
         return list(bar(pool.map(_evaluate_one, jobs, chunksize=4), total=len(jobs), desc="evaluate", unit="run"))
 
 
