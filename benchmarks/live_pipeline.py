@@ -276,13 +276,7 @@ def measure_playback(system: str, reliable: bool, inputs: list[list[bytes]], sta
             take()
             time.sleep(0.01)
     finally:
-        for _, p in procs:
-            p.send_signal(signal.SIGINT)
-        for _, p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        live.stop_processes([p for _, p in procs], signal.SIGINT, 10.0)
         node.destroy_node()
         rclpy.shutdown()
     got = hop > 0

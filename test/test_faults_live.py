@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -28,7 +29,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Bool  # noqa: E402
 
-from eha_fdd.ros.run import LEVELS, node_command  # noqa: E402
+from eha_fdd.ros.run import LEVELS, node_command, stop_processes  # noqa: E402
 from eha_fdd.ros.common import LATCHED_QOS, SENSOR_QOS, set_stamp  # noqa: E402
 from eha_fdd import contract  # noqa: E402
 from eha_fdd.io.recordings import COLUMNS, read_recording  # noqa: E402
@@ -139,13 +140,7 @@ def ros(monkeypatch):
         return procs[name]
 
     yield node, start, procs
-    for p in procs.values():
-        if p.poll() is None:
-            p.terminate()
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+    stop_processes(procs.values(), signal.SIGTERM, 10.0)
     node.destroy_node()
     rclpy.shutdown()
 

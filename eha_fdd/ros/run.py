@@ -58,6 +58,18 @@ def _check_alive(procs) -> None:
             raise RuntimeError(f"node process {p.args[2]} exited with status {p.returncode}")
 
 
+def stop_processes(procs, sig: int, timeout_s: float) -> None:
+    """Send ``sig`` to each process still running, then wait ``timeout_s`` for each; kill the rest."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(sig)
+    for p in procs:
+        try:
+            p.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
 def _final_statuses(executor, received: dict, timeout_s: float = 3.0) -> None:
     """Spin until every node has sent its status once more (they send one per
     ``service.status_period_s``), so the diagnostics returned describe the end of the run.
@@ -183,14 +195,7 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
             if monitor is not None:
                 monitor.poll(procs)
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_processes(procs, signal.SIGINT, 5.0)
         executor.shutdown()
         node.destroy_node()
         rclpy.shutdown()
