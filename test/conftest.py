@@ -234,6 +234,7 @@ class DisturbanceFeed:
         from eha_fdd.ros.common import SENSOR_QOS
 
         self.node, self.msg_type, self.stamp = node, WrenchStamped, 0
+        self.frame_id = contract.FRAME_ID   # the layout it sends (contract.DISTURBANCE_LAYOUTS)
         self.pub = node.create_publisher(WrenchStamped, contract.DISTURBANCE.name, SENSOR_QOS)
 
     def __call__(self, n: int, rate_amplitude: float, error_m: float) -> None:
@@ -244,6 +245,7 @@ class DisturbanceFeed:
             self.stamp += 1_000_000
             m = self.msg_type()
             m.header.stamp.sec, m.header.stamp.nanosec = divmod(self.stamp, 1_000_000_000)
+            m.header.frame_id = self.frame_id
             m.wrench.force.y = rate_amplitude * (1 if k % 2 else -1)
             m.wrench.force.z = error_m
             self.pub.publish(m)

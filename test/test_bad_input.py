@@ -317,23 +317,140 @@ def test_evaluator_keeps_its_windows_when_an_update_is_rejected(live_node):
     assert node.params.values["detection"].variance_threshold_n2_per_s2 == 5.6e8
 
 
-def test_evaluator_refuses_a_method_the_live_message_cannot_feed(live_node):
-    """Method cusum needs the demand push, which the disturbance message does not carry: refused in one
-    line at run time (the old method stays) and at start-up, never evaluated on zeros.
+@pytest.fixture(scope="module")
+def cusum_jam():
+    """2.5 s of Table 5.1 case 5 around its lock (stamp 19.7 s) and the offline cusum run over it."""
+    from dataclasses import replace
+
+    from eha_fdd.bench.scenarios import table_case, with_
+    from eha_fdd.bench.simulate import simulate
+    from eha_fdd.core.params import DetectorParams
+    from eha_fdd.core.pipeline import Detector
+
+    sig = simulate(with_(table_case(5), start_s=19.0, end_s=21.5))
+    params = DetectorParams()
+    params = replace(params, detection=replace(params.detection, method="cusum"))
+    stamps = np.round(sig["t"] * 1e9).astype(np.int64)
+    out = Detector(params).run(sig["torque_n_m"], sig["position_m"], sig["speed_rad_per_s"], sig["reference_m"],
+                               stamps_ns=stamps)
+    assert out["jam_index"] > 0
+    return stamps, out
+
+
+def _feed(node, stamps, out, frame_id: str) -> None:
+    """The offline run's residuals as the detector sends them (its encoder) in layout ``frame_id``, into
+    the evaluator's own raw callback."""
+    from eha_fdd.io.cdr import encode_wrench_stamped
+
+    names = [name for _, name, _, _ in contract.DISTURBANCE_LAYOUTS.get(frame_id, contract.DISTURBANCE_FIELDS)]
+    callback = next(s.callback for s in node.subscriptions if s.topic_name.endswith(contract.DISTURBANCE.name))
+    for k, stamp in enumerate(stamps.tolist()):
+        callback(encode_wrench_stamped(stamp, frame_id, [float(out[name][k]) for name in names]))
+
+
+def test_evaluator_runs_cusum_from_the_layout_the_detector_states(live_node, cusum_jam):
+    """Method cusum live: the demand push comes in torque.z of layout 'eha/demand_push', and the node
+    raises the flag at the offline run's sample with the same CUSUM. A layout without the method's input
+    (the stall push in torque.z, 'eha') or one it does not know is refused: ERROR naming what is missing,
+    no flag, every message counted, never a decision from the wrong quantity.
     """
     from rclpy.parameter import Parameter
 
-    from eha_fdd.core.params import DetectionParams
-    from eha_fdd.core.spec import ParameterError
-    from eha_fdd.ros.evaluator import EvaluatorNode, live_detection
+    from eha_fdd.ros.evaluator import EvaluatorNode
 
+    stamps, out = cusum_jam
     node = live_node(EvaluatorNode)
-    res = node.set_parameters([Parameter("detection.method", value="cusum")])[0]
-    assert not res.successful and "'cusum' runs offline only" in res.reason and "demand_push_n" in res.reason
-    assert node.evaluator.method == "stall"
+    assert node.set_parameters([Parameter("detection.method", value="cusum")])[0].successful
+    frame = contract.disturbance_layout(("demand_push_n",))
+    assert frame == "eha/demand_push"
+    _feed(node, stamps, out, frame)
+    assert node.jam_stamp == stamps[out["jam_index"]] and node.problem == "" and node.refused == 0
+    assert node.last.cusum_n_s == pytest.approx(out["cusum_n_s"][-1], rel=1e-12)
+    assert _status_of(node)[0] == "ERROR JAM"
+
+    node.evaluator.latch.reset()
+    node.jam_stamp = None
+    for wrong, needle in ((contract.FRAME_ID, "method 'cusum' needs demand_push_n; the detector sends layout 'eha'"),
+                          ("base_link", "no disturbance layout of that name")):
+        before = node.refused
+        _feed(node, stamps + 10**10 * (1 + before), out, wrong)   # later stamps: none is late
+        assert node.refused - before == len(stamps) and not node.evaluator.latch.jam and node.jam_stamp is None
+        status = _status_of(node)
+        assert status[0].startswith("ERROR no decision: ") and needle in status[0] and "\n" not in status[0]
+        assert status[1]["refused (layout)"] == str(node.refused) and status[1]["jam"] == "False"
+    # a method whose inputs the layout carries decides on it: thesis needs rate and |e| only
     assert node.set_parameters([Parameter("detection.method", value="thesis")])[0].successful
-    with pytest.raises(ParameterError, match="detection.method"):
-        live_detection(DetectionParams(method="cusum"))
+    _feed(node, stamps + 10**11, out, frame)
+    assert node.problem == "" and node.samples > len(stamps)
+
+
+def test_detector_sends_the_layout_of_its_method(live_node, cusum_jam):
+    """Set to cusum (at run time), the detector sends the demand push in torque.z under frame_id
+    'eha/demand_push', the values of the offline run bit for bit; back to stall, the stall push under 'eha'.
+    """
+    import rclpy
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.parameter import Parameter
+
+    from eha_fdd.bench.scenarios import table_case, with_
+    from eha_fdd.bench.simulate import simulate
+    from eha_fdd.ros.common import SENSOR_QOS
+    from eha_fdd.ros.detector import DetectorNode
+
+    stamps, out = cusum_jam
+    sig = simulate(with_(table_case(5), start_s=19.0, end_s=21.5))
+    node = live_node(DetectorNode)
+    listener = rclpy.create_node("disturbance_listener")
+    got = {}
+    listener.create_subscription(WrenchStamped, contract.DISTURBANCE.name, lambda m: got.setdefault(
+        (m.header.frame_id, m.header.stamp.sec * 10**9 + m.header.stamp.nanosec), m.wrench.torque.z), SENSOR_QOS)
+    send = _sender(node)
+    columns = {"eha/torque_command": "torque_n_m", "eha/position": "position_m",
+               "eha/motor_speed": "speed_rad_per_s", "eha/position_reference": "reference_m"}
+    try:
+        deadline = time.monotonic() + 20.0
+        while node.pub_dist.get_subscription_count() == 0 and time.monotonic() < deadline:
+            rclpy.spin_once(listener, timeout_sec=0.05)
+        for method, frame, name, offset in (("cusum", "eha/demand_push", "demand_push_n", 0),
+                                            ("stall", "eha", "stall_push_n", 10**10)):
+            assert node.set_parameters([Parameter("detection.method", value=method)])[0].successful
+            for k, stamp in enumerate(stamps.tolist()):
+                for topic in INPUTS:
+                    send(stamp + offset, topic, float(sig[columns[topic]][k]))
+                for _ in range(2):   # take it as it comes: the listener's queue holds only so many
+                    rclpy.spin_once(listener, timeout_sec=0.0)
+            end = time.monotonic() + 2.0
+            while time.monotonic() < end:
+                rclpy.spin_once(listener, timeout_sec=0.05)
+            mine = {stamp - offset: z for (f, stamp), z in got.items() if f == frame and stamp >= offset}
+            assert len(mine) >= 0.9 * len(stamps), (method, len(mine))   # best effort: a few may be lost
+            k = np.searchsorted(stamps, list(mine))
+            assert np.array_equal(list(mine.values()), out[name][k]), method
+    finally:
+        listener.destroy_node()
+
+
+def _status_of(node) -> tuple[str, dict]:
+    """The node's own status (``_status``) as a listener receives it: ('LEVEL message', values)."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    levels = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
+    listener = rclpy.create_node("diagnostics_listener")
+    got = []
+    listener.create_subscription(DiagnosticArray, "/diagnostics", lambda m: got.extend(m.status), 10)
+    try:
+        deadline = time.monotonic() + 20.0
+        while node.pub_diag.get_subscription_count() == 0 and time.monotonic() < deadline:
+            rclpy.spin_once(listener, timeout_sec=0.05)
+        node._status()
+        while not got and time.monotonic() < deadline:
+            rclpy.spin_once(listener, timeout_sec=0.05)
+    finally:
+        listener.destroy_node()
+    assert got, "no status received"
+    level = got[0].level[0] if isinstance(got[0].level, bytes) else got[0].level
+    return f"{levels[level]} {got[0].message}", {kv.key: kv.value for kv in got[0].values}
 
 
 # ----------------------------------------------------------------------------- samples
@@ -404,9 +521,6 @@ def test_pairer_tells_a_restart_from_a_late_part():
 
 def test_detector_node_warns_on_input_at_another_rate(live_node):
     """Live, a 500 Hz rig cannot be refused like a recording: /diagnostics says WARN with the step."""
-    import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
-
     from eha_fdd.ros.detector import DetectorNode
 
     node = live_node(DetectorNode)
@@ -414,16 +528,5 @@ def test_detector_node_warns_on_input_at_another_rate(live_node):
     for k in range(200):
         for topic in INPUTS:
             send(20 * 10**9 + k * 2 * 10**6, topic, 0.1)
-    listener = rclpy.create_node("diagnostics_listener")
-    got = []
-    listener.create_subscription(DiagnosticArray, "/diagnostics", lambda m: got.extend(m.status), 10)
-    try:
-        deadline = time.monotonic() + 20.0
-        while node.pub_diag.get_subscription_count() == 0 and time.monotonic() < deadline:
-            rclpy.spin_once(listener, timeout_sec=0.05)
-        node._status()   # the status of the 200 samples above
-        while not got and time.monotonic() < deadline:
-            rclpy.spin_once(listener, timeout_sec=0.05)
-    finally:
-        listener.destroy_node()
-    assert got and got[0].message == "input stamps every 2 ms, the observers are discretised for 1 ms"
+    # the status of the 200 samples above
+    assert _status_of(node)[0] == "WARN input stamps every 2 ms, the observers are discretised for 1 ms"

@@ -94,6 +94,22 @@ def test_wrench_and_pressure():
     assert_same(pressures, fp, "fluid_pressure")
 
 
+def test_header_frame_id_of_every_stamped_type_either_endianness():
+    V, W = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Wrench"]
+    wr, fp = "geometry_msgs/msg/WrenchStamped", "sensor_msgs/msg/FluidPressure"
+    for frame in ("", "eha", "eha/demand_push", "x" * 37):
+        msgs = [(T[wr](header=header(5, frame), wrench=W(force=V(x=1.0, y=0.0, z=0.0), torque=V(x=0.0, y=0.0, z=0.0))),
+                 wr), (T[fp](header=header(5, frame), fluid_pressure=1e5, variance=0.0), fp)]
+        for msg, msgtype in msgs:
+            for little in (True, False):
+                raw = bytes(STORE.serialize_cdr(msg, msgtype, little_endian=little))
+                assert cdr.header_frame_id(raw) == frame.encode(), (frame, msgtype, little)
+        assert cdr.header_frame_id(cdr.encode_wrench_stamped(5, frame, [0.0] * 6)) == frame.encode()
+    raw = cdr.encode_wrench_stamped(5, "eha", [0.0] * 6)
+    assert cdr.header_frame_id(raw[:15]) is None                              # too short for the length
+    assert cdr.header_frame_id(raw[:12] + b"\xff\xff\x00\x00" + raw[16:]) is None   # a length beyond the bytes
+
+
 @pytest.mark.parametrize("damage", [lambda b: b[:-9], lambda b: b[:10], lambda b: b + b"\x00" * 8,
                                     lambda b: b"\x00\x07" + b[2:]])
 def test_damaged_message_raises_as_rosbags_does(damage):

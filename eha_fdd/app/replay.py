@@ -36,6 +36,8 @@ def main(args) -> int:
     if args.report or args.annotate:   # both need the whole output
         from ..io.replay import replay_whole, verdict_of
         if args.annotate:
+            from .. import contract
+            from ..core.pipeline import METHOD_INPUTS
             from ..io.annotate import check_target, write_annotated
             check_target(args.annotate)  # before the work, not after
         s, out = replay_whole(args.bag, det_params)
@@ -45,7 +47,8 @@ def main(args) -> int:
             print(f"wrote {write_report(args.report, args.bag, s, out, verdict, det_params)}", file=sys.stderr)
         if args.annotate:
             prefix = write_annotated(args.bag, args.annotate, s, out, det_params.service.status_period_s,
-                                     det_params.service.indicator_decimation)
+                                     det_params.service.indicator_decimation,
+                                     contract.disturbance_layout(METHOD_INPUTS[det_params.detection.method]))
             print(f"wrote {args.annotate} (outputs on {prefix}/eha_fdd/*)", file=sys.stderr)
     else:
         verdict = replay_verdict(args.bag, det_params)

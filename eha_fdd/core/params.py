@@ -179,7 +179,8 @@ class DetectionParams:
                        "thesis: variance of the disturbance rate AND moving average of |e|; flow: RMS of the "
                        "pump/rod flow mismatch AND moving average of |e|; stall: reference travel while the rod "
                        "stays put AND the drive pushing towards it; cusum: CUSUM of the force change along the "
-                       "demand's change", choices=("thesis", "flow", "stall", "cusum"), mutable=("evaluator",))
+                       "demand's change", choices=("thesis", "flow", "stall", "cusum"),
+                       mutable=("detector", "evaluator"))
     flow_cutoff_hz: float = spec(10.0, "Hz", "chosen: above the 0.2-3 Hz demands, below quantization noise",
                                  "low-pass of both velocities in the flow mismatch", 0.0, 500.0, low_open=True,
                                  mutable=("detector",))

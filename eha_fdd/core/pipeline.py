@@ -305,6 +305,10 @@ METHOD_INPUTS = {
     "cusum": ("demand_push_n",),
 }
 
+# the Estimate fields ``Evaluator.step`` takes, in its argument order
+EVALUATOR_INPUTS = ("rate_n_per_s", "abs_error_m", "flow_mismatch_m_per_s", "stall_travel_m", "stall_push_n",
+                    "demand_push_n")
+
 LATCH_INPUTS = {
     "thesis": ("variance_n2_per_s2", "variance_threshold_n2_per_s2", "error_mean_m", "error_threshold_m"),
     "flow": ("flow_rms_m_per_s", "flow_threshold_m_per_s", "error_mean_m", "error_threshold_m"),

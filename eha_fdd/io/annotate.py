@@ -35,11 +35,12 @@ def check_target(path: str | Path) -> Path:
 
 
 def write_annotated(bag: str | Path, out_bag: str | Path, s: Samples, out: dict, status_period_s: float,
-                    indicator_decimation: int = 1) -> str:
+                    indicator_decimation: int = 1, frame_id: str = contract.FRAME_ID) -> str:
     """Copy ``bag`` to ``out_bag`` (MCAP, which Foxglove opens) with the replay ``out``
     (``Detector.run`` over ``s``) added; ``/eha_fdd/jam`` on its first sample, on every change
     and every ``status_period_s`` of stamps, ``/eha_fdd/indicators`` on every
-    ``indicator_decimation``-th sample, as the evaluator does. Returns the output prefix.
+    ``indicator_decimation``-th sample, as the evaluator does; ``/eha_fdd/disturbance`` in the layout
+    ``frame_id`` names (``contract.DISTURBANCE_LAYOUTS``: the replayed method's). Returns the output prefix.
     """
     from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 
@@ -50,7 +51,7 @@ def write_annotated(bag: str | Path, out_bag: str | Path, s: Samples, out: dict,
     Wrench, WrenchStamped = T["geometry_msgs/msg/Wrench"], T["geometry_msgs/msg/WrenchStamped"]
     Vector3Stamped, Bool = T["geometry_msgs/msg/Vector3Stamped"], T["std_msgs/msg/Bool"]
     row = {int(ns): k for k, ns in enumerate(s.stamp_ns.tolist())}
-    carried = [name for _, name, _, _ in contract.DISTURBANCE_FIELDS]   # the disturbance message's fields
+    carried = [name for _, name, _, _ in contract.DISTURBANCE_LAYOUTS[frame_id]]   # the disturbance message's
     cols = {name: out[name].tolist()
             for name in (*carried, "variance_n2_per_s2", "error_mean_m", "flow_rms_m_per_s", "jam")}
     period_ns = int(round(status_period_s * 1e9))
@@ -60,7 +61,7 @@ def write_annotated(bag: str | Path, out_bag: str | Path, s: Samples, out: dict,
 
     def outputs(k: int, stamp: int):
         header = Header(stamp=Time(sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000),
-                        frame_id=contract.FRAME_ID)
+                        frame_id=frame_id)
         v = [cols[name][k] for name in carried]
         yield "disturbance", WrenchStamped(header=header, wrench=Wrench(force=Vector3(x=v[0], y=v[1], z=v[2]),
                                                                         torque=Vector3(x=v[3], y=v[4], z=v[5])))

@@ -8,8 +8,9 @@ Subscribes  eha/position, eha/motor_speed, eha/torque_command, eha/position_refe
             all best effort (contract.INPUT_QOS: reliable and best-effort publishers both match), taken
             serialized (raw) and decoded by io.cdr; qos_overrides from the parameter file per topic
 Publishes   eha_fdd/disturbance  geometry_msgs/WrenchStamped, one per sample: force.x = estimated
-                                 disturbance [N], the other five fields the evaluator's inputs
-                                 (contract.DISTURBANCE_FIELDS)
+                                 disturbance [N], the other five fields the evaluator's inputs for
+                                 detection.method, header.frame_id naming their layout
+                                 (contract.DISTURBANCE_LAYOUTS)
             eha_fdd/load_sim_force geometry_msgs/WrenchStamped force.x = load simulator's estimated
                                  force [N] (with load_sim_observer.enabled)
             /diagnostics         input status: rate, completed and dropped samples (implausible among
@@ -35,12 +36,10 @@ from sensor_msgs.msg import FluidPressure, JointState
 from .. import contract
 from ..core.pairing import GapWatch, OptionalJoin, StampPairer
 from ..core.params import DetectorParams
-from ..core.pipeline import Detector, Estimate, LoadSimEstimator
+from ..core.pipeline import METHOD_INPUTS, Detector, Estimate, LoadSimEstimator
 from ..io.cdr import FIELDS, MessageDecoder, encode_wrench_stamped
 from .common import STATUS_QOS, ManagedNode, drain, input_qos, publish_status, run_node, sensor_qos
 
-# Estimate positions of the disturbance message's fields, in its order
-OUT = tuple(Estimate._fields.index(name) for _, name, _, _ in contract.DISTURBANCE_FIELDS)
 # blocks at least this long go through the vectorised path: below it its fixed cost (~0.3 ms of
 # array set-up) exceeds Estimator.step's ~6 us per sample
 FAST_BLOCK = 50
@@ -108,6 +107,10 @@ class DetectorNode(ManagedNode):
         if self.detector is not None:
             detector.gaps = self.detector.gaps    # the restart count and the last stamp carry on
         self.detector, self.load_sim = detector, load_sim
+        # the message layout that carries the method's inputs, stated in header.frame_id
+        self._frame = contract.disturbance_layout(METHOD_INPUTS[values["detection"].method])
+        self._fields = [name for _, name, _, _ in contract.DISTURBANCE_LAYOUTS[self._frame]]
+        self._out = tuple(Estimate._fields.index(name) for name in self._fields)   # Estimate positions
 
     def _take(self, index: int, topic: str, decode: MessageDecoder, raw: bytes, now: float) -> None:
         self._last_input[topic] = now
@@ -164,7 +167,7 @@ class DetectorNode(ManagedNode):
         if gaps.check(stamp):  # stale observer state: start again at equilibrium
             self.detector.estimator.reset()
         est = self.detector.estimator.step(*values, *(pressures or (None, None)))
-        self.pub_dist.publish(encode_wrench_stamped(stamp, contract.FRAME_ID, [est[i] for i in OUT]))
+        self.pub_dist.publish(encode_wrench_stamped(stamp, self._frame, [est[i] for i in self._out]))
 
     def _run_block(self, block: list) -> None:
         """A backlog at once: the vectorised path restarts at gaps as ``_step`` does (``Detector.run``)."""
@@ -172,9 +175,9 @@ class DetectorNode(ManagedNode):
         last = self.detector.gaps.last
         self._steps += np.diff(stamps, prepend=stamps[0] if last is None else last)[last is None:].tolist()
         out = self.detector.run(*np.array([b[1] for b in block], dtype=float).T, stamps_ns=stamps, fast=True)
-        rows = np.column_stack([out[name] for _, name, _, _ in contract.DISTURBANCE_FIELDS]).tolist()
+        rows = np.column_stack([out[name] for name in self._fields]).tolist()
         for stamp, row in zip(stamps.tolist(), rows):
-            self.pub_dist.publish(encode_wrench_stamped(stamp, contract.FRAME_ID, row))
+            self.pub_dist.publish(encode_wrench_stamped(stamp, self._frame, row))
 
     def _feedback(self, now_ns: int) -> tuple[int, str]:
         """Pressure-feedback state: (level, text). WARN when configured and its topics are missing:

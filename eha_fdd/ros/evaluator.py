@@ -1,7 +1,8 @@
 """evaluator node: windows, thresholds and latch (core.Evaluator) over the detector's residuals.
 
 Subscribes  eha_fdd/disturbance  geometry_msgs/WrenchStamped from the detector, one per sample, taken
-                                 serialized and decoded by io.cdr (contract.DISTURBANCE_FIELDS)
+                                 serialized and decoded by io.cdr; its fields mapped by the layout its
+                                 header.frame_id names (contract.DISTURBANCE_LAYOUTS)
 Publishes   eha_fdd/jam          std_msgs/Bool, reliable + transient_local depth 1, on change and
                                  every service.status_period_s
             eha_fdd/jam_stamp    std_msgs/Header, latched: stamp of the sample that raised the flag,
@@ -10,7 +11,8 @@ Publishes   eha_fdd/jam          std_msgs/Bool, reliable + transient_local depth
                                  [(N/s)^2], y = moving average of |e| [m], z = RMS flow mismatch [m/s];
                                  every service.indicator_decimation-th sample (viewing)
             /diagnostics         OK / WARN (one indicator over threshold, samples missing, windows restarted,
-                                 incompatible QoS) / ERROR (jam) / STALE (no residuals), values as key/values
+                                 incompatible QoS) / ERROR (jam, or residuals in a layout that lacks the
+                                 method's inputs: no decision) / STALE (no residuals), values as key/values
 Service     eha_fdd/reset        std_srvs/Trigger: clear the latch
 
 A managed node (common.ManagedNode): configure builds the windows and the latch, nothing is published
@@ -22,6 +24,7 @@ is done for that sample (the first log call of a process alone took 20 ms, issue
 from __future__ import annotations
 
 import time
+from operator import itemgetter
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
@@ -32,26 +35,38 @@ from std_srvs.srv import Trigger
 from .. import contract
 from ..core.params import DetectorParams
 from ..core.pairing import GapWatch
-from ..core.pipeline import METHOD_INPUTS, Evaluator
-from ..core.spec import ParameterError
-from ..io.cdr import PATHS, MessageDecoder
+from ..core.pipeline import EVALUATOR_INPUTS, METHOD_INPUTS, Evaluator
+from ..io.cdr import PATHS, MessageDecoder, header_frame_id
 from .common import LATCHED_QOS, STATUS_QOS, ManagedNode, drain, finite, publish_status, run_node, sensor_qos, set_stamp
 
-# the evaluator's inputs in the disturbance message (all its fields but the disturbance itself)
+# the evaluator's inputs in the disturbance message: all its fields but the disturbance itself, whose
+# meanings depend on the layout (the same field positions in every one)
 INPUT_FIELDS = tuple(PATHS[contract.WRENCH_STAMPED].index(f) for f, _, _, _ in contract.DISTURBANCE_FIELDS[1:])
-CARRIED = {name for _, name, _, _ in contract.DISTURBANCE_FIELDS}
 
 
-def live_detection(detection):
-    """``detection``, if the disturbance message carries what its method needs; a one-line
-    ParameterError otherwise (method cusum: its demand push has no field yet), never a silent
-    evaluation on zeros.
+def layout_inputs(frame_id: bytes, method: str):
+    """How a disturbance message of ``frame_id`` feeds ``Evaluator.step`` under ``method``.
+
+    Returns
+    -------
+    pick : operator.itemgetter or None
+        Maps the decoded inputs (``INPUT_FIELDS``' values, then 0.0) onto ``EVALUATOR_INPUTS``;
+        inputs the layout does not carry read 0.0, which the method does not use. None: refused.
+    problem : str
+        Why it was refused (one line), "" if not.
     """
-    missing = [name for name in METHOD_INPUTS[detection.method] if name not in CARRIED]
+    frame = frame_id.decode(errors="replace")
+    fields = contract.DISTURBANCE_LAYOUTS.get(frame)
+    if fields is None:
+        known = ", ".join(f"'{f}'" for f in contract.DISTURBANCE_LAYOUTS)
+        return None, f"residuals with header.frame_id '{frame}': no disturbance layout of that name ({known})"
+    carried = [name for _, name, _, _ in fields[1:]]
+    missing = [name for name in METHOD_INPUTS[method] if name not in carried]
     if missing:
-        raise ParameterError(f"parameter 'detection.method': '{detection.method}' runs offline only (replay, "
-                             f"evaluate, operating): the live detector does not send {', '.join(missing)}")
-    return detection
+        return None, (f"method '{method}' needs {', '.join(missing)}; the detector sends layout '{frame}' "
+                      f"({', '.join(carried)}): set detection.method '{method}' on the detector too")
+    return itemgetter(*(carried.index(name) if name in carried else len(carried)
+                        for name in EVALUATOR_INPUTS)), ""
 
 
 class EvaluatorNode(ManagedNode):
@@ -60,10 +75,11 @@ class EvaluatorNode(ManagedNode):
         super().__init__("evaluator", "evaluator", {"detection": defaults.detection, "service": defaults.service})
 
     def on_change(self, values: dict) -> None:
-        self.evaluator.configure(live_detection(values["detection"]))
+        self.evaluator.configure(values["detection"])
+        self._frame = None    # the layout is checked against the new method at the next message
 
     def build(self, values: dict) -> None:
-        self.evaluator = Evaluator(live_detection(values["detection"]))
+        self.evaluator = Evaluator(values["detection"])
         self.gaps = GapWatch(int(round(values["service"].max_gap_s * 1e9)))
         self._step_ns = int(round(values["detection"].sample_time_s * 1e9))  # not run-time mutable
         svc = values["service"]
@@ -83,6 +99,10 @@ class EvaluatorNode(ManagedNode):
         self.samples = self.dropped = self.missing = 0
         self.last = None             # last Evaluation
         self._last_input = None
+        self._frame: bytes | None = None   # the disturbance layout (header.frame_id) last seen
+        self._pick = None                  # layout_inputs' mapping for it, None: refused
+        self.problem = ""                  # why messages are refused, "" if they are not
+        self.refused = 0
         self._missing_reported = 0
         self._gaps_reported = 0
         self.steady_timer(svc.status_period_s, self._status)
@@ -94,9 +114,28 @@ class EvaluatorNode(ManagedNode):
         if not self.active:
             return
         self._last_input = time.monotonic()
-        self._on_sample(*self._decode(raw))
+        self._on_message(raw)
         for more in drain(self.sub, self._drain_limit):   # behind: what else has arrived, now
-            self._on_sample(*self._decode(more))
+            self._on_message(more)
+
+    def _on_message(self, raw: bytes) -> None:
+        stamp, values = self._decode(raw)
+        frame = header_frame_id(raw) or b""
+        if frame != self._frame:
+            self._use_layout(frame)
+        if self._pick is None:    # no decision from fields whose meaning is not the method's
+            self.refused += 1
+            return
+        self._on_sample(stamp, self._pick(values + (0.0,)))
+
+    def _use_layout(self, frame: bytes) -> None:
+        if self._frame is not None:   # the detector was reconfigured (its estimators restarted): refill
+            self.evaluator.restart()
+        self._frame = frame
+        self._pick, problem = layout_inputs(frame, self.evaluator.method)
+        if problem and problem != self.problem:
+            self.get_logger().error(problem)
+        self.problem = problem
 
     def _on_sample(self, stamp: int, values: tuple) -> None:
         late = self.last_stamp is not None and stamp <= self.last_stamp
@@ -153,6 +192,8 @@ class EvaluatorNode(ManagedNode):
         self._gaps_reported = self.gaps.gaps
         if self.evaluator.latch.jam:
             level, message = DiagnosticStatus.ERROR, "JAM"
+        elif self.problem and not stale:
+            level, message = DiagnosticStatus.ERROR, f"no decision: {self.problem}"
         elif stale:
             level, message = DiagnosticStatus.STALE, "no residuals from the detector"
         elif over or new_missing or new_gaps:
@@ -174,6 +215,8 @@ class EvaluatorNode(ManagedNode):
                   ("stall travel threshold [m]", f"{d.stall_travel_threshold_m:.4g}"),
                   ("last stamp [s]", "" if self.last_stamp is None else f"{self.last_stamp / 1e9:.3f}"),
                   ("samples", str(self.samples)), ("dropped", str(self.dropped)),
+                  ("refused (layout)", str(self.refused)),
+                  ("disturbance layout", "" if self._frame is None else self._frame.decode(errors="replace")),
                   ("missing", str(self.missing)),
                   ("restarts after gaps", str(self.gaps.gaps))]
         publish_status(self, self.pub_diag, "jam", self.hardware_id, level, message, values)
