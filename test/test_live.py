@@ -54,13 +54,22 @@ def test_no_flag_in_twenty_free_seconds(load_n):
     assert int(det[2]["dropped"]) == 0, det
 
 
-def test_readme_demo_live_agrees_with_offline():
+@pytest.mark.parametrize("method", [None, "cusum"])
+def test_readme_demo_live_agrees_with_offline(method, tmp_path):
+    """The default method, and cusum (its demand push in the disturbance message's 'eha/demand_push' layout)."""
     import subprocess
     import sys
     from pathlib import Path
 
     cli = Path(sys.executable).with_name("eha-fdd")
-    run = subprocess.run([str(cli), "demo"], capture_output=True, text=True, timeout=300, env=dict(os.environ))
+    args = []
+    if method:
+        params = tmp_path / "method.yaml"
+        params.write_text("".join(f"{node}:\n  ros__parameters:\n    detection:\n      method: {method}\n"
+                                  for node in ("detector", "evaluator")))
+        args = ["--params-file", str(params)]
+    run = subprocess.run([str(cli), "demo", *args], capture_output=True, text=True, timeout=300,
+                         env=dict(os.environ))
     assert run.returncode == 0, run.stderr
     assert "Traceback" not in run.stderr      # the nodes stop cleanly on SIGINT
     jammed = next(ln for ln in run.stdout.splitlines() if ln.strip().startswith("jammed"))
