@@ -116,7 +116,8 @@ DISTURBANCE_LAYOUTS = {
 
 def disturbance_layout(needed) -> str:
     """The frame_id of the first layout in ``DISTURBANCE_LAYOUTS`` that carries every Estimate field in
-    ``needed`` (a method's inputs, ``core.pipeline.METHOD_INPUTS``)."""
+    ``needed`` (a method's inputs, ``core.pipeline.METHOD_INPUTS``).
+    """
     return next(frame for frame, fields in DISTURBANCE_LAYOUTS.items()
                 if set(needed) <= {name for _, name, _, _ in fields})
 

@@ -339,7 +339,8 @@ def cusum_jam():
 
 def _feed(node, stamps, out, frame_id: str) -> None:
     """The offline run's residuals as the detector sends them (its encoder) in layout ``frame_id``, into
-    the evaluator's own raw callback."""
+    the evaluator's own raw callback.
+    """
     from eha_fdd.io.cdr import encode_wrench_stamped
 
     names = [name for _, name, _, _ in contract.DISTURBANCE_LAYOUTS.get(frame_id, contract.DISTURBANCE_FIELDS)]

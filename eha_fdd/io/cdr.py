@@ -223,7 +223,8 @@ def _field(msg, path: str) -> float:
 def header_frame_id(raw: bytes) -> bytes | None:
     """``header.frame_id`` (bytes, without the NUL) of a serialized message whose first field is a
     ``std_msgs/Header`` (every stamped message of the contract), either CDR endianness; None if the
-    bytes are too short to hold it. Offsets: 4-byte encapsulation, the stamp's 8, the string's length."""
+    bytes are too short to hold it. Offsets: 4-byte encapsulation, the stamp's 8, the string's length.
+    """
     if len(raw) < 16:
         return None
     n = int.from_bytes(raw[12:16], "little" if raw[1] & 1 else "big")
