@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from eha_fdd.core.residuals import Cusum
-from eha_fdd.studies.false_alarms import TailFit, excursion_maxima, observed_rate_per_hour
+from eha_fdd.studies.false_alarms import TailFit, bootstrap_rates, excursion_maxima, observed_rate_per_hour
 from eha_fdd.studies.operating import separation_z
 
 
@@ -51,6 +51,26 @@ def test_cusum_of_iid_gaussian_increments_matches_the_counted_rate():
     counted = observed_rate_per_hour(held, hours, h)
     assert np.all(counted > 0)
     np.testing.assert_allclose(fit.rate_per_hour(h), counted, rtol=0.5)
+
+
+def test_bootstrap_band_holds_the_truth_and_narrows_with_more_runs():
+    """Runs drawn with replacement: the 5-95 % band of the rate at a far threshold holds the
+    true rate in most of 20 independent samples (90 % expected), and four times the runs give
+    a narrower band.
+    """
+    rng = np.random.default_rng(2)
+    scale, per_run, run_hours = 5.0, 30, 0.01      # 3000 excursions per hour
+    h = np.array([60.0])
+    truth = per_run / run_hours * math.exp(-h[0] / scale)
+
+    def band(runs):
+        by_run = [rng.exponential(scale, per_run) for _ in range(runs)]
+        return np.percentile(bootstrap_rates(by_run, np.full(runs, run_hours), h, draws=100, tail=200), [5, 95])
+
+    held = [low <= truth <= high for low, high in (band(100) for _ in range(20))]
+    assert sum(held) >= 15
+    widths = [np.mean([math.log(high / low) for low, high in (band(runs) for _ in range(3))]) for runs in (100, 400)]
+    assert widths[1] < widths[0]   # the tail (200) reaches further out: a shorter extrapolation
 
 
 def test_too_few_excursions_refuse_a_fit():

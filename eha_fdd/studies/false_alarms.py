@@ -79,14 +79,16 @@ class TailFit:
     shape: float
 
     @classmethod
-    def fit(cls, maxima: np.ndarray, hours: float, tail: int = TAIL_EXCURSIONS) -> "TailFit":
-        """Fit the tail of ``maxima`` (every excursion of ``hours`` of nominal runs)."""
+    def fit(cls, maxima: np.ndarray, hours: float, tail: int = TAIL_EXCURSIONS, with_shape: bool = True) -> "TailFit":
+        """Fit the tail of ``maxima`` (every excursion of ``hours`` of nominal runs); without
+        ``with_shape`` the diagnostic shape (a slow numerical fit) is nan.
+        """
         top = np.sort(np.asarray(maxima, dtype=float))[::-1][:tail]
         if len(top) < 5:
             raise ValueError(f"{len(top)} CUSUM excursions: too few nominal data to fit a tail")
         start = float(top[-1])
         excess = top[:-1] - start
-        shape = float(genpareto.fit(excess, floc=0.0)[0]) if np.ptp(excess) > 0 else math.nan
+        shape = float(genpareto.fit(excess, floc=0.0)[0]) if with_shape and np.ptp(excess) > 0 else math.nan
         return cls(hours=hours, start_n_s=start, start_rate_per_h=len(top) / hours,
                    scale_n_s=float(np.mean(excess)), shape=shape)
 
@@ -106,3 +108,36 @@ def observed_rate_per_hour(maxima: np.ndarray, hours: float, h) -> np.ndarray:
     """Counted false alarms per hour at thresholds ``h``: excursions reaching each."""
     m = np.sort(np.asarray(maxima, dtype=float))
     return (len(m) - np.searchsorted(m, np.asarray(h, dtype=float), side="left")) / hours
+
+
+def bootstrap_rates(maxima_by_run: list[np.ndarray], hours_by_run, h, draws: int = 400, seed: int = 0,
+                    tail: int = TAIL_EXCURSIONS) -> np.ndarray:
+    """The tail fit's predicted rate at thresholds ``h`` over runs drawn with replacement.
+
+    Runs, not excursions, are resampled: excursions within a run share its scenario and rig, so
+    this keeps their dependence. The spread is how far the stated rate can be trusted from this
+    much nominal operation.
+
+    Parameters
+    ----------
+    maxima_by_run : list of ndarray
+        Each run's excursion maxima [N*s].
+    hours_by_run : array_like, shape (R,)
+        Each run's nominal hours [h] (its samples the excursions come from).
+    h : array_like, shape (M,)
+        Thresholds [N*s].
+
+    Returns
+    -------
+    ndarray, shape (draws, M)
+        Predicted false alarms per hour [1/h].
+    """
+    rng = np.random.default_rng(seed)
+    hours_by_run = np.asarray(hours_by_run, dtype=float)
+    out = np.empty((draws, np.size(h)))
+    for b in range(draws):
+        pick = rng.integers(0, len(maxima_by_run), len(maxima_by_run))
+        fit = TailFit.fit(np.concatenate([maxima_by_run[i] for i in pick]), float(hours_by_run[pick].sum()), tail,
+                          with_shape=False)
+        out[b] = fit.rate_per_hour(h)
+    return out

@@ -27,7 +27,7 @@ from ..core.params import DetectorParams
 from ..core.pipeline import LATCH_INPUTS, Detector
 from ..io.progress import bar
 from .evaluation import DEMAND_HORIZON_S, first_demand
-from .false_alarms import TailFit, excursion_maxima, observed_rate_per_hour
+from .false_alarms import TailFit, bootstrap_rates, excursion_maxima, observed_rate_per_hour
 
 INPUTS = ("torque_n_m", "position_m", "speed_rad_per_s", "reference_m")
 # the demand comes within evaluation.DEMAND_HORIZON_S of the lock; delays beyond 1 s after it are misses here
@@ -134,10 +134,18 @@ def margins(out: dict, det_params: DetectorParams) -> np.ndarray:
 
 
 def _evaluate_one(job) -> dict:
-    """Every method on one cached run: what the operating characteristic needs of it."""
-    path, methods, scales = job
+    """Every method on one cached run: what the operating characteristic needs of it.
+
+    A free run is cut to stamps before ``free_end_s`` whatever the cache holds, so calibration
+    and held-out free runs are the same population: the same load ramp, the same seconds of
+    motion per hour.
+    """
+    path, methods, scales, free_end_s = job
     facts, cols = load_run(Path(path))
     t = facts["start_s"] + 1e-3 * np.arange(len(cols[0]))
+    if not facts["jammed"]:
+        keep = int(np.searchsorted(t, free_end_s))
+        t, cols = t[:keep], [c[:keep] for c in cols]
     result = dict(facts=facts, hours=(len(t) * 1e-3) / 3600.0, methods={})
     for name, det_params in methods.items():
         out = Detector(det_params).run(*cols, fast=True)
@@ -151,13 +159,15 @@ def _evaluate_one(job) -> dict:
             r["flag_s"] = [float(t[lock + k]) if k < len(run_max) else None for k in first.tolist()]
         elif det_params.detection.method == "cusum":
             r["excursions_n_s"] = excursion_maxima(out["cusum_n_s"][out["armed"]]).tolist()
+            # the hours those excursions come from: the armed samples (as eha-fdd calibrate counts)
+            r["excursion_hours"] = float(out["armed"].sum()) * det_params.detection.sample_time_s / 3600.0
         result["methods"][name] = r
     return result
 
 
-def evaluate_cache(paths: list[Path], methods: dict[str, DetectorParams], scales: np.ndarray,
+def evaluate_cache(paths: list[Path], methods: dict[str, DetectorParams], scales: np.ndarray, free_end_s: float,
                    workers: int = 2) -> list[dict]:
-    jobs = [(str(p), methods, scales) for p in paths]
+    jobs = [(str(p), methods, scales, free_end_s) for p in paths]
     with process_pool(workers) as pool:
         return list(bar(pool.map(_evaluate_one, jobs, chunksize=4), total=len(jobs), desc="evaluate", unit="run"))
 
@@ -174,7 +184,7 @@ KINDS = ("rigid", "compliant", "friction")
 def calibrate_cusum(results: list[dict], target_hours: float) -> tuple[float, TailFit]:
     """The CUSUM threshold for ``target_hours`` between false alarms, from nominal runs' excursions."""
     maxima = np.concatenate([r["methods"]["cusum"]["excursions_n_s"] for r in results])
-    fit = TailFit.fit(maxima, sum(r["hours"] for r in results))
+    fit = TailFit.fit(maxima, sum(r["methods"]["cusum"]["excursion_hours"] for r in results))
     return fit.threshold(target_hours), fit
 
 
@@ -228,24 +238,42 @@ def _pct(x: np.ndarray, q: float) -> float:
     return float(np.percentile(x, q, method="higher")) if len(x) else math.nan
 
 
-def cusum_rates(calibration: TailFit, results: list[dict], threshold: float) -> dict:
+# held-out alarms counted at the threshold where the stated rate is checked by counting: with 10
+# counted, the rate's Poisson 90 % interval is 0.54-1.7x the count, about the factor-2 target
+VERIFY_COUNT = 10
+
+
+def _excursions(results: list[dict]) -> tuple[list[np.ndarray], np.ndarray]:
+    """Each free run's CUSUM excursion maxima [N*s] and the hours they come from [h]."""
+    free = [r["methods"]["cusum"] for r in results if not r["facts"]["jammed"]]
+    return [np.array(r["excursions_n_s"]) for r in free], np.array([r["excursion_hours"] for r in free])
+
+
+def cusum_rates(calibration: TailFit, calibration_results: list[dict], results: list[dict], threshold: float) -> dict:
     """Stated against observed: the calibration's tail against the held-out excursions, counted
-    where they reach, extrapolated by their own tail fit beyond.
+    where they reach, extrapolated by their own tail fit beyond; the stated rate's 5-95 % band
+    over calibration runs drawn with replacement (``false_alarms.bootstrap_rates``); and the
+    check by counting, at the threshold the held-out runs reach ``VERIFY_COUNT`` times.
     """
-    maxima = np.concatenate([r["methods"]["cusum"]["excursions_n_s"] for r in results
-                             if not r["facts"]["jammed"]])
-    hours = sum(r["hours"] for r in results if not r["facts"]["jammed"])
+    by_run, hours_by_run = _excursions(results)
+    maxima, hours = np.concatenate(by_run), float(hours_by_run.sum())
     try:
         held = TailFit.fit(maxima, hours)
     except ValueError:      # too few held-out excursions for a tail: counts only
         held = None
     grid = np.linspace(calibration.start_n_s, max(threshold, float(maxima.max(initial=0.0))) * 1.05, 80)
+    band = np.percentile(bootstrap_rates(*_excursions(calibration_results), np.append(grid, threshold)), [5, 95], axis=0)
+    checked = float(np.sort(maxima)[-VERIFY_COUNT]) if len(maxima) >= VERIFY_COUNT else math.nan
     return dict(threshold_n_s=threshold, calibration=calibration.as_dict(),
                 held_out=held.as_dict() if held else None,
                 stated_per_h=float(calibration.rate_per_hour(threshold)),
+                stated_band_per_h=band[:, -1].tolist(),
                 observed_extrapolated_per_h=float(held.rate_per_hour(threshold)) if held else math.nan,
                 observed_count=int(np.sum(maxima >= threshold)), observed_hours=hours,
+                counted_check=dict(threshold_n_s=checked, counted_per_h=VERIFY_COUNT / hours,
+                                   stated_per_h=float(calibration.rate_per_hour(checked))),
                 grid_n_s=grid.tolist(), predicted_per_h=calibration.rate_per_hour(grid).tolist(),
+                predicted_band_per_h=band[:, :-1].tolist(),
                 observed_per_h=observed_rate_per_hour(maxima, hours, grid).tolist(),
                 held_out_fit_per_h=held.rate_per_hour(grid).tolist() if held else [math.nan] * len(grid))
 
@@ -257,11 +285,17 @@ def markdown(summaries: dict[str, dict], rates: dict | None, target_hours: float
     for name, s in summaries.items():
         kinds = " / ".join(f"{h}/{n}" for h, n in (s["by_kind"][k] for k in KINDS))
         rate = ("none stated" if name != "cusum" or rates is None else
-                f"{1 / target_hours:.2g} / {rates['observed_extrapolated_per_h']:.2g} (extrapolated; "
+                f"{1 / target_hours:.2g} (5-95 %: {rates['stated_band_per_h'][0]:.1g}-"
+                f"{rates['stated_band_per_h'][1]:.1g}) / {rates['observed_extrapolated_per_h']:.2g} (extrapolated; "
                 f"{rates['observed_count']} counted in {rates['observed_hours']:.2f} h)")
         rows.append(f"| {name} | {100 * s['detection']:.1f} % ({kinds}) | {s['false_alarms']} "
                     f"({s['free_runs']}, {s['hours']:.2f} h) | {s['p50']:.3f} / {s['p95']:.3f} / {s['max']:.3f} "
                     f"| {rate} |")
+    if rates is not None and math.isfinite(rates["counted_check"]["threshold_n_s"]):
+        c = rates["counted_check"]
+        rows.append(f"\ncusum checked by counting at h = {c['threshold_n_s']:.3g} N*s (the held-out runs' "
+                    f"{VERIFY_COUNT}th largest excursion): stated {c['stated_per_h']:.3g}/h, counted "
+                    f"{c['counted_per_h']:.3g}/h")
     return "\n".join(rows) + "\n"
 
 
@@ -299,6 +333,8 @@ def plot(summaries: dict[str, dict], rates: dict | None, out_dir: Path) -> None:
     if rates is not None:
         g = np.array(rates["grid_n_s"])
         ax[1].semilogy(g, rates["predicted_per_h"], "b-", label="stated: calibration runs' tail fit")
+        ax[1].fill_between(g, *rates["predicted_band_per_h"], color="b", alpha=0.15,
+                           label="stated, 5-95 % over calibration runs resampled")
         ax[1].semilogy(g, rates["held_out_fit_per_h"], "g--", label="held-out runs' tail fit")
         obs = np.array(rates["observed_per_h"])
         ax[1].semilogy(g[obs > 0], obs[obs > 0], "r.", label="held-out: counted")
@@ -324,13 +360,14 @@ def study(det_params: DetectorParams, cache: Path, out_dir: Path, names: list[st
     methods = {m: with_method(det_params, m) for m in names}
     rates = None
     if "cusum" in methods:
-        h, fit = calibrate_cusum(evaluate_cache(cal, {"cusum": methods["cusum"]}, SCALES, workers), target_hours)
+        calibration = evaluate_cache(cal, {"cusum": methods["cusum"]}, SCALES, free_end_s, workers)
+        h, fit = calibrate_cusum(calibration, target_hours)
         methods["cusum"] = replace(methods["cusum"],
                                    detection=replace(methods["cusum"].detection, cusum_threshold_n_s=h))
-    results = evaluate_cache(jammed + free, methods, SCALES, workers)
+    results = evaluate_cache(jammed + free, methods, SCALES, free_end_s, workers)
     summaries = {m: summarise(results, m) for m in methods}
     if "cusum" in methods:
-        rates = cusum_rates(fit, results, methods["cusum"].detection.cusum_threshold_n_s)
+        rates = cusum_rates(fit, calibration, results, methods["cusum"].detection.cusum_threshold_n_s)
     (out_dir / "operating.json").write_text(json.dumps(dict(summaries=summaries, cusum_rates=rates,
                                                             target_hours=target_hours), indent=1) + "\n")
     plot(summaries, rates, out_dir)
