@@ -222,9 +222,9 @@ class DetectionParams:
         "drift nu subtracted from the demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_threshold_n_s: float = spec(
-        145.0, "N*s", "eha-fdd calibrate's rule (studies.false_alarms: exponential tail of the CUSUM excursions) "
-        "on 400 free randomized bench runs, seeds 0-399 (1.22 h; tail from 28.4 N*s, scale 11.2 N*s): one false "
-        "alarm per 1000 h (README, Detection methods)",
+        181.0, "N*s", "eha-fdd calibrate's rule (studies.false_alarms: exponential tail of the CUSUM excursions) "
+        "on 400 free randomized bench runs, seeds 0-399, cut to the held-out window 17-24 s (0.72 armed h; tail "
+        "from 16.0 N*s, scale 15.1 N*s): one false alarm per 1000 h (README, Detection methods)",
         "threshold h on the CUSUM of the demand push (method cusum); eha-fdd calibrate sets it from nominal "
         "recordings for a target mean time between false alarms", 0.0, low_open=True, mutable=("evaluator",))
 
