@@ -54,6 +54,7 @@ def layout_inputs(frame_id: bytes, method: str):
         inputs the layout does not carry read 0.0, which the method does not use. None: refused.
     problem : str
         Why it was refused (one line), "" if not.
+
     """
     frame = frame_id.decode(errors="replace")
     fields = contract.DISTURBANCE_LAYOUTS.get(frame)

@@ -126,11 +126,18 @@ def bootstrap_rates(maxima_by_run: list[np.ndarray], hours_by_run, h, draws: int
         Each run's nominal hours [h] (its samples the excursions come from).
     h : array_like, shape (M,)
         Thresholds [N*s].
+    draws : int
+        Resamples.
+    seed : int
+        Of the resampling's generator (the band is reproducible).
+    tail : int
+        Largest excursions each fit takes (``TailFit.fit``).
 
     Returns
     -------
     ndarray, shape (draws, M)
         Predicted false alarms per hour [1/h].
+
     """
     rng = np.random.default_rng(seed)
     hours_by_run = np.asarray(hours_by_run, dtype=float)

@@ -262,7 +262,8 @@ def cusum_rates(calibration: TailFit, calibration_results: list[dict], results: 
     except ValueError:      # too few held-out excursions for a tail: counts only
         held = None
     grid = np.linspace(calibration.start_n_s, max(threshold, float(maxima.max(initial=0.0))) * 1.05, 80)
-    band = np.percentile(bootstrap_rates(*_excursions(calibration_results), np.append(grid, threshold)), [5, 95], axis=0)
+    drawn = bootstrap_rates(*_excursions(calibration_results), np.append(grid, threshold))
+    band = np.percentile(drawn, [5, 95], axis=0)
     checked = float(np.sort(maxima)[-VERIFY_COUNT]) if len(maxima) >= VERIFY_COUNT else math.nan
     return dict(threshold_n_s=threshold, calibration=calibration.as_dict(),
                 held_out=held.as_dict() if held else None,
