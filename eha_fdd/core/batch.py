@@ -1,9 +1,9 @@
 """Vectorised batch path of ``Detector``: the same recursions as ``step()``, solved array-wise.
 
 ``Detector.run(..., fast=True)`` lands here. It is not bit-identical to ``step()``: the observer
-is run in its modal coordinates (one first-order ``lfilter`` per eigenvalue of the scaled
-discrete matrix), the low-passes by ``lfilter``, and the windows by cumulative sums; rounding
-differs. Tolerance (tested over the Table 5.1 cases, both structures and all four methods): every
+is run in its modal coordinates (one first-order recursion, ``recursion.first_order``, per
+eigenvalue of the scaled discrete matrix), the low-passes by the same recursion, and the windows
+by cumulative sums; rounding differs. Tolerance (tested over the Table 5.1 cases, both structures and all four methods): every
 output within ``FAST_RTOL`` of that output's peak magnitude over the run (nan where
 ``step()`` has nan), and the same decisions sample by sample, hence the same jam stamp, on
 every tested run; only an indicator within that tolerance of its threshold could decide
@@ -23,10 +23,9 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
-from scipy.signal import lfilter
-
 from .decision import jam_index
 from .observers import STATE_SCALE, ObserverDesign
+from .recursion import first_order
 
 FAST_RTOL = 1e-9
 # samples per internal block: bounds the temporaries (5 complex modes) at a few MB
@@ -82,14 +81,16 @@ class _Modal:
         q_end = np.empty(len(self.lam), dtype=complex)
         extra = len(self.lam)
         for i, lam in enumerate(self.lam):
-            # q_k = lam q_{k-1} + u_{k-1} (b = [0, 1]): q is the mode before sample k's update
+            # after sample k's update the mode is lam q + u_k; the read-outs want it before
             if self.real[i]:
-                parts[i], zf = lfilter([0.0, 1.0], [1.0, -lam.real], u_re[i], zi=[q0[i].real])
+                after = first_order(lam.real, u_re[i], q0[i].real)
+                parts[i, 0], parts[i, 1:] = q0[i].real, after[:-1]
             else:
-                q, zf = lfilter([0.0, 1.0], [1.0, -lam], u_re[i] + 1j * u_im[i], zi=[q0[i]])
-                parts[i], parts[extra] = q.real, q.imag
+                after = first_order(lam, u_re[i] + 1j * u_im[i], q0[i])
+                parts[i, 0], parts[extra, 0] = q0[i].real, q0[i].imag
+                parts[i, 1:], parts[extra, 1:] = after[:-1].real, after[:-1].imag
                 extra += 1
-            q_end[i] = zf[0]
+            q_end[i] = after[-1]
         q_last = parts[:len(self.lam), -1].astype(complex)
         q_last[~self.real] += 1j * parts[len(self.lam):, -1]
         return self.c @ parts, (self.v @ q_last).real, (self.v @ q_end).real

@@ -11,7 +11,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import lfilter
+
+from .recursion import first_order
 
 
 class RateFilter:
@@ -419,7 +420,7 @@ class Cusum:
 
 def _low_pass(alpha: float, x: np.ndarray, previous: float) -> np.ndarray:
     """y_k = alpha y_{k-1} + (1 - alpha) x_k from y_{-1} = previous."""
-    return lfilter([1.0 - alpha], [1.0, -alpha], x, zi=[alpha * previous])[0]
+    return first_order(alpha, (1.0 - alpha) * x, previous)
 
 
 def _ring_history(ring: list[float], k: int, count: int) -> np.ndarray:
