@@ -261,3 +261,42 @@ def test_measurement_noise_does_not_bias_the_estimate(sim, noise_run, structure)
         assert abs(err.mean()) < 2.0 and err.std() < 10.0
     else:  # 17 kN per rad/s of speed gain: unbiased, but ~5x noisier (measured std 10.8 N)
         assert 5.0 < err.std() < 50.0
+
+
+def test_designs_from_the_disk_cache_are_the_computed_ones(tmp_path, monkeypatch):
+    """``_stored``: a cold cache is filled, a warm one gives the same arrays bit for bit, and a
+    damaged, unusable or switched-off cache only means computing again."""
+    from eha_fdd.core import observers
+
+    def fresh(structure):   # past the per-process memo, to reach the cache
+        return observers.design_observer.__wrapped__(EhaParams(), ObserverParams(structure=structure), 1e-3)
+
+    monkeypatch.setenv(observers.CACHE_ENV, "")
+    computed = {s: fresh(s) for s in ("thesis", "augmented")}
+    cache = tmp_path / "cache"
+    monkeypatch.setenv(observers.CACHE_ENV, str(cache))
+    for _ in ("cold", "warm"):
+        for s, want in computed.items():
+            got = fresh(s)
+            for name in ("phi", "gamma", "gain", "F", "G"):
+                np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
+    stored = sorted(cache.glob("*.npy"))
+    assert len(stored) == 4 and not list(cache.glob("*.tmp"))   # gain and expm per structure
+    for f in stored:
+        f.write_bytes(b"not an array")
+    np.testing.assert_array_equal(fresh("thesis").phi, computed["thesis"].phi)
+    unusable = tmp_path / "a-file"
+    unusable.write_text("")
+    monkeypatch.setenv(observers.CACHE_ENV, str(unusable))   # neither readable nor writable as a directory
+    np.testing.assert_array_equal(fresh("augmented").gamma, computed["augmented"].gamma)
+
+
+def test_an_unplaceable_design_is_not_cached(tmp_path, monkeypatch):
+    from eha_fdd.core import observers
+
+    monkeypatch.setenv(observers.CACHE_ENV, str(tmp_path))
+    bad = ObserverParams(augmented_poles_re=[-30.0] * 5, augmented_poles_im=[0.0] * 5)   # 5-fold, 2 outputs
+    for _ in range(2):
+        with pytest.raises(ParameterError, match="observer.augmented_poles"):
+            observers.design_observer.__wrapped__(EhaParams(), bad, 1e-3)
+    assert not list(tmp_path.glob("place_poles*"))

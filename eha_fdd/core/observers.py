@@ -21,16 +21,22 @@ Euler is unstable at these pole magnitudes (|1 + lambda T| = 1.75 for -400+1647j
 Gains are placed by ``scipy.signal.place_poles`` (method YT: what ``control.place`` wraps, called
 directly because importing python-control costs a fresh process ~0.5 s of CPU), and each design
 is kept per process by its parameters (``_kept``): a screening worker or a Monte-Carlo study
-builds thousands of detectors from a few parameter sets.
+builds thousands of detectors from a few parameter sets. The two scipy results a design needs
+(the placed gain, the ZOH matrix exponential) are also kept on disk by their exact inputs
+(``_stored``, in ``cache_dir()``): importing scipy.signal and scipy.linalg for them costs a fresh
+process ~0.9 s of CPU, more than replaying minutes of a recording.
 """
 from __future__ import annotations
 
 import functools
+import hashlib
+import os
+import tempfile
 import warnings
 from dataclasses import dataclass, fields
+from pathlib import Path
 
 import numpy as np
-from scipy.linalg import expm
 
 from .model import LinearModel, eha_model, load_sim_model
 from .params import EhaParams, LoadSimObserverParams, LoadSimParams, ObserverParams
@@ -118,13 +124,16 @@ def place_checked(A: np.ndarray, C: np.ndarray, poles: np.ndarray, what: str) ->
     def listed(values) -> str:
         return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
 
-    from scipy.signal import place_poles
+    def place(a, c, p):
+        from scipy.signal import place_poles
 
-    try:
         with warnings.catch_warnings():   # non-convergence is caught by the check below, in one line
             warnings.simplefilter("ignore")
-            lt = place_poles(np.asarray(A.T, dtype=float), np.asarray(C.T, dtype=float),
-                             np.atleast_1d(np.squeeze(np.asarray(poles))), method="YT").gain_matrix
+            return place_poles(a, c, p, method="YT").gain_matrix
+
+    try:
+        lt = _stored("place_poles_yt", place, np.asarray(A.T, dtype=float), np.asarray(C.T, dtype=float),
+                     np.atleast_1d(np.squeeze(np.asarray(poles))))
     except Exception as exc:  # scipy raises several types for unplaceable sets
         raise ParameterError(f"parameter '{what}': poles {listed(poles)} cannot be placed ({exc})") from None
     L = np.asarray(lt).T
@@ -156,10 +165,60 @@ def _discretise(F: np.ndarray, G: np.ndarray, T: float, state_scale: np.ndarray 
     fs, gs = si @ F @ s, si @ G @ np.diag(input_scale)
     block = np.zeros((n + m, n + m))
     block[:n, :n], block[:n, n:] = fs, gs
-    e = expm(block * T)
+    e = _stored("expm", _expm, block * T)
     phi = s @ e[:n, :n] @ si
     gamma = s @ e[:n, n:] @ np.diag(1 / input_scale)
     return phi, gamma
+
+
+def _expm(m: np.ndarray) -> np.ndarray:
+    from scipy.linalg import expm
+    return expm(m)
+
+
+CACHE_ENV = "EHA_FDD_CACHE_DIR"
+
+
+def cache_dir() -> Path | None:
+    """Where ``_stored`` keeps results: $EHA_FDD_CACHE_DIR (empty: nowhere, always computed), else
+    $XDG_CACHE_HOME/eha_fdd, else ~/.cache/eha_fdd."""
+    if CACHE_ENV in os.environ:
+        return Path(os.environ[CACHE_ENV]) if os.environ[CACHE_ENV] else None
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "eha_fdd"
+
+
+def _stored(name: str, compute, *arrays: np.ndarray) -> np.ndarray:
+    """``compute(*arrays)`` (one array), read from ``cache_dir()`` if it was stored there for the
+    same inputs, byte for byte, and the same numpy and scipy versions (so it is what ``compute``
+    would return); else computed and stored. A cache that cannot be read or written (missing,
+    read-only, a damaged file) only means computing; an exception of ``compute`` is never stored.
+    """
+    import scipy
+
+    where = cache_dir()
+    key = hashlib.sha256(f"{name} numpy {np.__version__} scipy {scipy.__version__}".encode())
+    for a in arrays:
+        key.update(f"{a.dtype.str}{a.shape}".encode())
+        key.update(np.ascontiguousarray(a).tobytes())
+    path = where / f"{name}-{key.hexdigest()[:40]}.npy" if where else None
+    if path is not None:
+        try:
+            return np.load(path, allow_pickle=False)
+        except (OSError, ValueError, EOFError):
+            pass
+    out = np.asarray(compute(*arrays))
+    if path is not None:
+        tmp = None
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+            with os.fdopen(fd, "wb") as f:
+                np.save(f, out, allow_pickle=False)
+            os.replace(tmp, path)     # whole or not at all, for concurrent workers
+        except OSError:
+            if tmp is not None:
+                Path(tmp).unlink(missing_ok=True)
+    return out
 
 
 _KEPT_DESIGNS = 32     # parameter sets whose designs a process keeps (oldest dropped first)
