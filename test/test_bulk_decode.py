@@ -224,3 +224,43 @@ def test_live_decoder_equals_the_typed_path_and_the_encoder_rclpy():
     bad[12] = 200
     with pytest.raises(Exception):
         decode(bytes(bad))
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+@pytest.mark.parametrize("batch", [7, 40_000])
+def test_bulk_reading_is_rosbags_order_and_values(tmp_path, monkeypatch, storage, batch):
+    """The bulk readers (SQLite3 aggregates per log-time range, MCAP chunk indexes) yield what
+    ``rosbags``' ``Reader.messages`` does, in its order: log times written out of order and tied
+    across topics, messages of several byte lengths on one topic, a topic not read between."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from eha_fdd.io import recordings
+
+    monkeypatch.setattr(recordings, "BATCH_MESSAGES", batch)
+    rng = np.random.default_rng(5)
+    path = tmp_path / "bag"
+    plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
+    topics = list(REQUIRED.items()) + [("/eha/other", ("sensor_msgs/msg/JointState", "position"))]
+    with Writer(path, version=9, storage_plugin=plugin) as writer:
+        conns = [writer.add_connection(t, mt, typestore=STORE) for t, (mt, _) in topics]
+        for k in range(300):
+            log = 10**9 + int(rng.integers(0, 40)) * 10**6          # ties and disorder in log time
+            i = int(rng.integers(len(conns)))
+            field = topics[i][1][1]
+            names = ("eha",) if k % 5 else ("eha", "a-longer-joint-name")
+            writer.write(conns[i], log, joint(10**9 + k * 10**6, names=names, **{field: [rng.normal()]}))
+    with Reader(path) as reader:
+        wanted = [c for c in reader.connections if c.topic in REQUIRED]
+        fields = {c.id: REQUIRED[c.topic] for c in wanted}
+        want = [(c.id, *cdr.decode_one(raw, *fields[c.id], STORE)) for c, _, raw in reader.messages(connections=wanted)]
+    with recordings._light_reader(path) as reader:
+        wanted = [c for c in reader.connections if c.topic in REQUIRED]
+        fields = {c.id: REQUIRED[c.topic] for c in wanted}
+        got = []
+        for cids, decoded in recordings._decoded_batches(reader, wanted, fields, STORE):
+            seen = dict.fromkeys(decoded, 0)
+            for cid in cids.tolist():
+                got.append((cid, int(decoded[cid][0][seen[cid]]), float(decoded[cid][1][seen[cid]])))
+                seen[cid] += 1
+    assert [(c, s) for c, s, _ in got] == [(c, s) for c, s, _ in want]
+    np.testing.assert_array_equal([v for *_, v in got], [v for *_, v in want])

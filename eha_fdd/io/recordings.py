@@ -7,7 +7,6 @@ incomplete, non-finite, duplicated or late samples.
 from __future__ import annotations
 
 import functools
-import gc
 import itertools
 import json
 import math
@@ -311,31 +310,48 @@ def _decode_batch(cids: np.ndarray, raws, fields, store):
 
 def _sqlite_batches(storage, own, fields, store):
     """The rows rosbags' ``Sqlite3Reader.messages`` yields (by log time, ties in row order: the
-    timestamp index's own order), read in bulk with ``fetchmany``: only the two columns used, no
-    join."""
+    timestamp index's own order), in batches of log time holding about ``BATCH_MESSAGES`` of
+    them. Each batch is one row of SQLite aggregates -- the topic ids and byte lengths as text,
+    the messages' bytes concatenated (the aggregates take the ordered subquery's rows in its
+    order) -- since a Python tuple per message cost as much as the reading itself."""
     ids = tuple(set(own))
     to_reader = np.zeros(max(own) + 1, dtype=np.int64)
     for x, c in own.items():
         to_reader[x] = c.id
-    rows = storage.db.execute(f"SELECT topic_id, data FROM messages WHERE topic_id IN ({','.join('?' * len(ids))}) "
-                              "ORDER BY timestamp, id", ids)
-    while True:
-        # the cyclic GC paused while rows are tuples: 40 000 new tuples (no cycles, freed by
-        # reference counting) would set off collections that scan them all, ~1.4 s of CPU per
-        # 10 minutes at 1 kHz; kept are the ids as an array and the bytes (not GC-tracked)
-        paused = gc.isenabled()
-        gc.disable()
-        try:
-            batch = rows.fetchmany(BATCH_MESSAGES)
-            if not batch:
-                return
-            cids, raws = zip(*batch)
-            cids = to_reader[np.array(cids, dtype=np.int64)]
-            del batch
-        finally:
-            if paused:
-                gc.enable()
-        yield _decode_batch(cids, raws, fields, store)
+    first, last = storage.db.execute("SELECT min(timestamp), max(timestamp) FROM messages").fetchone()
+    if first is None:
+        return
+    wanted = max(sum(c.msgcount for c in own.values()), 1)      # metadata.yaml's counts
+    span = (last - first + 1) * BATCH_MESSAGES // wanted + 1
+    query = ("SELECT CAST(group_concat(topic_id) AS BLOB), CAST(group_concat(length(data)) AS BLOB), "
+             "CAST(group_concat(data, '') AS BLOB) FROM (SELECT topic_id, data FROM messages WHERE topic_id IN "
+             f"({','.join('?' * len(ids))}) AND timestamp >= ? AND timestamp < ? ORDER BY timestamp, id)")
+    for start in range(first, last + 1, span):
+        topics, lengths, data = storage.db.execute(query, (*ids, start, start + span)).fetchone()
+        if topics is None:
+            continue
+        cids = to_reader[np.fromstring(topics, dtype=np.int64, sep=",")]
+        lengths = np.fromstring(lengths, dtype=np.int64, sep=",")
+        starts = np.cumsum(lengths) - lengths
+        if len(cids) != len(lengths) or starts[-1] + lengths[-1] != len(data):
+            raise RecordingError(f"storage '{storage.path}': messages table not read whole")
+        buf = np.frombuffer(data, dtype=np.uint8)
+        decoded = {}
+        for cid in np.unique(cids).tolist():
+            at = cids == cid
+            decoded[cid] = _decode_records(buf, starts[at], lengths[at], *fields[cid], store)
+        yield cids, decoded
+
+
+def _decode_records(buf, starts, sizes, msgtype, field, store):
+    """(stamps, values) of the messages at ``buf[start:start + size]``, decoded a byte length at a time."""
+    if len(sizes) and sizes[0] == sizes[-1] and (sizes == sizes[0]).all():
+        return cdr.decode_rows(_records(buf, starts, 0, int(sizes[0])), msgtype, field, store)
+    st, val = np.empty(len(starts), dtype=np.int64), np.empty(len(starts))
+    for size in np.unique(sizes).tolist():
+        at = sizes == size
+        st[at], val[at] = cdr.decode_rows(_records(buf, starts[at], 0, size), msgtype, field, store)
+    return st, val
 
 
 def _mcap_batches(storage, own, fields, store):
@@ -398,11 +414,7 @@ def _chunk_batch(buf, chunk, index, own, fields, store):
                 or np.any(cdr.column(head, 9, "<u2") != cid) or np.any(cdr.column(head, 15, "<u8").astype(np.int64) != times)
                 or times[0] < chunk.message_start_time or times[-1] > chunk.message_end_time):
             return None
-        st, val = np.empty(len(offsets), dtype=np.int64), np.empty(len(offsets))
-        for size in np.unique(length).tolist():
-            at = slice(None) if size == length[0] == length[-1] and (length == size).all() else length == size
-            rows = _records(buf, offsets[at], 31, size - 22)
-            st[at], val[at] = cdr.decode_rows(rows, *fields[own[cid].id], store)
+        st, val = _decode_records(buf, offsets + 31, length - 22, *fields[own[cid].id], store)
         per.append((times, offsets, np.full(len(times), own[cid].id), st, val))
     times, offsets, cids = (np.concatenate([p[i] for p in per]) for i in range(3))
     return cids[np.lexsort((offsets, times))], {p[2][0]: (p[3], p[4]) for p in per}
@@ -410,13 +422,15 @@ def _chunk_batch(buf, chunk, index, own, fields, store):
 
 def _records(buf, offsets, skip, size):
     """Bytes [offset + skip, offset + skip + size) of each record, as rows: a strided view when
-    the records are evenly spaced (a recorder writing fixed-size messages in turn), else a copy."""
+    the records are evenly spaced (a recorder writing fixed-size messages in turn), else a copy
+    (rows taken from the view of every size-byte window of ``buf``: one index per record, not
+    one per byte)."""
+    as_strided = np.lib.stride_tricks.as_strided
     step = int(offsets[1] - offsets[0]) if len(offsets) > 1 else size
     if step > 0 and np.all(np.diff(offsets) == step):
         start = int(offsets[0]) + skip
-        return np.lib.stride_tricks.as_strided(buf[start:], shape=(len(offsets), size), strides=(step, 1),
-                                               writeable=False)
-    return buf[(offsets + skip)[:, None] + np.arange(size)]
+        return as_strided(buf[start:], shape=(len(offsets), size), strides=(step, 1), writeable=False)
+    return as_strided(buf, shape=(len(buf) - size + 1, size), strides=(1, 1), writeable=False)[offsets + skip]
 
 
 def write_recording(path: str | Path, signals: dict[str, np.ndarray], storage: str = "mcap",
