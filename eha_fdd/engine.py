@@ -33,16 +33,24 @@ def from_args(args) -> Engine:
     return Engine(args.engine, args.workers, args.scheduler)
 
 
-def process_pool(workers: int):
+def process_pool(workers: int, preload: tuple[str, ...] = ()):
     """Worker processes forked from a clean server process ("forkserver"), never from the caller:
     a caller with threads running (rclpy's DDS threads, in tests or a node) would hand each
     forked worker locks and objects in an undefined state (seen: a worker segfaulting in its
     garbage collector after an in-process rclpy test).
+
+    The server imports ``preload`` (module names) once, before it forks any worker, so workers
+    start with them imported instead of each paying the imports (numpy, the detector: ~0.4 s of
+    CPU a worker). It applies when this process first starts its server; a server already
+    running keeps its own list (then the workers import what they need, with the same results).
     """
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("forkserver"))
+    context = multiprocessing.get_context("forkserver")
+    if preload:
+        context.set_forkserver_preload(list(preload))
+    return ProcessPoolExecutor(max_workers=workers, mp_context=context)
 
 
 class Engine:
@@ -58,6 +66,7 @@ class Engine:
             raise ParameterError(f"--scheduler {scheduler}: only with --engine dask")
         self.kind, self.workers, self.scheduler = kind, workers, scheduler
         self._pool = self._client = self._cluster = None
+        self._open = False
 
     def __enter__(self) -> Engine:
         if self.kind == "dask":
@@ -75,9 +84,14 @@ class Engine:
                 self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                              host="127.0.0.1", dashboard_address=None)
                 self._client = Client(self._cluster)
-        elif self.workers > 1:
-            self._pool = process_pool(self.workers)
+        self._open = True
         return self
+
+    def _local(self, fn: Callable):
+        """The local pool, started at the first jobs so that its workers fork with ``fn``'s module imported."""
+        if self._pool is None and self._open and self.workers > 1:
+            self._pool = process_pool(self.workers, preload=(fn.__module__,))
+        return self._pool
 
     def __exit__(self, *exc) -> None:
         if self._pool is not None:
@@ -86,6 +100,7 @@ class Engine:
             if part is not None:
                 part.close()
         self._pool = self._client = self._cluster = None
+        self._open = False
 
     def map(self, fn: Callable, jobs: Iterable) -> Iterator:  # noqa: A003 (the executors' own name)
         """``fn(job)`` of every job, in job order."""
@@ -95,7 +110,7 @@ class Engine:
             for future in futures:
                 yield future.result()
                 future.release()
-        elif self._pool is not None:
+        elif self._local(fn) is not None:
             yield from self._pool.map(fn, jobs)
         else:
             yield from map(fn, jobs)
@@ -112,7 +127,7 @@ class Engine:
             for future in as_completed(futures):
                 yield index[future.key], future.result()
                 future.release()
-        elif self._pool is not None:
+        elif self._local(fn) is not None:
             from concurrent.futures import as_completed
             futures = {self._pool.submit(fn, job): i for i, job in enumerate(jobs)}
             for future in as_completed(futures):

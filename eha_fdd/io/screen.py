@@ -20,7 +20,7 @@ from ..core.params import DetectorParams
 from ..core.spec import ParameterError
 from ..engine import Engine
 from .progress import bar
-from .recordings import RecordingError
+from .recordings import RecordingError, storage_files
 from .replay import replay_with_margin
 
 METADATA = "metadata.yaml"
@@ -47,6 +47,14 @@ def find_recordings(roots: list[str | Path]) -> list[Path]:
                 found.append(Path(dirpath))
                 dirnames[:] = []
     return found
+
+
+def _stored_bytes(bag: str) -> int:
+    """Bytes of a recording's storage files (0 where they cannot be listed: its line will say why)."""
+    try:
+        return sum(f.stat().st_size for f in storage_files(Path(bag)))
+    except OSError:
+        return 0
 
 
 def screen_one(job: tuple[str, DetectorParams]) -> dict:
@@ -95,7 +103,8 @@ def screen(roots: list[str | Path], out_file: str | Path, det_params: DetectorPa
                              + ", ".join(f"'{r}'" for r in roots))
     old = read_lines(out_file)
     done = {line["bag"] for line in old}
-    todo = [str(b) for b in bags if str(b) not in done]
+    # the longest first: the last jobs to finish are then short ones, keeping every worker busy to the end
+    todo = sorted((str(b) for b in bags if str(b) not in done), key=_stored_bytes, reverse=True)
     new = []
     with open(out_file, "a+b") as f:
         cut_short = f.seek(0, os.SEEK_END) and (f.seek(-1, os.SEEK_END), f.read(1))[1] != b"\n"
