@@ -9,8 +9,10 @@ without zstd). Measured in one run per recording: the baseline (rosbags ``deseri
 every message of the four input topics, nothing else), ``eha-fdd replay --json`` end to end (a
 fresh ``python -m eha_fdd.app.cli`` process running this checkout: start-up, reading, pairing,
 detection; best of N), and, in this process, where its time goes: reading (decode + pairing,
-``stream_recording``) and ``Detector.run`` over the batches. ``--before TREE`` also runs the
-end-to-end replay of another checkout (e.g. a worktree of the base commit), alternating with this
+``stream_recording``) and ``Detector.run`` over the batches. The end-to-end replay reads the
+observer design from its disk cache (``observers.cache_dir``, filled by the first run); it is
+also run once more with an empty cache (design computed, scipy imported). ``--before TREE`` also
+runs the end-to-end replay of another checkout (e.g. a worktree of the base commit), alternating with this
 one so both see the same load. CPU time of the process is the figure; wall time is printed (the
 machine is shared: it mostly measures the neighbours).
 """
@@ -19,6 +21,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -73,19 +76,26 @@ def split_s(bag: Path) -> tuple[tuple[float, float], tuple[float, float], int]:
     return (read[0] + last[0], read[1] + last[1]), tuple(detect), n
 
 
-def end_to_end_s(bag: Path, tree: Path) -> tuple[float, float, dict]:
+def end_to_end_s(bag: Path, tree: Path, **env: str) -> tuple[float, float, dict]:
     """Wall and CPU seconds of ``eha-fdd replay BAG --json`` in its own process running the code
-    of ``tree``, and its verdict.
+    of ``tree`` (``env``: more environment variables), and its verdict.
     """
     t0 = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-m", "eha_fdd.app.cli", "replay", str(bag), "--json"],
-                            stdout=subprocess.PIPE, cwd=tree, env=dict(os.environ, PYTHONPATH=str(tree)))
+                            stdout=subprocess.PIPE, cwd=tree, env=dict(os.environ, PYTHONPATH=str(tree), **env))
     out = proc.stdout.read()
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
     if status:
         raise SystemExit(f"eha-fdd replay {bag} ({tree}) failed")
     return wall, usage.ru_utime + usage.ru_stime, json.loads(out)
+
+
+def cold_end_to_end_s(bag: Path) -> tuple[float, float, dict]:
+    """``end_to_end_s`` of this checkout with an empty design cache: the observer design computed
+    (scipy imported), not read from disk."""
+    with tempfile.TemporaryDirectory() as empty:
+        return end_to_end_s(bag, HERE_TREE, EHA_FDD_CACHE_DIR=empty)
 
 
 def best_end_to_end(bag: Path, trees: list[Path], repeat: int) -> list[tuple[float, float, dict]]:
@@ -110,12 +120,15 @@ def main(minutes: float, before: Path | None, repeat: int, save: bool) -> None:
         read, detect, n = split_s(bag)
         ends = best_end_to_end(bag, trees, repeat)
         wall, cpu, verdict = ends[0]
+        cold = min((cold_end_to_end_s(bag) for _ in range(repeat)), key=lambda r: r[1])
         assert verdict["samples"] == n, (verdict, n)
         load = os.getloadavg()[0]
         print(f"{name}: {bag} ({span:g} s at 1 kHz, {n} samples); CPU s (wall s) = x real time on CPU (wall); "
               f"load average {load:.1f} on {os.cpu_count()} cores")
         rows = [("baseline rosbags deserialize_cdr", base), ("reading (decode + pairing)", read),
-                ("Detector.run over the batches", detect), ("eha-fdd replay --json end to end", (cpu, wall))]
+                ("Detector.run over the batches", detect), ("eha-fdd replay --json end to end", (cpu, wall)),
+                ("  the same, no design cache", (cold[1], cold[0]))]
+        assert cold[2] == verdict, (cold[2], verdict)
         if before:
             rows.append((f"  the same, {before}", (ends[1][1], ends[1][0])))
             assert ends[1][2] == verdict, (ends[1][2], verdict)
@@ -131,6 +144,8 @@ def main(minutes: float, before: Path | None, repeat: int, save: bool) -> None:
             ratio += f"; before (base commit): {span / ends[1][1]:.0f}x, now {ends[1][1] / cpu:.2f}x faster"
         record("replay_speed", f"eha-fdd replay end to end, CPU time, {tag}", span / cpu, "x real time",
                f"≥ {TARGET_X}x", baseline, ratio + f"; best of {repeat}", span / cpu >= TARGET_X)
+        record("replay_speed", f"eha-fdd replay end to end, no design cache (scipy imported), CPU time, {tag}",
+               span / cold[1], "x real time", "", baseline, f"best of {repeat}")
         record("replay_speed", f"reading (decode + pairing), CPU time, {tag}", span / read[0], "x real time",
                "", baseline, f"{base[0] / read[0]:.1f}x the baseline")
         record("replay_speed", f"Detector.run share of replay, CPU time, {tag}", span / detect[0], "x real time",

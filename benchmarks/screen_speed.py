@@ -1,13 +1,17 @@
 """Fleet screening throughput: `eha-fdd screen` with one process against the engines' workers.
 
-    python benchmarks/screen_speed.py [RECORDINGS] [MINUTES] [--workers N] [--no-record]
+    python benchmarks/screen_speed.py [RECORDINGS] [MINUTES] [--workers N] [--repeat N] [--no-record]
 
-A fleet of RECORDINGS (default 16) recordings of MINUTES (default 2) each, as a rig's recorder
-writes them (``synthetic_bag.field_bag``, MCAP and SQLite3, with and without zstd, in turn; each
-its own directory of hard links to the files). Screened by fresh `eha-fdd screen` processes of
-this checkout: ``--workers 1`` (in this one process), ``--engine local --workers N`` and
-``--engine dask --workers N`` (a LocalCluster), each into a new file. Throughput is recordings
-per wall second of the whole command (start-up included); the lines must be the same for all three.
+A fleet of RECORDINGS (default 16) recordings of MINUTES (default 10: start-up is then a few per
+cent of the work, as in a real fleet, not most of it) each, as a rig's recorder writes them
+(``synthetic_bag.field_bag``, MCAP and SQLite3, with and without zstd, in turn; each its own
+directory of hard links to the files). Screened by fresh `eha-fdd screen` processes of this
+checkout: ``--workers 1`` (in this one process), ``--engine local --workers N`` and ``--engine
+dask --workers N`` (a LocalCluster), each into a new file, the three in turn ``--repeat`` times
+(the best wall time of each counts: the machine is shared). Throughput is recordings per wall
+second of the whole command (start-up included); the lines must be the same for all three. CPU
+is the command's and the children it waits for: the local engine's workers are the forkserver's
+children, not counted there.
 """
 import argparse
 import json
@@ -53,11 +57,13 @@ def screened(root: Path, out: Path, *engine: str) -> tuple[float, float, list[di
     return wall, usage.ru_utime + usage.ru_stime, lines
 
 
-def main(recordings: int, minutes: float, workers: int, save: bool) -> None:
+def main(recordings: int, minutes: float, workers: int, repeat: int, save: bool) -> None:
     root = fleet(recordings, minutes)
     runs = {"one process": ["--workers", "1"], f"local, {workers} workers": ["--workers", str(workers)],
             f"dask LocalCluster, {workers} workers": ["--engine", "dask", "--workers", str(workers)]}
-    results = {name: screened(root, ROOT / f"screen-{k}.jsonl", *args) for k, (name, args) in enumerate(runs.items())}
+    tries = [{name: screened(root, ROOT / f"screen-{k}.jsonl", *args) for k, (name, args) in enumerate(runs.items())}
+             for _ in range(repeat)]
+    results = {name: min((t[name] for t in tries), key=lambda r: r[0]) for name in runs}
     load = os.getloadavg()[0]
     one_wall, _, one_lines = results["one process"]
     assert len(one_lines) == recordings and all("error" not in x for x in one_lines), one_lines
@@ -74,14 +80,15 @@ def main(recordings: int, minutes: float, workers: int, save: bool) -> None:
                    f"eha-fdd screen throughput, {name}, {recordings} x {minutes:g}-min field recordings",
                    recordings / wall, "recordings/s", f"≥ {TARGET}x one process",
                    f"one process: {recordings / one_wall:.2f} recordings/s", f"{speedup:.2f}x one process; "
-                   f"lines identical; load avg {load:.1f}", speedup >= TARGET)
+                   f"lines identical; best of {repeat}; load avg {load:.1f}", speedup >= TARGET)
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("recordings", nargs="?", type=int, default=16)
-    ap.add_argument("minutes", nargs="?", type=float, default=2.0)
+    ap.add_argument("minutes", nargs="?", type=float, default=10.0)
     ap.add_argument("--workers", type=int, default=os.cpu_count())
+    ap.add_argument("--repeat", type=int, default=2, help="runs of each configuration; the best counts")
     ap.add_argument("--no-record", action="store_true", help="print only, leave results.json alone")
     a = ap.parse_args()
-    main(a.recordings, a.minutes, a.workers, not a.no_record)
+    main(a.recordings, a.minutes, a.workers, a.repeat, not a.no_record)

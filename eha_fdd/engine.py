@@ -81,8 +81,13 @@ class Engine:
                 except OSError as exc:
                     raise ParameterError(f"--scheduler {self.scheduler}: cannot connect ({exc})") from None
             else:
-                self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                             host="127.0.0.1", dashboard_address=None)
+                import dask
+
+                # the workers' statistical profiler samples the running task's stack every 10 ms,
+                # in a thread that takes the GIL from it: a cost to every job, for a dashboard not shown
+                with dask.config.set({"distributed.worker.profile.enabled": False}):
+                    self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                                 host="127.0.0.1", dashboard_address=None)
                 self._client = Client(self._cluster)
         self._open = True
         return self
