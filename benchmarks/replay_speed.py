@@ -93,7 +93,8 @@ def end_to_end_s(bag: Path, tree: Path, **env: str) -> tuple[float, float, dict]
 
 def cold_end_to_end_s(bag: Path) -> tuple[float, float, dict]:
     """``end_to_end_s`` of this checkout with an empty design cache: the observer design computed
-    (scipy imported), not read from disk."""
+    (scipy imported), not read from disk.
+    """
     with tempfile.TemporaryDirectory() as empty:
         return end_to_end_s(bag, HERE_TREE, EHA_FDD_CACHE_DIR=empty)
 

@@ -231,7 +231,8 @@ def test_live_decoder_equals_the_typed_path_and_the_encoder_rclpy():
 def test_bulk_reading_is_rosbags_order_and_values(tmp_path, monkeypatch, storage, batch):
     """The bulk readers (SQLite3 aggregates per log-time range, MCAP chunk indexes) yield what
     ``rosbags``' ``Reader.messages`` does, in its order: log times written out of order and tied
-    across topics, messages of several byte lengths on one topic, a topic not read between."""
+    across topics, messages of several byte lengths on one topic, a topic not read between.
+    """
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     from eha_fdd.io import recordings

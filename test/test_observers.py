@@ -265,7 +265,8 @@ def test_measurement_noise_does_not_bias_the_estimate(sim, noise_run, structure)
 
 def test_designs_from_the_disk_cache_are_the_computed_ones(tmp_path, monkeypatch):
     """``_stored``: a cold cache is filled, a warm one gives the same arrays bit for bit, and a
-    damaged, unusable or switched-off cache only means computing again."""
+    damaged, unusable or switched-off cache only means computing again.
+    """
     from eha_fdd.core import observers
 
     def fresh(structure):   # past the per-process memo, to reach the cache

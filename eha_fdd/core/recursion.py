@@ -32,6 +32,7 @@ def first_order(a, x: np.ndarray, y0=0.0) -> np.ndarray:
     -------
     ndarray, shape (N,)
         y [U]; complex if any of ``a``, ``x``, ``y0`` is. Empty for empty ``x``.
+
     """
     x = np.asarray(x)
     y = x.astype(np.result_type(a, x, y0), copy=True)
