@@ -150,3 +150,4 @@
       publish_optional: false  # [-] also publish chamber pressures and load-simulator signals; interface contract (optional topics); off: 6 more topics at 1 kHz cost the Python node about half a core
       max_catch_up: 50  # [samples] most samples published in one late timer tick; chosen: 50 ms
       wait_for_subscribers_s: 5.0  # [s] wait this long for readers of the input topics before the first sample; chosen: DDS discovery on localhost takes < 1 s
+      publish_clock: false  # [-] publish /clock (rosgraph_msgs/Clock) with the stamp of the newest sample, for nodes run with use_sim_time; chosen: the simulator is the clock of a use_sim_time system, as Gazebo is; once per tick (1 kHz), so a node's time is never a sample behind the data

@@ -7,7 +7,7 @@ bridge read their topics from here, and the README's topic table is checked agai
 rclpy profile.
 
 Names are relative (``eha/position``): a node's namespace moves them all; a recording stores them
-absolute (``Topic.path``, ``/eha/position``). ``/diagnostics`` is absolute by ROS convention.
+absolute (``Topic.path``, ``/eha/position``). ``/diagnostics`` and ``/clock`` are absolute by ROS convention.
 """
 from __future__ import annotations
 
@@ -31,6 +31,8 @@ INPUT_QOS = Qos(depth=1000, reliable=False)
 # the jam decision and the bench's lock: late joiners see the last value (contract: depth 1)
 LATCHED_QOS = Qos(depth=1, transient_local=True)
 STATUS_QOS = Qos(depth=10)
+# /clock: what rclpy's and rclcpp's time sources subscribe with (rclcpp::ClockQoS: best effort, depth 1)
+CLOCK_QOS = Qos(depth=1, reliable=False)
 
 
 @dataclass(frozen=True)
@@ -60,6 +62,7 @@ VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
 BOOL = "std_msgs/msg/Bool"
 HEADER = "std_msgs/msg/Header"
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+CLOCK = "rosgraph_msgs/msg/Clock"
 
 # --- inputs: the four required topics, in the order of a sample (``core.pipeline.Estimator.step``) ---
 TORQUE = Topic("eha/torque_command", JOINT_STATE, "effort", "N*m", "servo-motor torque command", "rig / bench")
@@ -119,13 +122,16 @@ JAM_STAMP = Topic("eha_fdd/jam_stamp", HEADER, "stamp", "s",
 DIAGNOSTICS = Topic("/diagnostics", DIAGNOSTIC_ARRAY, "status", "-",
                     "OK / WARN / ERROR (jam) / STALE per node task, values as key/values", "all nodes", STATUS_QOS)
 LOCKED = Topic("bench/locked", BOOL, "data", "-", "ground truth of the bench's lock", "bench", LATCHED_QOS)
+SIM_CLOCK = Topic("/clock", CLOCK, "clock", "s",
+                  "the stamp of the bench's newest sample, once per bench tick (live.publish_clock): the time of "
+                  "nodes run with use_sim_time", "bench", CLOCK_QOS)
 
 # what the detector publishes per sample, and what the annotated recordings and the live view carry
 DETECTOR_OUTPUTS = (DISTURBANCE,)
 REPLAY_OUTPUTS = (*DETECTOR_OUTPUTS, INDICATORS, JAM)
 # every topic of the contract and the project, in the README's order
 ALL = (*INPUTS, LOAD_FORCE, *PRESSURES, *LOAD_SIM, *DETECTOR_OUTPUTS, LOAD_SIM_FORCE, INDICATORS, JAM, JAM_STAMP,
-       DIAGNOSTICS, LOCKED)
+       DIAGNOSTICS, LOCKED, SIM_CLOCK)
 
 # node names: the sections of a parameter file (``node: ros__parameters:``) the project reads
 NODES = ("detector", "evaluator", "bench")
@@ -143,6 +149,8 @@ def topic_table() -> str:
         qos = ""
         if t.qos.transient_local:
             qos = f" (reliable, transient_local, depth {t.qos.depth})"
+        elif not t.qos.reliable:
+            qos = f" (best effort, depth {t.qos.depth})"
         field = f"{t.field}[0]" if t.msgtype == JOINT_STATE else t.field
         rows.append(f"| `{t.name}` | `{t.msgtype.replace('/msg/', '/')}`{qos} | {t.publisher} | `{field}` | {t.unit} "
                     f"| {t.meaning} |")

@@ -1,9 +1,10 @@
 """launch/eha_fdd.launch.py starts the processes of eha_fdd.ros.run.PROCESSES, as eha-fdd run does.
 
 launch and launch_ros are not installable here (no wheels): the launch file runs against minimal
-stand-ins that take launch_ros's argument names (a misspelt one raises TypeError) and record what
-it asks for. What that cannot show (launch_ros resolving the package, the processes coming up
-under ``ros2 launch``) is listed in the README; test_packaging.py shows the file is installed.
+stand-ins that take launch_ros's argument names (a misspelt one raises TypeError; LifecycleNode
+requires name and namespace, as launch_ros's does) and record what it asks for. What that cannot
+show (launch_ros resolving the package, the processes coming up under ``ros2 launch``, the lifecycle
+events) is listed in the README; test_packaging.py shows the file is installed.
 """
 import importlib.util
 import sys
@@ -12,7 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from eha_fdd.ros.run import PROCESSES, node_command
+from eha_fdd import contract
+from eha_fdd.ros.run import PROCESSES, node_command, time_overrides
 
 LAUNCH_FILE = Path(__file__).resolve().parents[1] / "launch" / "eha_fdd.launch.py"
 SHARE = "/opt/eha_ws/install/eha_fdd/share/eha_fdd"
@@ -36,9 +38,14 @@ class IfCondition:
 class Node:
     def __init__(self, *, executable, package=None, name=None, namespace=None, exec_name=None, parameters=None,
                  remappings=None, ros_arguments=None, arguments=None, condition=None, output="log"):
-        self.package, self.executable, self.namespace = package, executable, namespace
+        self.package, self.executable, self.namespace, self.name = package, executable, namespace, name
         self.ros_arguments, self.arguments, self.parameters = ros_arguments, arguments, parameters
         self.condition = condition
+
+
+class LifecycleNode(Node):
+    def __init__(self, *, name, namespace, **kwargs):
+        super().__init__(name=name, namespace=namespace, **kwargs)
 
 
 class LaunchDescription:
@@ -50,7 +57,7 @@ def _stand_ins():
     mods = {"launch": {"LaunchDescription": LaunchDescription}, "launch.actions": {"DeclareLaunchArgument":
             DeclareLaunchArgument}, "launch.conditions": {"IfCondition": IfCondition},
             "launch.substitutions": {"LaunchConfiguration": LaunchConfiguration}, "launch_ros": {},
-            "launch_ros.actions": {"Node": Node}, "ament_index_python": {},
+            "launch_ros.actions": {"Node": Node, "LifecycleNode": LifecycleNode}, "ament_index_python": {},
             "ament_index_python.packages": {"get_package_share_directory": lambda pkg: SHARE}}
     made = {}
     for name, attrs in mods.items():
@@ -79,7 +86,9 @@ def _perform(value, config):
 
 
 def _started(description, given):
-    """Each started process's (executable, namespace, --ros-args as launch_ros builds them)."""
+    """Each started process's (executable, lifecycle node or not, namespace, --ros-args as launch_ros builds
+    them).
+    """
     config = {e.name: e.default_value for e in description.entities if isinstance(e, DeclareLaunchArgument)}
     config.update(given)
     started = []
@@ -87,7 +96,9 @@ def _started(description, given):
         if node.condition is not None and _perform(node.condition.predicate, config) != "true":
             continue
         assert node.package == "eha_fdd" and not node.parameters and not node.arguments
-        started.append((node.executable, _perform(node.namespace, config),
+        managed = isinstance(node, LifecycleNode)
+        assert node.name == (node.executable if managed else None)   # a lifecycle node keeps its own name
+        started.append((node.executable, managed, _perform(node.namespace, config),
                         [_perform(a, config) for a in node.ros_arguments]))
     return started
 
@@ -107,12 +118,16 @@ def test_launch_arguments(description):
 @pytest.mark.parametrize("given", [{}, {"namespace": "/left", "bench": "false", "foxglove": "true",
                                         "use_sim_time": "true", "params_file": "/tmp/mine.yaml"}])
 def test_launch_starts_what_eha_fdd_run_starts(description, given):
-    """Per table entry switched on: the same executable and the same --ros-args as node_command."""
+    """Per table entry switched on: the same executable, as a LifecycleNode where it is one, and the same
+    --ros-args as node_command (use_sim_time on each node, and /clock from the bench).
+    """
     config = {"namespace": "", "params_file": f"{SHARE}/config/eha_fdd.yaml", "use_sim_time": "false",
               "bench": "true", "foxglove": "false", **given}
     want = []
     for p in PROCESSES:
         if p.switch is None or config[p.switch] == "true":
-            cmd = node_command(p.executable, config["params_file"], {"use_sim_time": config["use_sim_time"]})
-            want.append((p.executable, config["namespace"], cmd[cmd.index("--ros-args") + 1:]))
+            cmd = node_command(p.executable, config["params_file"], time_overrides(p, config["use_sim_time"]))
+            want.append((p.executable, p.managed, config["namespace"], cmd[cmd.index("--ros-args") + 1:]))
     assert _started(description, given) == want
+    assert {p.executable for p in PROCESSES if p.managed} == set(contract.NODES)
+    assert [p.executable for p in PROCESSES if p.clock] == ["bench"]

@@ -1,5 +1,5 @@
 """Managed nodes driven as a lifecycle manager drives them (lifecycle_msgs services from a client node),
-and the timers without /clock under use_sim_time.
+and time: the timers without /clock under use_sim_time, and the nodes on the bench's /clock.
 """
 import pytest
 
@@ -14,12 +14,14 @@ from lifecycle_msgs.srv import ChangeState, GetState  # noqa: E402
 from rcl_interfaces.msg import Log, Parameter, ParameterType, ParameterValue  # noqa: E402
 from rcl_interfaces.srv import SetParameters  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import Bool  # noqa: E402
+from std_msgs.msg import Bool, Header  # noqa: E402
 
 from eha_fdd import contract  # noqa: E402
 from eha_fdd.core.params import DetectorParams  # noqa: E402
-from eha_fdd.ros.common import LATCHED_QOS, SENSOR_QOS, STATUS_QOS, set_stamp  # noqa: E402
+from eha_fdd.ros.common import LATCHED_QOS, SENSOR_QOS, STATUS_QOS, qos_profile, set_stamp  # noqa: E402
+from eha_fdd.ros.run import BY_NAME, time_overrides  # noqa: E402
 
 
 @pytest.fixture
@@ -177,3 +179,37 @@ def test_timers_run_with_sim_time_and_no_clock(ros):
     assert spin_until(node, lambda: len(jam) >= 3 and len(statuses) >= 2, 30.0), (jam, len(statuses))
     assert all(stamp.sec == 0 and stamp.nanosec == 0 for stamp, _ in statuses)
     assert _level(statuses[-1][1]) == 3    # STALE: no residuals, but reported
+
+
+def _seconds(stamp) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def test_nodes_follow_the_bench_clock(ros):
+    """The bench with live.publish_clock, the detector and evaluator with use_sim_time (as the launch file's
+    use_sim_time:=true sets them): /clock carries the bench's stamps, the jam is decided from its samples,
+    the jam flag comes every second after it, and every node stamps /diagnostics with the bench's time,
+    not the wall clock's (about 1.8e9 s) nor 0 (no /clock).
+    """
+    node, start = ros
+    for name in ("evaluator", "detector"):
+        start(name, time_overrides(BY_NAME[name], True))
+    start("bench", {**time_overrides(BY_NAME["bench"], True), "scenario.reference": "sine",
+                    "scenario.amplitude_m": 0.5e-3, "scenario.frequency_hz": 1.0, "scenario.load_n": 4000.0,
+                    "scenario.position_m": 0.05, "scenario.jam_s": 20.5})
+    clock, jam, jam_stamp, stamps = [], [], [], {}
+    node.create_subscription(Clock, contract.SIM_CLOCK.name, lambda m: clock.append(_seconds(m.clock)),
+                             qos_profile(contract.SIM_CLOCK.qos))
+    node.create_subscription(Bool, contract.JAM.name, lambda m: jam.append(m.data), LATCHED_QOS)
+    node.create_subscription(Header, contract.JAM_STAMP.name, lambda m: jam_stamp.append(_seconds(m.stamp)),
+                             LATCHED_QOS)
+    node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS.name,
+                             lambda m: stamps.update({s.name: _seconds(m.header.stamp) for s in m.status}),
+                             STATUS_QOS)
+    tasks = {"/bench: timer", "/detector: inputs", "/evaluator: jam"}
+    assert spin_until(node, lambda: jam_stamp and jam.count(True) >= 3 and tasks <= set(stamps), 90.0), \
+        (jam_stamp, jam, stamps)
+    assert 17.0 <= clock[0] and clock == sorted(clock)
+    assert 20.5 < jam_stamp[0] < 21.5
+    for task in tasks:
+        assert 17.0 <= stamps[task] <= clock[-1], (task, stamps[task], clock[-1])

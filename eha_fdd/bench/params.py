@@ -158,3 +158,7 @@ class LiveBenchParams:
     wait_for_subscribers_s: float = spec(5.0, "s", "chosen: DDS discovery on localhost takes < 1 s",
                                          "wait this long for readers of the input topics before the first sample",
                                          0.0, 600.0)
+    publish_clock: bool = spec(
+        False, "-", "chosen: the simulator is the clock of a use_sim_time system, as Gazebo is; once per tick "
+        "(1 kHz), so a node's time is never a sample behind the data",
+        "publish /clock (rosgraph_msgs/Clock) with the stamp of the newest sample, for nodes run with use_sim_time")

@@ -4,6 +4,7 @@ Publishes   eha/position, eha/motor_speed, eha/torque_command, eha/position_refe
             eha/load_force (WrenchStamped), and with bench.publish_optional eha/pressure_a|b,
             load_sim/pressure_a|b (FluidPressure), load_sim/position, load_sim/valve_command
             bench/locked (std_msgs/Bool, latched): ground truth of the mechanical lock
+            /clock (rosgraph_msgs/Clock, with live.publish_clock): the newest sample's stamp, once per tick
             /diagnostics: timer jitter and late samples
 Service     bench/lock (std_srvs/SetBool): engage (true) or release (false) the lock now
 Parameters  scenario.* (bench.params.ScenarioParams; changeable at run time except seed), bench.*,
@@ -21,6 +22,7 @@ from dataclasses import replace
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
@@ -30,7 +32,7 @@ from ..bench.params import BenchParams, LiveBenchParams, ScenarioParams
 from ..bench.scenarios import from_params
 from ..bench.simulate import OPTIONAL_SIGNALS, REQUIRED_SIGNALS, SIGNALS, BenchRun
 from ..core.params import ServiceParams
-from .common import LATCHED_QOS, SENSOR_QOS, STATUS_QOS, ManagedNode, publish_status, run_node
+from .common import LATCHED_QOS, SENSOR_QOS, STATUS_QOS, ManagedNode, publish_status, qos_profile, run_node
 
 _I = {name: i for i, name in enumerate(SIGNALS)}
 
@@ -58,6 +60,10 @@ class BenchNode(ManagedNode):
             msg.header.frame_id = "eha"
         self.pub_locked = self.create_lifecycle_publisher(Bool, contract.LOCKED.name, LATCHED_QOS)
         self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, contract.DIAGNOSTICS.name, STATUS_QOS)
+        self.pub_clock = self.create_lifecycle_publisher(Clock, contract.SIM_CLOCK.name,
+                                                         qos_profile(contract.SIM_CLOCK.qos)) \
+            if v["live"].publish_clock else None
+        self._clock_msg = Clock()
         self.create_service(SetBool, "bench/lock", self._on_lock)
         self._locked = None
         self._ticks: list[float] = []
@@ -99,12 +105,15 @@ class BenchNode(ManagedNode):
         self._behind_max = max(self._behind_max, behind)
         for n in range(min(behind, self.params.values["live"].max_catch_up)):
             if self.run.time_s() >= self.run.scenario.end_s:
-                return
+                break
             self._late += n > 0           # published after its own tick: caught up
             self._publish(self.run.step())
+        if self.pub_clock is not None and behind > 0:   # once per tick: the time of the newest sample
+            self.pub_clock.publish(self._clock_msg)
 
     def _publish(self, row: tuple) -> None:
         sec, nsec = divmod(int(round(row[0] * 1e9)), 1_000_000_000)
+        self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = sec, nsec
         for pub, m, field, i in self._joint_msgs:
             m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
             setattr(m, field, [row[i]])

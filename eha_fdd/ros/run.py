@@ -22,6 +22,8 @@ class Process:
     switch: str | None = None   # the launch argument that turns it on (None: always on)
     default_on: bool = True     # the switch's default
     parameters: bool = True     # takes the parameter file
+    managed: bool = True        # a lifecycle node (common.ManagedNode), named as its executable
+    clock: bool = False         # publishes /clock when the others run on it (use_sim_time)
 
     @property
     def module(self) -> str:
@@ -30,9 +32,16 @@ class Process:
 
 # in the order eha-fdd run starts them: the receivers first, the bench once they are up
 PROCESSES = (Process("evaluator"), Process("detector"),
-             Process("foxglove", switch="foxglove", default_on=False, parameters=False),
-             Process("bench", switch="bench"))
+             Process("foxglove", switch="foxglove", default_on=False, parameters=False, managed=False),
+             Process("bench", switch="bench", clock=True))
 BY_NAME = {p.executable: p for p in PROCESSES}
+
+
+def time_overrides(process: Process, use_sim_time) -> dict[str, object]:
+    """The parameters ``use_sim_time`` (bool, or the launch file's substitution) sets on ``process``:
+    use_sim_time itself, and /clock from the process that is the clock (live.publish_clock).
+    """
+    return {"use_sim_time": use_sim_time, **({"live.publish_clock": use_sim_time} if process.clock else {})}
 
 
 def node_command(node: str, params_file: str | None, overrides: dict[str, object],
