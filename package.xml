@@ -17,6 +17,8 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
+  <!-- eha_fdd/jam_status: the message package beside this one (interfaces/eha_fdd_interfaces) -->
+  <exec_depend>eha_fdd_interfaces</exec_depend>
   <!-- the bench's /clock (live.publish_clock) -->
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

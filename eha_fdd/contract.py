@@ -63,6 +63,7 @@ BOOL = "std_msgs/msg/Bool"
 HEADER = "std_msgs/msg/Header"
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
 CLOCK = "rosgraph_msgs/msg/Clock"
+JAM_STATUS_MSG = "eha_fdd_interfaces/msg/JamStatus"   # the project's message (interfaces/eha_fdd_interfaces)
 
 # --- inputs: the four required topics, in the order of a sample (``core.pipeline.Estimator.step``) ---
 TORQUE = Topic("eha/torque_command", JOINT_STATE, "effort", "N*m", "servo-motor torque command", "rig / bench")
@@ -119,6 +120,10 @@ JAM = Topic("eha_fdd/jam", BOOL, "data", "-", "the jam decision, on every change
 JAM_STAMP = Topic("eha_fdd/jam_stamp", HEADER, "stamp", "s",
                   "input stamp of the sample that raised the jam flag (frame_id: the method); on every rise",
                   "evaluator", LATCHED_QOS)
+JAM_STATUS = Topic("eha_fdd/jam_status", JAM_STATUS_MSG, "state", "-",
+                   "the decision stamped with its last sample: state (0 warming up, 1 ok, 2 suspect, 3 jam, "
+                   "4 stale), latched, jam_stamp, method, the two indicators it ANDs and their thresholds, margin, "
+                   "samples, dropped; with every status and on every rise", "evaluator", LATCHED_QOS)
 DIAGNOSTICS = Topic("/diagnostics", DIAGNOSTIC_ARRAY, "status", "-",
                     "OK / WARN / ERROR (jam) / STALE per node task, values as key/values", "all nodes", STATUS_QOS)
 LOCKED = Topic("bench/locked", BOOL, "data", "-", "ground truth of the bench's lock", "bench", LATCHED_QOS)
@@ -131,7 +136,7 @@ DETECTOR_OUTPUTS = (DISTURBANCE,)
 REPLAY_OUTPUTS = (*DETECTOR_OUTPUTS, INDICATORS, JAM)
 # every topic of the contract and the project, in the README's order
 ALL = (*INPUTS, LOAD_FORCE, *PRESSURES, *LOAD_SIM, *DETECTOR_OUTPUTS, LOAD_SIM_FORCE, INDICATORS, JAM, JAM_STAMP,
-       DIAGNOSTICS, LOCKED, SIM_CLOCK)
+       JAM_STATUS, DIAGNOSTICS, LOCKED, SIM_CLOCK)
 
 # node names: the sections of a parameter file (``node: ros__parameters:``) the project reads
 NODES = ("detector", "evaluator", "bench")

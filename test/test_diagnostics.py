@@ -4,9 +4,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from conftest import dds_domain, ros_client, spin_until
+from conftest import DisturbanceFeed, dds_domain, ros_client, spin_until
 
-from eha_fdd.core.params import ServiceParams
+from eha_fdd.core.params import DetectorParams, ServiceParams
 
 AGGREGATOR = Path(__file__).resolve().parents[1] / "config" / "diagnostic_aggregator.yaml"
 # each node's /diagnostics task (the nodes' publish_status calls)
@@ -77,3 +77,46 @@ def test_every_nodes_status_carries_the_namespace_or_the_parameter_as_hardware_i
     assert {seen[n] for n in names if n.startswith("/right/")} == {"rig-7"}
     for name in names:
         assert _owner(name) == [name.split("/")[1]], name
+
+
+def test_jam_status_is_the_decision_stamped_beside_the_flag(client):
+    """eha_fdd/jam_status (eha_fdd_interfaces/JamStatus): STALE with the method's thresholds before any
+    residual; after a jam's residuals JAM, latched, the jam flag's stamp, the last sample's stamp, the two
+    indicators the status reports and a margin over 1; the samples counted.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    from eha_fdd_interfaces.msg import JamStatus
+    from std_msgs.msg import Header
+
+    from eha_fdd import contract
+    from eha_fdd.ros.common import LATCHED_QOS, STATUS_QOS
+
+    node, start = client
+    start("evaluator", {"detection.warmup_s": 0.0, "detection.method": "thesis"})
+    status, jam_stamp, diag = [], [], []
+    node.create_subscription(JamStatus, contract.JAM_STATUS.name, status.append, LATCHED_QOS)
+    node.create_subscription(Header, contract.JAM_STAMP.name, jam_stamp.append, LATCHED_QOS)
+    node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS.name,
+                             lambda m: diag.extend(s for s in m.status if s.name == "/evaluator: jam"), STATUS_QOS)
+    assert spin_until(node, lambda: status, 30.0)
+    d = DetectorParams().detection
+    first = status[0]
+    assert (first.state, first.latched, first.samples, list(first.indicators)) == (JamStatus.STATE_STALE, False, 0, [])
+    assert (first.hardware_id, first.method, first.header.frame_id) == ("eha", "thesis", contract.FRAME_ID)
+    assert list(first.indicator_names) == ["variance_n2_per_s2", "error_mean_m"]
+    assert list(first.thresholds) == [d.variance_threshold_n2_per_s2, d.error_threshold_m]
+
+    feed = DisturbanceFeed(node)
+    assert spin_until(node, lambda: feed.pub.get_subscription_count() > 0, 20.0)
+    feed(400, 1e6, 1e-3)          # variance ~1e12 >> its threshold, error 1 mm >> 0.098 mm
+    assert spin_until(node, lambda: jam_stamp and diag and status[-1].samples == 400
+                      and {kv.key: kv.value for kv in diag[-1].values}["jam"] == "True", 30.0)
+    last, values = status[-1], {kv.key: kv.value for kv in diag[-1].values}
+    assert (last.state, last.latched, last.dropped) == (JamStatus.STATE_JAM, True, 0)
+    assert last.jam_stamp == jam_stamp[0].stamp
+    assert (last.header.stamp.sec, last.header.stamp.nanosec) == (0, 400_000_000)   # the 400th sample, 1 ms apart
+    assert [f"{v:.4g}" for v in last.indicators] == [values["variance of disturbance rate [(N/s)^2]"],
+                                                     values["moving average |e| [m]"]]
+    assert last.margin >= 1.0
+    # sent on the rise too, stamped with the sample that raised the flag
+    assert any(s.state == JamStatus.STATE_JAM and s.header.stamp == s.jam_stamp for s in status)

@@ -17,7 +17,8 @@ KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "python3-yam
         "ament_flake8": "ament_flake8", "ament_pep257": "ament_pep257"}
 # ROS 2 packages: the import name is the package name, which is the key
 ROS_PACKAGES = {"rclpy", "rcl_interfaces", "std_msgs", "sensor_msgs", "geometry_msgs", "diagnostic_msgs",
-                "std_srvs", "rosidl_runtime_py", "lifecycle_msgs", "rosgraph_msgs"}
+                "std_srvs", "rosidl_runtime_py", "lifecycle_msgs", "rosgraph_msgs",
+                "eha_fdd_interfaces"}
 # imported only inside the feature that needs it: declared with the EHA_FDD_EXTRAS condition
 OPTIONAL = {"python3-matplotlib", "rosidl_runtime_py", "python3-distributed"}
 NO_ROSDEP_KEY = {"foxglove": "foxglove-sdk"}   # named in package.xml's comment instead

@@ -5,7 +5,9 @@
     python3 tools/bootstrap.py test [pytest args...] -> <venv>/bin/python -m pytest test [args, default -q]
 
 Creates/reuses <repo>/.venv and installs the requirements plus the repo (editable) into it,
-skipping pip when the stamp in the venv matches the current dependency files.
+skipping pip when the stamp in the venv matches the current dependency files; then builds the
+message package interfaces/eha_fdd_interfaces into the venv (cmake, a C and a C++ compiler), skipped
+while its sources and the dependency files are unchanged.
 """
 import hashlib
 import os
@@ -21,6 +23,8 @@ STAMP = VENV / ".bootstrap-stamp"
 # Everything that can change what pip would install.
 HASHED = ["requirements.txt", "requirements-dev.txt", "setup.py", "setup.cfg", "package.xml"]
 PROFILES = {"demo": "requirements.txt", "test": "requirements-dev.txt"}
+INTERFACES = REPO / "interfaces" / "eha_fdd_interfaces"
+INTERFACES_STAMP = VENV / ".interfaces-stamp"
 
 
 class BootstrapError(Exception):
@@ -84,6 +88,43 @@ def ensure_installed(profile):
     STAMP.write_text(f"{digest} {profile}\n")
 
 
+def interfaces_digest():
+    h = hashlib.sha256(deps_digest().encode())   # new generator wheels: build again
+    for p in sorted(q for q in INTERFACES.rglob("*") if q.is_file()):
+        h.update(str(p.relative_to(INTERFACES)).encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def ensure_interfaces():
+    """Build interfaces/eha_fdd_interfaces (rosidl: JamStatus) with the venv's ament_cmake and rosidl
+    wheels and install it into the venv as colcon would into an install prefix: the Python module into
+    site-packages, the type-support libraries into lib/, which the ROS wheels put on the library path.
+    """
+    digest = interfaces_digest()
+    if INTERFACES_STAMP.is_file() and INTERFACES_STAMP.read_text().strip() == digest:
+        return
+    missing = [tool for tool in ("cmake", "cc", "c++") if shutil.which(tool) is None]
+    if missing:
+        raise BootstrapError(f"building {INTERFACES.relative_to(REPO)} needs {', '.join(missing)} "
+                             "(Debian/Ubuntu: apt install cmake g++)")
+    build = VENV / "build" / INTERFACES.name
+    shutil.rmtree(build, ignore_errors=True)   # configured afresh: an old cache may name another venv
+    build.mkdir(parents=True)
+    build_log = build / "build.log"
+    env = dict(child_env(), CMAKE_PREFIX_PATH=str(VENV), AMENT_PREFIX_PATH=str(VENV))
+    log(f"building the message package {INTERFACES.relative_to(REPO)} into the venv (~15 s)")
+    steps = [["cmake", "-S", str(INTERFACES), "-B", str(build), f"-DCMAKE_INSTALL_PREFIX={VENV}",
+              f"-DPython3_EXECUTABLE={BIN / 'python'}", "-DBUILD_TESTING=OFF"],
+             ["cmake", "--build", str(build), "--target", "install", "--parallel", str(os.cpu_count() or 1)]]
+    with open(build_log, "w") as out:
+        for cmd in steps:
+            if subprocess.call(cmd, cwd=REPO, env=env, stdout=out, stderr=subprocess.STDOUT) != 0:
+                tail = build_log.read_text().splitlines()[-15:]
+                raise BootstrapError("building {} failed ({}); its output: {}\n{}".format(
+                    INTERFACES.relative_to(REPO), " ".join(cmd[:2]), build_log, "\n".join(tail)))
+    INTERFACES_STAMP.write_text(digest + "\n")
+
+
 def child_env():
     env = dict(os.environ)
     # Keep the demo/tests off the LAN unless the caller explicitly chose a discovery range.
@@ -111,6 +152,7 @@ def main(argv):
     profile, extra = argv[0], argv[1:]
     ensure_venv()
     ensure_installed(profile)
+    ensure_interfaces()
     if profile == "demo":
         cmd = [str(BIN / "eha-fdd"), "demo", *extra]
     else:

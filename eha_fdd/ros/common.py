@@ -8,6 +8,7 @@ import math
 import signal
 import sys
 import traceback
+from pathlib import Path
 from typing import Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -218,6 +219,26 @@ class ParameterBinding:
             return SetParametersResult(successful=True)
         except ParameterError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
+
+
+def with_interfaces(store):
+    """``store`` (a rosbags typestore) with the messages of eha_fdd_interfaces (``contract.JAM_STATUS_MSG``),
+    read from the .msg files that package installs in share/ of its prefix, whose lib/pythonX.Y/site-packages
+    holds its module (a colcon install, a ROS install, the venv): recordings and the Foxglove bridge then
+    carry them as any other message.
+    """
+    import eha_fdd_interfaces
+    from rosbags.typesys import get_types_from_msg
+
+    package = Path(eha_fdd_interfaces.__file__).parent
+    share = package.parents[3] / "share" / package.name / "msg"
+    types = {}
+    for path in sorted(share.glob("*.msg")):
+        types.update(get_types_from_msg(path.read_text(), f"{package.name}/msg/{path.stem}"))
+    if not types:
+        raise FileNotFoundError(f"{share}: no message definitions of {package.name} installed")
+    store.register(types)
+    return store
 
 
 def publish_status(node, publisher, task: str, hardware_id: str, level, message: str, values) -> None:

@@ -6,6 +6,8 @@ Publishes   eha_fdd/jam          std_msgs/Bool, reliable + transient_local depth
                                  every service.status_period_s
             eha_fdd/jam_stamp    std_msgs/Header, latched: stamp of the sample that raised the flag,
                                  frame_id the method (the verdict for programs: no text to parse)
+            eha_fdd/jam_status   eha_fdd_interfaces/JamStatus, latched: the decision stamped with its last sample,
+                                 state, indicators and thresholds; with every status and on every rise
             eha_fdd/indicators   geometry_msgs/Vector3Stamped x = variance of the disturbance rate
                                  [(N/s)^2], y = moving average of |e| [m], z = RMS flow mismatch [m/s];
                                  every service.indicator_decimation-th sample (viewing)
@@ -24,6 +26,7 @@ from __future__ import annotations
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from eha_fdd_interfaces.msg import JamStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Bool, Header
@@ -32,7 +35,7 @@ from std_srvs.srv import Trigger
 from .. import contract
 from ..core.params import DetectorParams
 from ..core.pairing import GapWatch
-from ..core.pipeline import METHOD_INPUTS, Evaluator
+from ..core.pipeline import LATCH_INPUTS, METHOD_INPUTS, Evaluator
 from ..core.spec import ParameterError
 from ..io.cdr import PATHS, MessageDecoder
 from .common import LATCHED_QOS, STATUS_QOS, ManagedNode, drain, finite, publish_status, run_node, sensor_qos, set_stamp
@@ -70,6 +73,7 @@ class EvaluatorNode(ManagedNode):
         qos = sensor_qos(svc.qos_depth)
         self.pub_jam = self.qos.publisher(Bool, contract.JAM.name, LATCHED_QOS)
         self.pub_jam_stamp = self.qos.publisher(Header, contract.JAM_STAMP.name, LATCHED_QOS)
+        self.pub_jam_status = self.qos.publisher(JamStatus, contract.JAM_STATUS.name, LATCHED_QOS)
         self.pub_ind = self.qos.publisher(Vector3Stamped, contract.INDICATORS.name, qos)
         self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, contract.DIAGNOSTICS.name, STATUS_QOS)
         self._decimation = svc.indicator_decimation
@@ -82,6 +86,7 @@ class EvaluatorNode(ManagedNode):
         self.jam_stamp: int | None = None
         self.samples = self.dropped = self.missing = 0
         self.last = None             # last Evaluation
+        self._last_values = None     # and its inputs (Evaluator.step's arguments)
         self._last_input = None
         self._missing_reported = 0
         self._gaps_reported = 0
@@ -111,13 +116,14 @@ class EvaluatorNode(ManagedNode):
         self.last_stamp = stamp
         was = self.evaluator.latch.jam
         ev = self.evaluator.step(*values)
-        self.last = ev
+        self.last, self._last_values = ev, values
         if ev.decision.jam and not was:   # the flag first: nothing else may delay it
             self._publish_jam()
             self.jam_stamp = stamp
             event = Header(frame_id=self.evaluator.method)
             set_stamp(event, stamp)
             self.pub_jam_stamp.publish(event)
+            self._publish_jam_status(stale=False, suspect=True)
             self.get_logger().warning(f"JAM detected at input stamp {stamp / 1e9:.3f} s")
         if self.samples % self._decimation == 0:
             out = Vector3Stamped()
@@ -177,7 +183,33 @@ class EvaluatorNode(ManagedNode):
                   ("missing", str(self.missing)),
                   ("restarts after gaps", str(self.gaps.gaps))]
         publish_status(self, self.pub_diag, "jam", self.hardware_id, level, message, values)
+        self._publish_jam_status(stale, bool(over))
         self.qos.publish_status(self.pub_diag, self.hardware_id)
+
+    def _publish_jam_status(self, stale: bool, suspect: bool) -> None:
+        """eha_fdd/jam_status: the decision as the status reports it, stamped with the last sample's stamp;
+        the indicators are the two the method's latch ANDs (core.pipeline.LATCH_INPUTS).
+        """
+        d, ev = self.params.values["detection"], self.last
+        msg = JamStatus(hardware_id=self.hardware_id, latched=self.evaluator.latch.jam, method=d.method,
+                        samples=self.samples, dropped=self.dropped)
+        msg.header.frame_id = contract.FRAME_ID
+        if self.last_stamp is not None:
+            set_stamp(msg.header, self.last_stamp)
+        if self.jam_stamp is not None:
+            msg.jam_stamp.sec, msg.jam_stamp.nanosec = divmod(self.jam_stamp, 1_000_000_000)
+        first, first_tau, second, second_tau = LATCH_INPUTS[d.method]
+        msg.indicator_names = [first, second]
+        msg.thresholds = [getattr(d, first_tau), getattr(d, second_tau)]
+        if ev is not None:
+            _, _, _, travel_m, push_n = self._last_values
+            msg.indicators = list(self.evaluator.latch_inputs(ev.variance_n2_per_s2, ev.error_mean_m,
+                                                              ev.flow_rms_m_per_s, travel_m, push_n, ev.cusum_n_s))
+            msg.margin = min(v / t for v, t in zip(msg.indicators, msg.thresholds))
+        msg.state = (JamStatus.STATE_JAM if msg.latched else JamStatus.STATE_STALE if stale
+                     else JamStatus.STATE_WARMING_UP if ev is None or not ev.armed
+                     else JamStatus.STATE_SUSPECT if suspect else JamStatus.STATE_OK)
+        self.pub_jam_status.publish(msg)
 
 
 def main(args=None) -> int:

@@ -16,7 +16,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from .. import contract
 from ..core.spec import ParameterError
 from ..io.recordings import _typestore
-from .common import qos_profile, run_node
+from .common import qos_profile, run_node, with_interfaces
 
 DEFAULT_PORT = 8765   # Foxglove's default WebSocket port
 # resolved relative to the node's namespace, like the detector's own topics
@@ -38,7 +38,7 @@ class FoxgloveBridge(Node):
             self.server = foxglove.start_server(name="eha_fdd", host="127.0.0.1", port=port)
         except Exception as exc:  # the SDK raises its own error types for a port in use
             raise ParameterError(f"--foxglove port {port}: cannot serve ({exc})") from None
-        store = _typestore()
+        store = with_interfaces(_typestore())
         self.channels = {}
         for topic in contract.ALL:
             name = self.resolve_topic_name(topic.name)

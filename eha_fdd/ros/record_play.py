@@ -175,7 +175,8 @@ def record(out_dir: str | Path, duration_s: float | None = None, topics: list[st
         raise LiveError(f"--flush-interval {flush_interval_s:g}: must be a positive number of seconds")
     selected = _select_topics(topics)
     classes = {t: message_class(mt) for t, mt in selected.items()}   # fail before creating anything
-    store = get_typestore(Stores.ROS2_JAZZY)
+    from .common import with_interfaces
+    store = with_interfaces(get_typestore(Stores.ROS2_JAZZY))
     plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
     writer = Writer(out, version=9, storage_plugin=plugin)
     try:
