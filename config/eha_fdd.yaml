@@ -54,7 +54,7 @@
       executor: events  # [-] rclpy executor of the node: single (SingleThreadedExecutor), multi (MultiThreadedExecutor), events (rclpy.experimental.EventsExecutor); benchmarks/live_pipeline.py (RESULTS.md): least CPU, lowest p99
       qos_depth: 1000  # [messages] history depth of the 1 kHz signal topics the node subscribes and publishes (qos_overrides set it per topic); chosen: 1 s of 1 kHz input survives a busy CPU
       indicator_decimation: 10  # [samples] eha_fdd/indicators carries every this-many-th sample (viewing only); chosen: 100 Hz is enough to watch; 1 kHz cost the evaluator a publish per sample (issue 18)
-      hardware_id: ''  # [-] hardware_id of the node's /diagnostics tasks; empty: the node's namespace without the leading '/', or 'eha' in the root namespace; diagnostic_msgs/DiagnosticStatus hardware_id; the namespace by default, so /left and /right report two actuators (config/diagnostic_aggregator.yaml)
+      hardware_id: ''  # [-] hardware_id of the node's /diagnostics tasks; empty: the node's namespace without the leading '/', or 'eha' in the root namespace; diagnostic_msgs/DiagnosticStatus hardware_id; the namespace by default, so /left and /right report two actuators (config/diagnostic_analyzers.yaml)
       autostart: true  # [-] configure and activate at start-up (a bad parameter ends the process); false: wait unconfigured for a lifecycle manager (lifecycle_msgs/srv/ChangeState); ROS 2 managed nodes (lifecycle); ros2 run, eha-fdd run and the demo need no lifecycle manager
     plausibility:  # Physical bounds of the input samples: a sample beyond one is a sensor or transport fault,
       position_limit_m: 0.2  # [m] bound on |position| and |position reference|; Section 4.2: 200 mm total stroke

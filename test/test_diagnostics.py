@@ -1,4 +1,4 @@
-"""hardware_id from service.hardware_id or the namespace, and config/diagnostic_aggregator.yaml."""
+"""hardware_id from service.hardware_id or the namespace, and config/diagnostic_analyzers.yaml."""
 from pathlib import Path
 
 import pytest
@@ -8,7 +8,7 @@ from conftest import DisturbanceFeed, dds_domain, ros_client, spin_until
 
 from eha_fdd.core.params import DetectorParams, ServiceParams
 
-AGGREGATOR = Path(__file__).resolve().parents[1] / "config" / "diagnostic_aggregator.yaml"
+ANALYZERS = Path(__file__).resolve().parents[1] / "config" / "diagnostic_analyzers.yaml"
 # each node's /diagnostics task (the nodes' publish_status calls)
 TASKS = {"detector": "inputs", "evaluator": "jam", "bench": "timer"}
 # (node, task) of every status the nodes send: the main ones and the incompatible-QoS one (QosEndpoints)
@@ -23,7 +23,7 @@ def test_hardware_id_is_the_parameter_else_the_namespace_else_eha():
 
 
 def _analyzers() -> dict:
-    return {k: v for k, v in yaml.safe_load(AGGREGATOR.read_text())["analyzers"]["ros__parameters"].items()
+    return {k: v for k, v in yaml.safe_load(ANALYZERS.read_text())["analyzers"]["ros__parameters"].items()
             if isinstance(v, dict)}
 
 

@@ -15,7 +15,10 @@ PKG = "eha_fdd"
 # the command and every process eha-fdd run and the launch file start
 SCRIPTS = ["eha-fdd", *(p.executable for p in PROCESSES)]
 # What a ROS workspace's src/eha_fdd would contain (no venv / build artefacts / git).
-PACKAGE_ENTRIES = ["package.xml", "setup.py", "setup.cfg", "resource", PKG, "config", "bags", "launch"]
+PACKAGE_ENTRIES = ["package.xml", "setup.py", "setup.cfg", "resource", PKG, "config", "bags", "launch", "interfaces"]
+INTERFACES = "eha_fdd_interfaces"
+# colcon stops at a package's directory: the message package inside this one is a base path of its own
+BASE_PATHS = [f"src/{PKG}", f"src/{PKG}/interfaces"]
 COPY_IGNORE = shutil.ignore_patterns(".venv", "build", "install", "log", ".git",
                                      "__pycache__", "*.egg-info", ".pytest_cache")
 
@@ -49,11 +52,16 @@ def test_colcon_build_installs_ament_layout(tmp_path):
         elif p.exists():
             shutil.copy2(p, src / name)
 
-    # Isolate from user colcon config and from any sourced ROS/colcon workspace.
+    # Isolate from user colcon config and from any sourced ROS/colcon workspace; the venv is the underlay
+    # (what sourcing /opt/ros/jazzy/setup.bash is on a ROS install) for the message package's CMake build.
     env = {k: v for k, v in os.environ.items()
            if k not in ("AMENT_PREFIX_PATH", "COLCON_PREFIX_PATH", "COLCON_DEFAULTS_FILE")}
     env["COLCON_HOME"] = str(tmp_path / "colcon_home")
-    proc = subprocess.run([str(colcon), "build", "--base-paths", "src"], cwd=tmp_path, env=env,
+    env["CMAKE_PREFIX_PATH"] = env["AMENT_PREFIX_PATH"] = sys.prefix
+    env["PATH"] = os.pathsep.join([str(Path(sys.executable).parent), env.get("PATH", "")])
+    proc = subprocess.run([str(colcon), "build", "--base-paths", *BASE_PATHS,
+                           "--cmake-args", f"-DPython3_EXECUTABLE={sys.executable}", "-DBUILD_TESTING=OFF"],
+                          cwd=tmp_path, env=env,
                           capture_output=True, text=True, timeout=300)
     pkg_log = tmp_path / "log" / "latest_build" / PKG / "stderr.log"
     details = (f"colcon exit {proc.returncode}\n--- stderr ---\n{_tail(proc.stderr)}"
@@ -67,10 +75,15 @@ def test_colcon_build_installs_ament_layout(tmp_path):
         exe = prefix / "lib" / PKG / script
         assert exe.is_file() and os.access(exe, os.X_OK), f"{exe} missing or not executable\n{details}"
     for rel in [f"share/{PKG}/package.xml", f"share/{PKG}/config/{PKG}.yaml", f"share/{PKG}/launch/{PKG}.launch.py",
-                f"share/{PKG}/config/diagnostic_aggregator.yaml",
+                f"share/{PKG}/config/diagnostic_analyzers.yaml",
                 f"share/ament_index/resource_index/packages/{PKG}"]:
         assert (prefix / rel).is_file(), f"{prefix / rel} missing\n{details}"
     assert (install / "setup.sh").is_file(), details
+    # the message package, importable from the workspace (not the venv's copy) once it is sourced
+    where = subprocess.run(["bash", "-c", f'. install/setup.sh && "{sys.executable}" -c "from {INTERFACES}.msg '
+                            f'import JamStatus; import {INTERFACES}; print({INTERFACES}.__file__)"'],
+                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert where.stdout.strip().startswith(str(install / INTERFACES)), f"{where.stdout!r}\n{where.stderr}"
 
     # Running the installed entry point proves the installed package is importable.
     cli = prefix / "lib" / PKG / "eha-fdd"

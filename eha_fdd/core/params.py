@@ -256,7 +256,7 @@ class ServiceParams:
                                      "eha_fdd/indicators carries every this-many-th sample (viewing only)",
                                      1, 1_000_000)
     hardware_id: str = spec("", "-", "diagnostic_msgs/DiagnosticStatus hardware_id; the namespace by default, so "
-                            "/left and /right report two actuators (config/diagnostic_aggregator.yaml)",
+                            "/left and /right report two actuators (config/diagnostic_analyzers.yaml)",
                             "hardware_id of the node's /diagnostics tasks; empty: the node's namespace without "
                             "the leading '/', or 'eha' in the root namespace")
 

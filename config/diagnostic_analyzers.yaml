@@ -4,7 +4,7 @@
 #   detector: qos      evaluator: qos   (WARN naming a topic whose QoS never matches)
 #
 #   ros2 run diagnostic_aggregator aggregator_node --ros-args \
-#     --params-file $(ros2 pkg prefix eha_fdd)/share/eha_fdd/config/diagnostic_aggregator.yaml
+#     --params-file $(ros2 pkg prefix eha_fdd)/share/eha_fdd/config/diagnostic_analyzers.yaml
 #   ros2 run rqt_robot_monitor rqt_robot_monitor        # the tree of /diagnostics_agg
 #
 # An actuator in another namespace gets a block like `left` below (its nodes' hardware_id is the
