@@ -56,3 +56,16 @@ def test_no_module_outside_the_contract_spells_a_topic():
         code = path.read_text()
         for name in names:
             assert f'"{name}"' not in code and f'"/{name}"' not in code, (path, name)
+
+
+def test_readme_rosbag2_regex_records_the_contract_topics():
+    """The README's ``ros2 bag record -e`` selects exactly the contract's topics (as ``eha-fdd record``), not
+    the graph's others: the lifecycle nodes' transition events, /rosout, /parameter_events.
+    """
+    import re
+
+    line = next(t for t in README.read_text().splitlines() if t.lstrip().startswith("ros2 bag record -s mcap"))
+    regex = re.compile(line.split("-e '")[1].split("'")[0])
+    assert all(regex.search(t.path) for t in contract.ALL)
+    others = ["/rosout", "/parameter_events", "/tf"] + [f"/{n}/transition_event" for n in contract.NODES]
+    assert not [t for t in others if regex.search(t)]

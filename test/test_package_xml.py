@@ -100,3 +100,23 @@ def test_every_test_import_has_its_rosdep_key():
     missing = {m: f for m, f in modules.items() if m not in KEYS and m not in ROS_PACKAGES or _key(m) not in declared}
     assert not missing, f"test imports without a test_depend: {missing}"
     assert "python3-colcon-common-extensions" in declared
+
+
+def test_the_message_package_declares_what_its_messages_use():
+    """interfaces/eha_fdd_interfaces: an ament_cmake rosidl package (rosidl_interface_packages, which
+    ``ros2 interface`` and the type-support lookup rely on), versioned and licensed as eha_fdd, depending on
+    exactly the message packages its fields name.
+    """
+    root = REPO / "interfaces" / "eha_fdd_interfaces"
+    pkg, (eha_fdd, _) = parse_package(root / "package.xml"), _package()
+    pkg.validate()
+    assert (pkg.name, pkg.get_build_type()) == ("eha_fdd_interfaces", "ament_cmake")
+    assert (pkg.version, pkg.licenses) == (eha_fdd.version, eha_fdd.licenses)
+    assert [g.name for g in pkg.member_of_groups] == ["rosidl_interface_packages"]
+    assert {d.name for d in pkg.buildtool_depends} == {"ament_cmake", "rosidl_default_generators"}
+    assert "rosidl_default_runtime" in {d.name for d in pkg.exec_depends}
+    used = {line.split()[0].split("/")[0] for path in (root / "msg").glob("*.msg")
+            for line in path.read_text().splitlines() if "/" in line.split("#")[0]}
+    assert {d.name for d in pkg.build_depends} == {d.name for d in pkg.exec_depends} - {"rosidl_default_runtime"} \
+        == used == {"builtin_interfaces", "std_msgs"}
+    assert contract.JAM_STATUS.msgtype.split("/")[0] == pkg.name
