@@ -150,4 +150,5 @@
       publish_optional: false  # [-] also publish chamber pressures and load-simulator signals; interface contract (optional topics); off: 6 more topics at 1 kHz cost the Python node about half a core
       max_catch_up: 50  # [samples] most samples published in one late timer tick; chosen: 50 ms
       wait_for_subscribers_s: 5.0  # [s] wait this long for readers of the input topics before the first sample; chosen: DDS discovery on localhost takes < 1 s
-      publish_clock: false  # [-] publish /clock (rosgraph_msgs/Clock) with the stamp of the newest sample, for nodes run with use_sim_time; chosen: the simulator is the clock of a use_sim_time system, as Gazebo is; once per tick (1 kHz), so a node's time is never a sample behind the data
+      publish_clock: false  # [-] publish /clock (rosgraph_msgs/Clock) with the stamp of the newest sample, for nodes run with use_sim_time; chosen: the simulator is the clock of a use_sim_time system, as Gazebo is
+      clock_hz: 40.0  # [Hz] rate of /clock with publish_clock (the nodes' time moves in steps of 1/rate); rosbag2's ros2 bag play --clock default; each /clock message costs every use_sim_time rclpy node: an idle evaluator +1.3 % of a core at 40 Hz, +3.7 % at 100 Hz, +14.5 % at 1 kHz (benchmarks/sim_clock_cost.py)

@@ -128,8 +128,8 @@ DIAGNOSTICS = Topic("/diagnostics", DIAGNOSTIC_ARRAY, "status", "-",
                     "OK / WARN / ERROR (jam) / STALE per node task, values as key/values", "all nodes", STATUS_QOS)
 LOCKED = Topic("bench/locked", BOOL, "data", "-", "ground truth of the bench's lock", "bench", LATCHED_QOS)
 SIM_CLOCK = Topic("/clock", CLOCK, "clock", "s",
-                  "the stamp of the bench's newest sample, once per bench tick (live.publish_clock): the time of "
-                  "nodes run with use_sim_time", "bench", CLOCK_QOS)
+                  "the stamp of the bench's newest sample, at live.clock_hz (live.publish_clock): the time of nodes "
+                  "run with use_sim_time", "bench", CLOCK_QOS)
 
 # what the detector publishes per sample, and what the annotated recordings and the live view carry
 DETECTOR_OUTPUTS = (DISTURBANCE,)

@@ -159,6 +159,10 @@ class LiveBenchParams:
                                          "wait this long for readers of the input topics before the first sample",
                                          0.0, 600.0)
     publish_clock: bool = spec(
-        False, "-", "chosen: the simulator is the clock of a use_sim_time system, as Gazebo is; once per tick "
-        "(1 kHz), so a node's time is never a sample behind the data",
+        False, "-", "chosen: the simulator is the clock of a use_sim_time system, as Gazebo is",
         "publish /clock (rosgraph_msgs/Clock) with the stamp of the newest sample, for nodes run with use_sim_time")
+    clock_hz: float = spec(
+        40.0, "Hz", "rosbag2's ros2 bag play --clock default; each /clock message costs every use_sim_time rclpy "
+        "node: an idle evaluator +1.3 % of a core at 40 Hz, +3.7 % at 100 Hz, +14.5 % at 1 kHz "
+        "(benchmarks/sim_clock_cost.py)",
+        "rate of /clock with publish_clock (the nodes' time moves in steps of 1/rate)", 0.0, 1000.0, low_open=True)

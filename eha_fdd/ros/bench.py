@@ -4,7 +4,7 @@ Publishes   eha/position, eha/motor_speed, eha/torque_command, eha/position_refe
             eha/load_force (WrenchStamped), and with bench.publish_optional eha/pressure_a|b,
             load_sim/pressure_a|b (FluidPressure), load_sim/position, load_sim/valve_command
             bench/locked (std_msgs/Bool, latched): ground truth of the mechanical lock
-            /clock (rosgraph_msgs/Clock, with live.publish_clock): the newest sample's stamp, once per tick
+            /clock (rosgraph_msgs/Clock, with live.publish_clock): the newest sample's stamp, live.clock_hz
             /diagnostics: timer jitter and late samples
 Service     bench/lock (std_srvs/SetBool): engage (true) or release (false) the lock now
 Parameters  scenario.* (bench.params.ScenarioParams; changeable at run time except seed), bench.*,
@@ -71,6 +71,8 @@ class BenchNode(ManagedNode):
         self._behind_max = 0
         self.steady_timer(self.T, self._tick)
         self.steady_timer(1.0, self._status)
+        if self.pub_clock is not None:
+            self.steady_timer(1.0 / v["live"].clock_hz, self._publish_clock)
 
     def activated(self) -> None:
         self._t0 = time.monotonic()
@@ -105,10 +107,12 @@ class BenchNode(ManagedNode):
         self._behind_max = max(self._behind_max, behind)
         for n in range(min(behind, self.params.values["live"].max_catch_up)):
             if self.run.time_s() >= self.run.scenario.end_s:
-                break
+                return
             self._late += n > 0           # published after its own tick: caught up
             self._publish(self.run.step())
-        if self.pub_clock is not None and behind > 0:   # once per tick: the time of the newest sample
+
+    def _publish_clock(self) -> None:
+        if self.run.k > 0:   # the newest sample's stamp; none before the first (time stays 0, "not set")
             self.pub_clock.publish(self._clock_msg)
 
     def _publish(self, row: tuple) -> None:
