@@ -54,7 +54,7 @@
       executor: events  # [-] rclpy executor of the node: single (SingleThreadedExecutor), multi (MultiThreadedExecutor), events (rclpy.experimental.EventsExecutor); benchmarks/live_pipeline.py (RESULTS.md): least CPU, lowest p99
       qos_depth: 1000  # [messages] history depth of the 1 kHz signal topics the node subscribes and publishes (qos_overrides set it per topic); chosen: 1 s of 1 kHz input survives a busy CPU
       indicator_decimation: 10  # [samples] eha_fdd/indicators carries every this-many-th sample (viewing only); chosen: 100 Hz is enough to watch; 1 kHz cost the evaluator a publish per sample (issue 18)
-      hardware_id: ''  # [-] hardware_id of the node's /diagnostics tasks; empty: the node's namespace without the leading '/', or 'eha' in the root namespace; diagnostic_msgs/DiagnosticStatus hardware_id; the namespace by default, so /left and /right report two actuators (config/diagnostic_aggregator.yaml)
+      hardware_id: ''  # [-] hardware_id of the node's /diagnostics tasks; empty: the node's namespace without the leading '/', or 'eha' in the root namespace; diagnostic_msgs/DiagnosticStatus hardware_id; the namespace by default, so /left and /right report two actuators (config/diagnostic_analyzers.yaml)
       autostart: true  # [-] configure and activate at start-up (a bad parameter ends the process); false: wait unconfigured for a lifecycle manager (lifecycle_msgs/srv/ChangeState); ROS 2 managed nodes (lifecycle); ros2 run, eha-fdd run and the demo need no lifecycle manager
     plausibility:  # Physical bounds of the input samples: a sample beyond one is a sensor or transport fault,
       position_limit_m: 0.2  # [m] bound on |position| and |position reference|; Section 4.2: 200 mm total stroke
@@ -150,3 +150,5 @@
       publish_optional: false  # [-] also publish chamber pressures and load-simulator signals; interface contract (optional topics); off: 6 more topics at 1 kHz cost the Python node about half a core
       max_catch_up: 50  # [samples] most samples published in one late timer tick; chosen: 50 ms
       wait_for_subscribers_s: 5.0  # [s] wait this long for readers of the input topics before the first sample; chosen: DDS discovery on localhost takes < 1 s
+      publish_clock: false  # [-] publish /clock (rosgraph_msgs/Clock) with the stamp of the newest sample, for nodes run with use_sim_time; chosen: the simulator is the clock of a use_sim_time system, as Gazebo is
+      clock_hz: 40.0  # [Hz] rate of /clock with publish_clock (the nodes' time moves in steps of 1/rate); rosbag2's ros2 bag play --clock default; each /clock message costs every use_sim_time rclpy node: an idle evaluator +1.3 % of a core at 40 Hz, +3.7 % at 100 Hz, +14.5 % at 1 kHz (benchmarks/sim_clock_cost.py)
