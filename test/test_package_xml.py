@@ -10,7 +10,7 @@ from eha_fdd import contract
 REPO = Path(__file__).resolve().parents[1]
 # import name -> rosdep key (rosdistro: rosdep/python.yaml; pip-type keys where Debian has no package)
 KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "python3-yaml", "tqdm": "python3-tqdm",
-        "distributed": "python3-distributed",
+        "distributed": "python3-distributed", "dask": "python3-distributed",   # distributed pulls in dask
         "control": "python-control-pip", "rosbags": "python3-rosbags-pip", "matplotlib": "python3-matplotlib",
         "catkin_pkg": "python3-catkin-pkg", "hypothesis": "python3-hypothesis", "pytest": "python3-pytest",
         "websockets": "python3-websockets", "mcap": "mcap-ros2-support", "mcap_ros2": "mcap-ros2-support",
