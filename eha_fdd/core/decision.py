@@ -34,6 +34,7 @@ class JamLatch:
     ----------
     jam : bool
         The latched flag.
+
     """
 
     def __init__(self, detect_threshold: float, error_threshold: float):
@@ -61,6 +62,7 @@ class JamLatch:
         -------
         detect, confirm : bool or ndarray of bool, shape (N,)
             i(t) and mu(t), each False where not armed.
+
         """
         # comparisons with nan are False: a nan indicator never raises the flag
         detect = armed & (indicator >= self.detect_threshold)     # i(t), Eq. 5.20
@@ -75,11 +77,13 @@ class JamLatch:
         indicator, error_mean : float
             The two indicators (see ``decide``).
         armed : bool
+            False while windows fill or the observer settles (no decision).
 
         Returns
         -------
         Decision
             detect, confirm, and the flag after this sample.
+
         """
         detect, confirm = self.decide(indicator, error_mean, armed)
         if detect and confirm:
@@ -92,11 +96,14 @@ class JamLatch:
         Parameters
         ----------
         indicator, error_mean : ndarray, shape (N,)
+            The two indicators per sample (see ``decide``).
         armed : ndarray of bool, shape (N,)
+            Per sample, as in ``step``.
 
         Returns
         -------
         detect, confirm, jam : ndarray of bool, shape (N,)
+
         """
         detect, confirm = self.decide(indicator, error_mean, armed)
         # the latch: raised at the first sample with both, held from there (and from before)
@@ -117,6 +124,7 @@ def jam_index(jam: np.ndarray) -> int:
     Returns
     -------
     int
+
     """
     first = int(np.argmax(jam)) if len(jam) else 0
     return first if len(jam) and jam[first] else -1

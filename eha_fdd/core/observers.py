@@ -92,6 +92,7 @@ class ObserverDesign:
         -------
         ndarray, shape (5,)
             z at rest.
+
         """
         A, B = self.model.A, self.model.B
         p_l = (torque_n_m * B[3, 0] + A[3, 3] * speed_rad_per_s) / -A[3, 2]
@@ -106,7 +107,9 @@ def place_checked(A: np.ndarray, C: np.ndarray, poles: np.ndarray, what: str) ->
     Parameters
     ----------
     A : ndarray, shape (n, n)
+        The continuous-time system matrix [SI].
     C : ndarray, shape (p, n)
+        Its output matrix.
     poles : array_like of complex, shape (n,)
         [rad/s]; complex ones in conjugate pairs.
     what : str
@@ -120,6 +123,7 @@ def place_checked(A: np.ndarray, C: np.ndarray, poles: np.ndarray, what: str) ->
     ------
     ParameterError
         If the poles cannot be placed, or placement missed them.
+
     """
     def listed(values) -> str:
         return "[" + ", ".join(f"{v:.4g}" for v in values) + "]"
@@ -181,7 +185,8 @@ CACHE_ENV = "EHA_FDD_CACHE_DIR"
 
 def cache_dir() -> Path | None:
     """Where ``_stored`` keeps results: $EHA_FDD_CACHE_DIR (empty: nowhere, always computed), else
-    $XDG_CACHE_HOME/eha_fdd, else ~/.cache/eha_fdd."""
+    $XDG_CACHE_HOME/eha_fdd, else ~/.cache/eha_fdd.
+    """
     if CACHE_ENV in os.environ:
         return Path(os.environ[CACHE_ENV]) if os.environ[CACHE_ENV] else None
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "eha_fdd"
@@ -226,7 +231,8 @@ _KEPT_DESIGNS = 32     # parameter sets whose designs a process keeps (oldest dr
 
 def _read_only(design):
     """The design with its arrays (its model's too) made read-only: it is shared by every detector
-    built from the same parameters, so a mutation fails loudly rather than leaks."""
+    built from the same parameters, so a mutation fails loudly rather than leaks.
+    """
     parts = [getattr(design, f.name) for f in fields(design)]
     for value in parts + [x for v in parts if isinstance(v, tuple) for x in v]:
         if isinstance(value, np.ndarray):
@@ -236,7 +242,8 @@ def _read_only(design):
 
 def _kept(design):
     """``design`` memoised by the repr of its arguments (parameter dataclasses: every field, floats
-    exactly); a ParameterError is raised again each time, never kept."""
+    exactly); a ParameterError is raised again each time, never kept.
+    """
     kept: dict[str, object] = {}
 
     @functools.wraps(design)
@@ -271,6 +278,7 @@ def design_observer(eha: EhaParams, p: ObserverParams, sample_time_s: float) -> 
     ------
     ParameterError
         Naming the parameter, if the poles cannot be placed or the discrete observer is unstable.
+
     """
     model = eha_model(eha)
     A, B, C = model.A, model.B, model.C
@@ -307,7 +315,8 @@ def design_observer(eha: EhaParams, p: ObserverParams, sample_time_s: float) -> 
 @dataclass(frozen=True)
 class FeedbackDesign:
     """A discrete observer z[k+1] = phi z[k] + gamma w[k] that takes a measured load pressure
-    among its inputs w (``inputs`` names them, ``states`` the entries of z); d_hat = h . z."""
+    among its inputs w (``inputs`` names them, ``states`` the entries of z); d_hat = h . z.
+    """
 
     name: str
     F: np.ndarray
@@ -365,6 +374,7 @@ def design_pressure_observer(eha: EhaParams, p: ObserverParams, sample_time_s: f
     Raises
     ------
     ParameterError
+
     """
     poles = _poles(p.pressure_poles_re, p.pressure_poles_im, 4, "observer.pressure_poles")
     m, b, ap = eha.mass_kg, eha.viscous_friction_n_s_per_m, eha.piston_area_m2
@@ -403,6 +413,7 @@ def design_load_sim_observer(ls: LoadSimParams, p: LoadSimObserverParams, sample
     Parameters
     ----------
     ls : LoadSimParams
+        The load simulator's physical parameters (SI).
     p : LoadSimObserverParams
         Eq. 5.6 poles and the disturbance pole [rad/s].
     sample_time_s : float
@@ -415,6 +426,7 @@ def design_load_sim_observer(ls: LoadSimParams, p: LoadSimObserverParams, sample
     Raises
     ------
     ParameterError
+
     """
     poles = _poles(p.state_poles_re + [p.disturbance_pole_rad_per_s], p.state_poles_im + [0.0], 5,
                    "load_sim_observer.state_poles")

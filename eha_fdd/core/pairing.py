@@ -42,6 +42,7 @@ class StampPairer:
         Samples released, dropped (implausible ones among them), and time-base restarts.
     last : int or None
         Stamp [ns] of the last sample released or given up.
+
     """
 
     def __init__(self, n_parts: int, reorder_window_ns: int, limit: int,
@@ -70,11 +71,13 @@ class StampPairer:
         index : int
             Which part (0 .. n_parts - 1).
         value : float
+            The part's value, in its topic's unit.
 
         Returns
         -------
         list of (int, list of float)
             The samples (stamp, n_parts values) it releases, in stamp order.
+
         """
         if self.last is not None and stamp <= self.last:
             if self.restart_ns is None or self.last - stamp <= self.restart_ns:
@@ -111,13 +114,16 @@ class StampPairer:
         stamps : array_like of int, shape (M,)
             [ns]
         indices : array_like of int, shape (M,)
+            Which part each is (as ``add``'s ``index``).
         values : array_like of float, shape (M,)
+            The parts' values.
 
         Returns
         -------
         stamps : ndarray of int64, shape (K,)
             The released samples' stamps [ns].
         values : ndarray, shape (K, n_parts)
+
         """
         stamps = np.asarray(stamps, dtype=np.int64)
         indices = np.asarray(indices, dtype=np.int64)
@@ -231,6 +237,7 @@ class StampPairer:
         -------
         list of (int, list of float)
             As ``add``.
+
         """
         out = []
         while self.pending:
@@ -264,6 +271,7 @@ class GapWatch:
         Stamp [ns] of the last sample seen, None before the first.
     gaps : int
         Gaps seen so far.
+
     """
 
     def __init__(self, max_gap_ns: int):
@@ -284,6 +292,7 @@ class GapWatch:
         Returns
         -------
         bool or ndarray of bool, shape (N,)
+
         """
         return abs(stamp_ns - previous_ns) > self.max_gap_ns
 
@@ -298,6 +307,7 @@ class GapWatch:
         Returns
         -------
         bool
+
         """
         gap = self.last is not None and self.jumped(stamp, self.last)
         self.last = stamp
@@ -316,6 +326,7 @@ class GapWatch:
         -------
         ndarray of bool, shape (N,)
             True at each sample that follows a gap.
+
         """
         stamps = np.asarray(stamps_ns, dtype=np.int64)
         if not len(stamps):
@@ -342,6 +353,7 @@ class OptionalJoin:
         Longest wait [ns, in stamp time] for a sample's optional parts.
     timeout_ns : int
         A stream is live while a part arrived within this long [ns, caller's clock].
+
     """
 
     def __init__(self, n_parts: int, window_ns: int, timeout_ns: int):
@@ -367,6 +379,7 @@ class OptionalJoin:
         index : int
             Which optional part.
         value : float
+            The part's value, in its topic's unit.
         now_ns : int
             The caller's clock [ns].
 
@@ -374,6 +387,7 @@ class OptionalJoin:
         -------
         list of (int, list, list or None)
             Samples released now (see ``flush``).
+
         """
         part = self.parts[index]
         if len(part) > 10_000:   # stamps that never match a sample (another clock): do not grow
@@ -399,6 +413,7 @@ class OptionalJoin:
         -------
         list of (int, list, list or None)
             (stamp [ns], values, optional values or None), in stamp order.
+
         """
         out = []
         live = self.live(now_ns)

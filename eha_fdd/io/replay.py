@@ -1,6 +1,7 @@
 """Offline replay of a recording: streamed in batches, so that memory does not grow with its
 length -- except where chamber pressures are recorded and used (``observer.pressure_feedback``
-not ``off``): they are joined to the samples by stamp over the whole recording."""
+not ``off``): they are joined to the samples by stamp over the whole recording.
+"""
 from __future__ import annotations
 
 from pathlib import Path
@@ -16,7 +17,8 @@ def uses_pressures(bag: str | Path, det_params: DetectorParams) -> bool:
 
 def replay_whole(bag: str | Path, det_params: DetectorParams) -> tuple[Samples, dict]:
     """A recording's samples and the detector's batch output over them, all at once (gaps from
-    the stamps; the chamber pressures where the recording has them and the parameters allow)."""
+    the stamps; the chamber pressures where the recording has them and the parameters allow).
+    """
     s = read_recording(bag, det_params.service, det_params.plausibility)
     check_samples(bag, s, det_params.detection.sample_time_s)
     # read_pressures gives None for a recording without pressure topics
@@ -29,7 +31,8 @@ def replay_whole(bag: str | Path, det_params: DetectorParams) -> tuple[Samples, 
 def _batches(bag, det_params):
     """(samples, detector output or None when empty) per batch: ``stream_recording``'s batches with
     the detector's state carried across them (the whole-recording decisions, tested); the
-    last batch's ``dropped`` is the total. One batch when pressures are used."""
+    last batch's ``dropped`` is the total. One batch when pressures are used.
+    """
     if uses_pressures(bag, det_params):
         yield replay_whole(bag, det_params)
         return
@@ -47,7 +50,8 @@ def _batches(bag, det_params):
 
 def verdict_of(batches, sample_time_s: float) -> dict:
     """The interface contract's ``eha-fdd replay --json`` object from (samples, output or None)
-    batches in order; the last batch's ``dropped`` is the total."""
+    batches in order; the last batch's ``dropped`` is the total.
+    """
     n, first_s, last_s, jam_stamp, dropped = 0, None, None, None, 0
     for s, out in batches:
         dropped = s.dropped
@@ -71,7 +75,8 @@ def replay_verdict(bag: str | Path, det_params: DetectorParams) -> dict:
 def replay_with_margin(bag: str | Path, det_params: DetectorParams) -> tuple[dict, float | None]:
     """``replay_verdict``'s object, from the same batches, and the recording's jam margin
     (``pipeline.jam_margin``: the largest over its armed samples, >= 1 where the flag rose;
-    None if never armed)."""
+    None if never armed).
+    """
     margins = []
 
     def tapped(batches):

@@ -59,7 +59,8 @@ class RunResult:
 
 def first_demand(t: np.ndarray, reference_m: np.ndarray, jam_s: float) -> float | None:
     """The first stamp within ``DEMAND_HORIZON_S`` after the lock with the reference
-    ``DETECTABLE_DEMAND_M`` from its value at the lock; None: the jam is not detectable."""
+    ``DETECTABLE_DEMAND_M`` from its value at the lock; None: the jam is not detectable.
+    """
     after = np.flatnonzero((t >= jam_s) & (t <= jam_s + DEMAND_HORIZON_S))
     moved = np.abs(reference_m[after] - reference_m[after[0]]) >= DETECTABLE_DEMAND_M
     return float(t[after[np.argmax(moved)]]) if moved.any() else None
@@ -98,7 +99,8 @@ def evaluate(runs: int, seed: int, methods: dict[str, DetectorParams], bench_par
              engine: Engine | None = None) -> dict[str, list[RunResult]]:
     """``runs`` jammed and ``runs`` free scenarios from seeds ``seed .. seed + runs - 1``, each
     simulated once and evaluated with every method of ``methods`` (name -> parameters), on
-    ``engine`` (default: local processes, one per core)."""
+    ``engine`` (default: local processes, one per core).
+    """
     bench_params = bench_params or BenchParams()
     jobs = [(seed + i, jammed, methods, bench_params) for i in range(runs) for jammed in (False, True)]
     results: dict[str, list[RunResult]] = {name: [] for name in methods}

@@ -27,7 +27,7 @@ from ..core.pipeline import LATCH_INPUTS, jam_margin
 from ..engine import Engine
 from ..bench.params import BenchParams
 from ..bench.scenarios import (LOAD_RANGE_N, LOAD_SINE_RANGE_HZ, LOAD_SINE_RANGE_N, POSITION_RANGE_M, REFERENCE_KINDS,
-                        RIG_SPREAD, Scenario, motion_ranges, spread_rig)
+                               RIG_SPREAD, Scenario, motion_ranges, spread_rig)
 from ..bench.simulate import simulate
 from .table import detect
 
@@ -82,7 +82,8 @@ class _BudgetSpent(Exception):
 
 def _refine(job) -> list[dict]:
     """Nelder-Mead on ``method``'s margin from the random-stage run ``seed_run`` in the unit cube
-    of its kind's ranges; at most ``evaluations`` new runs. Returns every one of them."""
+    of its kind's ranges; at most ``evaluations`` new runs. Returns every one of them.
+    """
     from scipy.optimize import minimize
 
     method, seed_run, evaluations, methods, base = job
@@ -117,7 +118,8 @@ def search(methods: dict[str, DetectorParams], budget: int, seed: int, base: Ben
            engine: Engine | None = None, log: Callable[[str], None] | None = None) -> list[dict]:
     """At most ``budget`` simulated runs: half random, the rest split over the methods'
     refinements, on ``engine`` (default: local processes, one per core). Returns every evaluated
-    run ({stage, point, margins[, refined_for]}) in a seed-determined order."""
+    run ({stage, point, margins[, refined_for]}) in a seed-determined order.
+    """
     base = base or BenchParams()
     n_random = max(1, budget // 2)
     per_method = (budget - n_random) // len(methods)
@@ -139,7 +141,8 @@ def search(methods: dict[str, DetectorParams], budget: int, seed: int, base: Ben
 
 def ranked(records: list[dict], method: str) -> list[dict]:
     """Runs from the most dangerous for ``method`` down, each scenario once (two methods'
-    refinements from one start may try the same point)."""
+    refinements from one start may try the same point).
+    """
     seen, out = set(), []
     for r in sorted(records, key=lambda r: -r["margins"][method]):
         key = tuple(sorted(r["point"].items()))
@@ -201,7 +204,8 @@ def sensitivity(records: list[dict], method: str) -> dict[str, float]:
 def write_report(records: list[dict], methods: dict[str, DetectorParams], out_dir: Path, budget: int,
                  seed: int) -> dict[str, dict]:
     """``worst_case.json`` (every run), ``worst_case.md`` and ``worst_case.png`` in ``out_dir``;
-    returns the worst run per method."""
+    returns the worst run per method.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
     worst = {m: ranked(records, m)[0] for m in methods}
     thresholds = {m: {tau: getattr(p.detection, tau) for tau in LATCH_INPUTS[p.detection.method][1::2]}
