@@ -101,16 +101,18 @@ DISTURBANCE_FIELDS = (
     ("wrench.torque.y", "stall_travel_m", "m", "reference travel since the rod last moved (method stall)"),
     ("wrench.torque.z", "stall_push_n", "N", "push: disturbance change over the force window towards the reference"),
 )
-# The methods need one residual more than five fields hold, so torque.z depends on the detector's
-# method, and header.frame_id names the layout a message carries: the evaluator maps the fields by
+# The methods need more residuals than five fields hold, so torque.y and torque.z depend on the
+# detector's method, and header.frame_id names the layout a message carries: the evaluator maps the fields by
 # it and refuses (ERROR, no decision) a layout that lacks its method's inputs or that it does not
 # know, so a detector and an evaluator set for different methods never give a flag from the wrong
 # quantity. frame_id -> the message's fields, as DISTURBANCE_FIELDS.
 DISTURBANCE_LAYOUTS = {
     FRAME_ID: DISTURBANCE_FIELDS,
-    FRAME_ID + "/demand_push": DISTURBANCE_FIELDS[:-1] + (
+    FRAME_ID + "/demand_push": DISTURBANCE_FIELDS[:-2] + (
+        ("wrench.torque.y", "demand_push_long_n", "N",
+         "long demand push: disturbance change over cusum_long_window_s along the demand's change (method cusum)"),
         ("wrench.torque.z", "demand_push_n", "N",
-         "demand push: disturbance change over the force window along the demand's change (method cusum)"),),
+         "demand push: disturbance change over the force window along the demand's change (method cusum)")),
 }
 
 
@@ -126,7 +128,8 @@ DISTURBANCE = Topic("eha_fdd/disturbance", WRENCH_STAMPED, "wrench.force.x", "N"
                     "estimated disturbance force, stamped with the input sample; also the evaluator's inputs: "
                     + ", ".join(f"{f.split('.', 1)[1]} = {m} [{u}]" for f, _, u, m in DISTURBANCE_FIELDS[1:])
                     + f" (header.frame_id '{FRAME_ID}'); with frame_id "
-                    + "; ".join(f"'{frame}' torque.z = {fields[-1][3]} [{fields[-1][2]}]"
+                    + "; ".join(f"'{frame}' " + ", ".join(f"{f.split('.', 1)[1]} = {m} [{u}]" for f, _, u, m in
+                                                          (x for x in fields if x not in DISTURBANCE_FIELDS))
                                 for frame, fields in DISTURBANCE_LAYOUTS.items() if frame != FRAME_ID),
                     "detector")
 LOAD_SIM_FORCE = Topic("eha_fdd/load_sim_force", WRENCH_STAMPED, "wrench.force.x", "N",

@@ -101,10 +101,12 @@ INDICATOR = st.one_of(st.floats(0.0, 2.0), st.just(float("nan")), st.just(float(
 
 @PROPERTY
 @given(rows=st.lists(st.tuples(INDICATOR, INDICATOR, st.booleans()), max_size=60), cut=st.integers(0, 60),
-       held=st.booleans())
-def test_latch_run_equals_step_sample_by_sample(rows, cut, held):
-    """JamLatch.run decides and latches as step() does, from a raised flag too, in any cut."""
-    one, many = JamLatch(1.0, 1.0), JamLatch(1.0, 1.0)
+       held=st.booleans(), either=st.booleans())
+def test_latch_run_equals_step_sample_by_sample(rows, cut, held, either):
+    """JamLatch.run decides and latches as step() does, from a raised flag too, in any cut, ANDing
+    or ORing (``either``) its tests.
+    """
+    one, many = JamLatch(1.0, 1.0, either), JamLatch(1.0, 1.0, either)
     one.jam = many.jam = held
     expected = [tuple(one.step(*r)) for r in rows]
     cols = [np.array([r[i] for r in rows], dtype=float if i < 2 else bool) for i in range(3)]

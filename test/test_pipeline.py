@@ -49,8 +49,7 @@ def step_columns(det, cols):
     for u, y, w, r in zip(*cols):          # numpy float64 scalars, as a node might pass them
         out = det.step(u, y, w, r)
         ev = out.evaluation
-        rows.append((*out.estimate, ev.variance_n2_per_s2, ev.error_mean_m, ev.flow_rms_m_per_s, ev.cusum_n_s, ev.armed,
-                     *ev.decision))
+        rows.append((*out.estimate, *ev[:-1], *ev.decision))     # BATCH_FIELDS' order
     table = np.array(rows, dtype=float)
     return {name: table[:, i] for i, name in enumerate(BATCH_FIELDS)}
 
@@ -135,6 +134,16 @@ def test_latch_rises_only_when_both_at_or_over_threshold_and_armed():
     assert not latch.jam
     assert latch.step(10.0, 1.0, True) == Decision(True, True, True)      # >= : at threshold
     assert latch.jam
+
+
+def test_latch_with_either_rises_on_one_test_alone():
+    """Two sequential tests (method cusum's CUSUMs): either at or over its threshold raises the flag."""
+    for first, second, expect in ((10.0, 0.0, True), (0.0, 1.0, True), (9.999, 0.999, False)):
+        latch = JamLatch(10.0, 1.0, either=True)
+        assert latch.step(first, second, True).jam == expect
+        assert not JamLatch(10.0, 1.0, either=True).step(first, second, False).jam   # not armed: nothing
+    latch = JamLatch(10.0, 1.0, either=True)
+    assert latch.step(math.nan, 1.0, True) == Decision(False, True, True)    # a nan test does not block the other
 
 
 def test_latch_holds_until_reset():

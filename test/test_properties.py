@@ -65,8 +65,7 @@ def test_streaming_step_equals_batch_run(samples):
     cols = np.array(samples).T
     batch = Detector(params).run(*cols)
     stream = Detector(params)
-    rows = [(*out.estimate, out.evaluation.variance_n2_per_s2, out.evaluation.error_mean_m,
-             out.evaluation.flow_rms_m_per_s, out.evaluation.cusum_n_s, out.evaluation.armed, *out.evaluation.decision)
+    rows = [(*out.estimate, *out.evaluation[:-1], *out.evaluation.decision)     # BATCH_FIELDS' order
             for out in (stream.step(*s) for s in samples)]
     for i, name in enumerate(BATCH_FIELDS):
         np.testing.assert_array_equal(batch[name], np.array([r[i] for r in rows], dtype=batch[name].dtype),

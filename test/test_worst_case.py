@@ -17,7 +17,7 @@ from eha_fdd.bench.scenarios import table_case, with_
 from eha_fdd.bench.simulate import simulate
 from eha_fdd.studies.table import detect
 from eha_fdd.core.params import DetectorParams
-from eha_fdd.core.pipeline import LATCH_INPUTS, jam_margin
+from eha_fdd.core.pipeline import LATCH_EITHER, LATCH_INPUTS, jam_margin, latch_ratio
 
 EHA_FDD = Path(sys.executable).parent / "eha-fdd"
 
@@ -43,14 +43,24 @@ def test_margin_is_at_least_one_exactly_when_the_latch_rises(runs, method):
         assert (margin >= 1.0) == bool(out["jam"].any())
         outcomes.add(margin >= 1.0)
         # thresholds at the indicators of the closest sample: margin exactly 1, and the flag rises;
-        # one ulp higher on the first threshold, margin and latch agree again
+        # one ulp higher on the deciding threshold, margin and latch agree again
         first, first_tau, second, second_tau = LATCH_INPUTS[method]
-        ratio = np.minimum(out[first] / getattr(p.detection, first_tau), out[second] / getattr(p.detection, second_tau))
+        ratio = latch_ratio(out, p.detection)
         k = int(np.nanargmax(np.where(out["armed"], ratio, np.nan)))
-        if out[first][k] <= 0 or out[second][k] <= 0:
-            continue
-        edge = {first_tau: float(out[first][k]), second_tau: float(out[second][k])}
-        for taus, expect_one in ((edge, True), ({**edge, first_tau: np.nextafter(edge[first_tau], np.inf)}, None)):
+        if method in LATCH_EITHER:
+            # either test decides: both thresholds scaled to that sample's margin, the deciding one
+            # exactly at its indicator there
+            if ratio[k] <= 0:
+                continue
+            edge = {tau: getattr(p.detection, tau) * float(ratio[k]) for tau in (first_tau, second_tau)}
+            lead, lead_tau = ((first, first_tau) if out[first][k] / getattr(p.detection, first_tau) >= ratio[k]
+                              else (second, second_tau))
+            edge[lead_tau] = float(out[lead][k])
+        else:
+            if out[first][k] <= 0 or out[second][k] <= 0:
+                continue
+            edge, lead_tau = {first_tau: float(out[first][k]), second_tau: float(out[second][k])}, first_tau
+        for taus, expect_one in ((edge, True), ({**edge, lead_tau: np.nextafter(edge[lead_tau], np.inf)}, None)):
             q = _params(method, **taus)
             out_q = detect(sig, q)
             margin_q = jam_margin(out_q, q.detection)

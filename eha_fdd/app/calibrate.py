@@ -19,8 +19,9 @@ def add_arguments(parser) -> None:
                         help="stall push threshold = factor x the largest push seen while the stall travel was over "
                         "its threshold (kept when it never was)")
     parser.add_argument("--target-hours", type=float, default=1000.0,
-                        help="cusum threshold: for this mean time between false alarms [h], from the tail of the "
-                        "recordings' CUSUM excursions (kept when they have too few)")
+                        help="cusum thresholds: for this mean time between false alarms [h], each of the two "
+                        "CUSUMs for half its rate, from the tail of the recordings' excursions of each (a threshold "
+                        "is kept when they have too few)")
 
 
 def main(args) -> int:
@@ -30,7 +31,7 @@ def main(args) -> int:
     import numpy as np
 
     from ..io import param_file
-    from ..studies.false_alarms import TailFit, excursion_maxima
+    from ..studies.false_alarms import CUSUMS, TailFit, excursion_maxima, share_hours
     from ..studies.table import calibrate
     from ..io.progress import bar
     from ..io.replay import replay_whole
@@ -51,21 +52,26 @@ def main(args) -> int:
         outputs.append(o)
     tau_v, tau_e, tau_p, report = calibrate(outputs, [o["armed"] for o in outputs], args.variance_factor,
                                             args.error_factor, args.push_factor, d.stall_travel_threshold_m)
-    # the CUSUM is fed from the warm-up on whatever the method: its excursions in every recording
-    maxima = np.concatenate([excursion_maxima(o["cusum_n_s"]) for o in outputs])
+    # the CUSUMs are fed from the warm-up on whatever the method: their excursions in every recording
     hours = sum(int(o["armed"].sum()) for o in outputs) * d.sample_time_s / 3600.0
-    try:
-        fit = TailFit.fit(maxima, hours)
-        tau_c = fit.threshold(args.target_hours)
-        cusum = (f"{len(maxima)} CUSUM excursions in {hours:.3g} h, tail from {fit.start_n_s:.4g} N*s at "
-                 f"{fit.start_rate_per_h:.4g}/h, scale {fit.scale_n_s:.4g} N*s -> tau {tau_c:.4g} N*s for one "
-                 f"false alarm in {args.target_hours:g} h")
-    except ValueError as exc:
-        tau_c, cusum = d.cusum_threshold_n_s, f"{exc}: cusum threshold kept ({d.cusum_threshold_n_s:g} N*s)"
+    each = share_hours(args.target_hours)
+    taus, notes = {}, []
+    for field, tau_name in CUSUMS:
+        maxima = np.concatenate([excursion_maxima(o[field]) for o in outputs])
+        try:
+            fit = TailFit.fit(maxima, hours)
+            taus[tau_name] = fit.threshold(each)
+            notes.append(f"{field}: {len(maxima)} excursions in {hours:.3g} h, tail from {fit.start_n_s:.4g} N*s at "
+                         f"{fit.start_rate_per_h:.4g}/h, scale {fit.scale_n_s:.4g} N*s -> {tau_name} "
+                         f"{taus[tau_name]:.4g} N*s")
+        except ValueError as exc:
+            taus[tau_name] = getattr(d, tau_name)
+            notes.append(f"{field}: {exc}: {tau_name} kept ({taus[tau_name]:g} N*s)")
+    cusum = "; ".join(notes) + (f" (each for one false alarm in {each:g} h: together one in "
+                                f"{args.target_hours:g} h)")
     det_params = replace(det_params, detection=replace(
         d, variance_threshold_n2_per_s2=tau_v, error_threshold_m=tau_e,
-        stall_push_threshold_n=tau_p if tau_p is not None and tau_p > 0 else d.stall_push_threshold_n,
-        cusum_threshold_n_s=tau_c))
+        stall_push_threshold_n=tau_p if tau_p is not None and tau_p > 0 else d.stall_push_threshold_n, **taus))
     out.write_text(param_file.render(det_params, bench_params))
     push = (f"max stall push with travel >= {d.stall_travel_threshold_m * 1e3:g} mm "
             f"{report['max_push_with_travel_n']:.4g} N -> tau {tau_p:.4g} N" if tau_p else

@@ -1,4 +1,5 @@
-"""The jam decision of Section 5.1.4: two thresholds, their AND, and a latch.
+"""The jam decision of Section 5.1.4: two thresholds, their AND (or, for two sequential tests, their
+OR), and a latch.
 
 Each rule is written once and serves both paths: ``JamLatch.decide`` compares one sample (floats,
 ``step``) or many (arrays, ``run``); ``jam_index`` finds the first raised sample in either path's
@@ -14,11 +15,12 @@ import numpy as np
 class Decision(NamedTuple):
     detect: bool    # i(t), Eq. 5.20: variance of the disturbance rate >= tau (or method flow's indicator)
     confirm: bool   # mu(t), Eq. 5.25: moving average of |e| >= tau_j
-    jam: bool       # latched i AND mu
+    jam: bool       # latched i AND mu (i OR mu with ``JamLatch.either``)
 
 
 class JamLatch:
-    """Raise the jam flag when both indicators are at or over threshold; hold it until reset.
+    """Raise the jam flag when both indicators (with ``either``: one of them) are at or over
+    threshold; hold it until reset.
 
     ``armed`` is False while windows fill or the observer settles: no jam is raised
     on a partial window, whatever the indicators say.
@@ -29,6 +31,8 @@ class JamLatch:
         tau of Eq. 5.20, in the first indicator's unit ((N/s)^2 for the variance of the rate).
     error_threshold : float
         tau_j of Eq. 5.25, in the second indicator's unit (m for the moving average of |e|).
+    either : bool
+        OR the two tests instead of ANDing them (two CUSUMs: ``pipeline.LATCH_EITHER``).
 
     Attributes
     ----------
@@ -36,9 +40,10 @@ class JamLatch:
         The latched flag.
     """
 
-    def __init__(self, detect_threshold: float, error_threshold: float):
+    def __init__(self, detect_threshold: float, error_threshold: float, either: bool = False):
         self.detect_threshold = detect_threshold
         self.error_threshold = error_threshold
+        self.either = either
         self.jam = False
 
     def reset(self) -> None:
@@ -68,7 +73,7 @@ class JamLatch:
         return detect, confirm
 
     def step(self, indicator: float, error_mean: float, armed: bool) -> Decision:
-        """One sample: ``decide``, then latch i AND mu.
+        """One sample: ``decide``, then latch i AND mu (i OR mu with ``either``).
 
         Parameters
         ----------
@@ -82,7 +87,7 @@ class JamLatch:
             detect, confirm, and the flag after this sample.
         """
         detect, confirm = self.decide(indicator, error_mean, armed)
-        if detect and confirm:
+        if (detect or confirm) if self.either else (detect and confirm):
             self.jam = True
         return Decision(detect, confirm, self.jam)
 
@@ -99,8 +104,8 @@ class JamLatch:
         detect, confirm, jam : ndarray of bool, shape (N,)
         """
         detect, confirm = self.decide(indicator, error_mean, armed)
-        # the latch: raised at the first sample with both, held from there (and from before)
-        jam = np.logical_or.accumulate(detect & confirm) | self.jam
+        # the latch: raised at the first sample with both (either), held from there (and from before)
+        jam = np.logical_or.accumulate((detect | confirm) if self.either else (detect & confirm)) | self.jam
         if len(jam):
             self.jam = bool(jam[-1])
         return detect, confirm, jam

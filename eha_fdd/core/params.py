@@ -222,12 +222,29 @@ class DetectionParams:
         "drift nu subtracted from the demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_threshold_n_s: float = spec(
-        181.0, "N*s", "eha-fdd calibrate's rule (studies.false_alarms: exponential tail of the CUSUM excursions) "
-        "on 400 free randomized bench runs, seeds 0-399, cut to the held-out window 17-24 s (0.72 armed h; tail "
-        "from 16.0 N*s, scale 15.1 N*s): one false alarm per 1000 h (README, Detection methods)",
-        "threshold h on the CUSUM of the demand push (method cusum); eha-fdd calibrate sets it from nominal "
-        "recordings for a target mean time between false alarms", 0.0, low_open=True, mutable=("evaluator",))
-
+        192.0, "N*s", "eha-fdd calibrate's rule (studies.false_alarms: exponential tail of the CUSUM excursions) "
+        "on 400 free randomized bench runs, seeds 0-399, cut to the held-out window 17-24 s (0.72 armed h): "
+        "one false alarm per 2000 h, half the 1000 h target's rate, the other half the long CUSUM's "
+        "(README, Detection methods)",
+        "threshold h on the CUSUM of the demand push (method cusum; jam when it or the long CUSUM reaches its "
+        "threshold); eha-fdd calibrate sets it from nominal recordings for twice a target mean time between "
+        "false alarms", 0.0, low_open=True, mutable=("evaluator",))
+    cusum_long_window_s: float = spec(
+        0.3, "s", "chosen: 3x the force window; compliant locks (5e7-1e8 N/m) and friction locks slipping past "
+        "breakaway build force several times slower than a rigid one (README: 0.5 s detects the same)",
+        "horizon of the long demand push: the force change along the demand's change over this span (method cusum)",
+        0.001, 10.0)
+    cusum_long_drift_n: float = spec(
+        5000.0, "N", "chosen: half the 10 kN a lock building a third as fast as a rigid one (5 kN per 0.1 s) "
+        "reaches in 0.3 s (nu = (mu0 + mu1) / 2); 4 kN lets so many free excursions through that h is 516 N*s "
+        "(README, Detection methods)",
+        "drift nu subtracted from the long demand push before it is accumulated (method cusum)",
+        0.0, mutable=("evaluator",))
+    cusum_long_threshold_n_s: float = spec(
+        171.0, "N*s", "as cusum_threshold_n_s, on the long CUSUM's excursions of the same runs: one false "
+        "alarm per 2000 h, the other half of the target's rate (README, Detection methods)",
+        "threshold on the CUSUM of the long demand push (method cusum; ORed with the first); eha-fdd calibrate "
+        "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
 
 @dataclass
 class ServiceParams:

@@ -36,6 +36,7 @@ class Estimate(NamedTuple):
     stall_travel_m: float
     stall_push_n: float
     demand_push_n: float
+    demand_push_long_n: float
 
 
 def _matrix(a) -> tuple:
@@ -87,7 +88,8 @@ class Estimator:
         self.stall = StallMonitor(int(round(detection.stall_lag_s / detection.sample_time_s)),
                                   detection.stall_band_m, detection.stall_follow_ratio,
                                   max(1, int(round(detection.stall_force_window_s / detection.sample_time_s))),
-                                  detection.cusum_demand_m)
+                                  detection.cusum_demand_m,
+                                  max(1, int(round(detection.cusum_long_window_s / detection.sample_time_s))))
         self._area = eha.piston_area_m2
         self.reset()
 
@@ -123,7 +125,8 @@ class Estimator:
         -------
         Estimate
             Disturbance [N] (positive opposing extension), its rate [N/s], |e| [m], velocity [m/s],
-            load pressure [Pa], flow mismatch [m/s], stall travel [m], push [N] and demand push [N].
+            load pressure [Pa], flow mismatch [m/s], stall travel [m], push [N], demand push and long
+            demand push [N].
         """
         if (self.pressure is not None and pressure_a_pa is not None and pressure_b_pa is not None
                 and math.isfinite(pressure_a_pa) and math.isfinite(pressure_b_pa)):
@@ -291,6 +294,7 @@ class Evaluation(NamedTuple):
     error_mean_m: float
     flow_rms_m_per_s: float
     cusum_n_s: float     # CUSUM of the demand push (0 until the warm-up is over)
+    cusum_long_n_s: float   # CUSUM of the long demand push (likewise)
     armed: bool          # warm-up passed and windows full: the decision may raise the flag
     decision: Decision
 
@@ -302,31 +306,34 @@ METHOD_INPUTS = {
     "thesis": ("rate_n_per_s", "abs_error_m"),
     "flow": ("flow_mismatch_m_per_s", "abs_error_m"),
     "stall": ("stall_travel_m", "stall_push_n"),
-    "cusum": ("demand_push_n",),
+    "cusum": ("demand_push_n", "demand_push_long_n"),
 }
 
 # the Estimate fields ``Evaluator.step`` takes, in its argument order
 EVALUATOR_INPUTS = ("rate_n_per_s", "abs_error_m", "flow_mismatch_m_per_s", "stall_travel_m", "stall_push_n",
-                    "demand_push_n")
+                    "demand_push_n", "demand_push_long_n")
 
 LATCH_INPUTS = {
     "thesis": ("variance_n2_per_s2", "variance_threshold_n2_per_s2", "error_mean_m", "error_threshold_m"),
     "flow": ("flow_rms_m_per_s", "flow_threshold_m_per_s", "error_mean_m", "error_threshold_m"),
     "stall": ("stall_push_n", "stall_push_threshold_n", "stall_travel_m", "stall_travel_threshold_m"),
-    # one statistic: the latch ANDs it with itself
-    "cusum": ("cusum_n_s", "cusum_threshold_n_s", "cusum_n_s", "cusum_threshold_n_s"),
+    "cusum": ("cusum_n_s", "cusum_threshold_n_s", "cusum_long_n_s", "cusum_long_threshold_n_s"),
 }
+# methods whose latch ORs its two tests: two CUSUMs, each with its threshold for half the target
+# false-alarm rate, so the pair's rate is at most the target's (the union bound)
+LATCH_EITHER = frozenset({"cusum"})
 
 
 # the indicators ``Evaluator.latch_inputs`` picks from, in its argument order
-INDICATORS = ("variance_n2_per_s2", "error_mean_m", "flow_rms_m_per_s", "stall_travel_m", "stall_push_n", "cusum_n_s")
+INDICATORS = ("variance_n2_per_s2", "error_mean_m", "flow_rms_m_per_s", "stall_travel_m", "stall_push_n", "cusum_n_s",
+              "cusum_long_n_s")
 
 
 class Evaluator:
     """Windowed variance of the rate (Eq. 5.26-5.28), RMS flow mismatch, moving average of |e|,
-    the CUSUM of the demand push, and the latch on (variance, or flow RMS with ``method: flow``)
-    AND |e|; with ``method: stall`` on the stall push AND the stall travel; with ``method: cusum``
-    on the CUSUM alone (``LATCH_INPUTS``).
+    the CUSUMs of the demand push and of the long demand push, and the latch on (variance, or flow
+    RMS with ``method: flow``) AND |e|; with ``method: stall`` on the stall push AND the stall
+    travel; with ``method: cusum`` on either CUSUM (``LATCH_INPUTS``, ``LATCH_EITHER``).
 
     Parameters
     ----------
@@ -337,14 +344,15 @@ class Evaluator:
     ----------
     variance, error, flow_sq : WindowedVariance, MovingAverage, MovingAverage
         The windows of the rate, of |e| and of the squared flow mismatch.
-    cusum : Cusum
-        Fed with the demand push once the warm-up is over.
+    cusum, cusum_long : Cusum
+        Fed with the demand push and the long demand push once the warm-up is over.
     latch : JamLatch
     """
 
     def __init__(self, detection: DetectionParams):
         self.latch = JamLatch(0.0, 0.0)
         self.cusum = Cusum(detection.cusum_drift_n, detection.sample_time_s)
+        self.cusum_long = Cusum(detection.cusum_long_drift_n, detection.sample_time_s)
         self.configure(detection)
 
     def configure(self, detection: DetectionParams) -> None:
@@ -358,7 +366,9 @@ class Evaluator:
         first, first_tau, second, second_tau = LATCH_INPUTS[self.method]
         self.latch.detect_threshold = getattr(detection, first_tau)
         self.latch.error_threshold = getattr(detection, second_tau)
+        self.latch.either = self.method in LATCH_EITHER
         self.cusum.drift = detection.cusum_drift_n
+        self.cusum_long.drift = detection.cusum_long_drift_n
         self._inputs = (INDICATORS.index(first), INDICATORS.index(second))
         warmup = int(round(detection.warmup_s / detection.sample_time_s))
         windows = (detection.variance_window, detection.error_window, detection.flow_window, warmup,
@@ -371,10 +381,11 @@ class Evaluator:
             self._warmup = warmup
             self._seen = 0
             self.cusum.reset()
+            self.cusum_long.reset()
 
     def restart(self) -> None:
         """Inputs restarted (gap, observer reset): refill windows before deciding again; keep the latch."""
-        for window in (self.variance, self.error, self.flow_sq, self.cusum):
+        for window in (self.variance, self.error, self.flow_sq, self.cusum, self.cusum_long):
             window.reset()
         self._seen = 0
 
@@ -396,7 +407,7 @@ class Evaluator:
 
     def warm(self, seen):
         """Whether the warm-up (the observer's start-up transient) is over at these samples:
-        the CUSUM is fed from there on.
+        the CUSUMs are fed from there on.
 
         Parameters
         ----------
@@ -433,24 +444,25 @@ class Evaluator:
         first = flow_count >= self.flow_sq.n if self.method == "flow" else variance_count >= self.variance.n
         return warm & first & (error_count >= self.error.n)
 
-    def latch_inputs(self, variance, error_mean, flow_rms, stall_travel, stall_push, cusum):
-        """The two indicators the latch ANDs for the method, as ``LATCH_INPUTS`` names them.
+    def latch_inputs(self, variance, error_mean, flow_rms, stall_travel, stall_push, cusum, cusum_long):
+        """The two indicators the latch takes for the method, as ``LATCH_INPUTS`` names them.
 
         Parameters
         ----------
-        variance, error_mean, flow_rms, stall_travel, stall_push, cusum : float or ndarray, shape (N,)
-            [(N/s)^2, m, m/s, m, N, N*s].
+        variance, error_mean, flow_rms, stall_travel, stall_push, cusum, cusum_long : float or ndarray, shape (N,)
+            [(N/s)^2, m, m/s, m, N, N*s, N*s].
 
         Returns
         -------
         first, second : float or ndarray, shape (N,)
             ``JamLatch``'s ``indicator`` and ``error_mean``.
         """
-        values = (variance, error_mean, flow_rms, stall_travel, stall_push, cusum)
+        values = (variance, error_mean, flow_rms, stall_travel, stall_push, cusum, cusum_long)
         return values[self._inputs[0]], values[self._inputs[1]]
 
     def step(self, rate_n_per_s: float, abs_error_m: float, flow_mismatch_m_per_s: float = 0.0,
-             stall_travel_m: float = 0.0, stall_push_n: float = 0.0, demand_push_n: float = 0.0) -> Evaluation:
+             stall_travel_m: float = 0.0, stall_push_n: float = 0.0, demand_push_n: float = 0.0,
+             demand_push_long_n: float = 0.0) -> Evaluation:
         """Add one sample's residuals to the windows and decide.
 
         Parameters
@@ -459,8 +471,8 @@ class Evaluator:
             Disturbance rate [N/s].
         abs_error_m : float
             |e| [m].
-        flow_mismatch_m_per_s, stall_travel_m, stall_push_n, demand_push_n : float, optional
-            The ``flow``, ``stall`` and ``cusum`` methods' residuals [m/s, m, N, N].
+        flow_mismatch_m_per_s, stall_travel_m, stall_push_n, demand_push_n, demand_push_long_n : float, optional
+            The ``flow``, ``stall`` and ``cusum`` methods' residuals [m/s, m, N, N, N].
 
         Returns
         -------
@@ -470,18 +482,43 @@ class Evaluator:
         err = self.error.step(abs_error_m)       # x_bar|e|, the moving average of Eq. 5.25
         flow = math.sqrt(self.flow_sq.step(flow_mismatch_m_per_s * flow_mismatch_m_per_s))
         self._seen += 1
-        g = self.cusum.step(demand_push_n) if self.warm(self._seen) else self.cusum.g
+        if self.warm(self._seen):
+            g, g_long = self.cusum.step(demand_push_n), self.cusum_long.step(demand_push_long_n)
+        else:
+            g, g_long = self.cusum.g, self.cusum_long.g
         armed = self.arm(self._seen, self.variance.count, self.error.count, self.flow_sq.count)
-        first, second = self.latch_inputs(var, err, flow, stall_travel_m, stall_push_n, g)
-        return Evaluation(var, err, flow, g, armed, self.latch.step(first, second, armed))
+        first, second = self.latch_inputs(var, err, flow, stall_travel_m, stall_push_n, g, g_long)
+        return Evaluation(var, err, flow, g, g_long, armed, self.latch.step(first, second, armed))
+
+
+def latch_ratio(out: dict[str, np.ndarray], detection: DetectionParams) -> np.ndarray:
+    """Per sample, how close the latch is to the flag: the smaller of its two indicator/threshold
+    ratios where it ANDs them, the larger where it ORs them (``LATCH_EITHER``); >= 1 where both
+    (either) pass. Scaling both thresholds by c moves the flag to where this reaches c.
+
+    Parameters
+    ----------
+    out : dict of ndarray, each shape (N,)
+        ``Detector.run``'s output.
+    detection : DetectionParams
+        The method and thresholds it ran with.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        nan where an indicator is nan.
+    """
+    first, first_tau, second, second_tau = LATCH_INPUTS[detection.method]
+    pick = np.fmax if detection.method in LATCH_EITHER else np.minimum   # fmax: a nan indicator never decides
+    with np.errstate(invalid="ignore"):
+        return pick(out[first] / getattr(detection, first_tau), out[second] / getattr(detection, second_tau))
 
 
 def jam_margin(out: dict[str, np.ndarray], detection: DetectionParams) -> float:
     """How close a batch run came to the jam flag.
 
-    The maximum over armed samples of the smaller of the two indicator/threshold ratios the
-    latch ANDs. The latch needs both at once, so the margin is >= 1 exactly when the flag
-    rises (nan never counts).
+    The maximum over armed samples of ``latch_ratio``: >= 1 exactly when the flag rises (nan
+    never counts).
 
     Parameters
     ----------
@@ -495,8 +532,7 @@ def jam_margin(out: dict[str, np.ndarray], detection: DetectionParams) -> float:
     float
         The margin (1: at threshold), -inf if never armed.
     """
-    first, first_tau, second, second_tau = LATCH_INPUTS[detection.method]
-    ratio = np.minimum(out[first] / getattr(detection, first_tau), out[second] / getattr(detection, second_tau))
+    ratio = latch_ratio(out, detection)
     return float(np.max(ratio[out["armed"] & ~np.isnan(ratio)], initial=-np.inf))
 
 
@@ -509,8 +545,8 @@ class Output(NamedTuple):
 
 BATCH_FIELDS = ("disturbance_n", "rate_n_per_s", "abs_error_m", "velocity_m_per_s",
                 "load_pressure_pa", "flow_mismatch_m_per_s", "stall_travel_m", "stall_push_n", "demand_push_n",
-                "variance_n2_per_s2", "error_mean_m",
-                "flow_rms_m_per_s", "cusum_n_s", "armed", "detect", "confirm", "jam")
+                "demand_push_long_n", "variance_n2_per_s2", "error_mean_m",
+                "flow_rms_m_per_s", "cusum_n_s", "cusum_long_n_s", "armed", "detect", "confirm", "jam")
 
 
 class Detector:
@@ -561,7 +597,8 @@ class Detector:
         """
         est = self.estimator.step(torque_n_m, position_m, speed_rad_per_s, reference_m, pressure_a_pa, pressure_b_pa)
         return Output(est, self.evaluator.step(est.rate_n_per_s, est.abs_error_m, est.flow_mismatch_m_per_s,
-                                               est.stall_travel_m, est.stall_push_n, est.demand_push_n))
+                                               est.stall_travel_m, est.stall_push_n, est.demand_push_n,
+                                               est.demand_push_long_n))
 
     def run(self, torque_n_m, position_m, speed_rad_per_s, reference_m, stamps_ns=None,
             pressure_a_pa=None, pressure_b_pa=None, fast: bool = False) -> dict[str, np.ndarray]:
@@ -610,9 +647,9 @@ class Detector:
             e = est_step(u, y, w, r, pa, pb)
             fed[k] = self.estimator.pressure_feedback
             v = eval_step(e.rate_n_per_s, e.abs_error_m, e.flow_mismatch_m_per_s, e.stall_travel_m, e.stall_push_n,
-                          e.demand_push_n)
-            rows[k] = (*e, v.variance_n2_per_s2, v.error_mean_m, v.flow_rms_m_per_s, v.cusum_n_s, v.armed,
-                       *v.decision)
+                          e.demand_push_n, e.demand_push_long_n)
+            rows[k] = (*e, v.variance_n2_per_s2, v.error_mean_m, v.flow_rms_m_per_s, v.cusum_n_s, v.cusum_long_n_s,
+                       v.armed, *v.decision)
         table = np.array(rows, dtype=float).reshape(n, len(BATCH_FIELDS))
         out = {name: table[:, i] for i, name in enumerate(BATCH_FIELDS)}
         for name in ("armed", "detect", "confirm", "jam"):

@@ -226,7 +226,9 @@ class StallMonitor:
       compliant or holding by friction, turns a change of the demand into a force change of the
       same sign, in both directions of travel and whether or not the rod gives a little; a
       free rod turns it into motion. Needs no anchor, so a lock that gives is not re-anchored
-      away.
+      away;
+    - long demand push [N]: the same over ``long_samples`` -- a compliant lock, or a friction
+      lock slipping past breakaway, builds force several times slower than a rigid one.
 
     Parameters
     ----------
@@ -239,18 +241,22 @@ class StallMonitor:
     force_samples : int
         Span of the push's force difference [samples].
     demand_m : float
-        Least move of the lagged reference over ``force_samples`` that signs the demand push [m].
+        Least move of the lagged reference over a push's span that signs its demand push [m].
+    long_samples : int
+        Span of the long demand push's force difference [samples].
     """
 
     def __init__(self, lag_samples: int, band_m: float, follow_ratio: float, force_samples: int,
-                 demand_m: float):
+                 demand_m: float, long_samples: int):
         self.band = band_m
         self.ratio = follow_ratio
         self.demand = demand_m
         self._lag = lag_samples
-        # the lagged reference now and force_samples before: lag + force_samples + 1 references
-        self._refs = [0.0] * (lag_samples + force_samples + 1)
-        self._forces = [0.0] * (force_samples + 1)
+        self._spans = (force_samples, long_samples)
+        # the lagged reference now and up to the longer span before: lag + span + 1 references
+        span = max(self._spans)
+        self._refs = [0.0] * (lag_samples + span + 1)
+        self._forces = [0.0] * (span + 1)
         self.reset()
 
     def reset(self) -> None:
@@ -262,7 +268,8 @@ class StallMonitor:
         self._refs[:] = [reference_m] * len(self._refs)
         self._forces[:] = [disturbance_n] * len(self._forces)
 
-    def step(self, reference_m: float, position_m: float, disturbance_n: float) -> tuple[float, float, float]:
+    def step(self, reference_m: float, position_m: float,
+             disturbance_n: float) -> tuple[float, float, float, float]:
         """One sample.
 
         Parameters
@@ -278,22 +285,29 @@ class StallMonitor:
             [m]
         push : float
             [N]
-        demand_push : float
+        demand_push, long_demand_push : float
             [N]
         """
         self._k += 1
         refs, forces = self._refs, self._forces
         if self._k == 0:
             self._start(reference_m, disturbance_n)
-        n = len(refs)
-        i, j = self._k % n, self._k % len(forces)
+        n, m = len(refs), len(forces)
+        i, j = self._k % n, self._k % m
         refs[i], forces[j] = reference_m, disturbance_n
         lagged = refs[(i - self._lag) % n]
-        moved = lagged - refs[(i + 1) % n]        # the lagged reference's move over the force window
-        change = disturbance_n - forces[(j + 1) % len(forces)]
+        short, long = self._spans
+        change = disturbance_n - forces[(j - short) % m]
         push = -change if lagged < position_m else change
-        demand_push = 0.0 if abs(moved) <= self.demand else (change if moved > 0.0 else -change)
-        return self.travel(position_m, lagged), push, demand_push
+        # the lagged reference's move over each span, with the force change over it
+        demand_push = self._demand_push(lagged - refs[(i - self._lag - short) % n], change)
+        long_demand_push = self._demand_push(lagged - refs[(i - self._lag - long) % n],
+                                             disturbance_n - forces[(j - long) % m])
+        return self.travel(position_m, lagged), push, demand_push, long_demand_push
+
+    def _demand_push(self, moved: float, change: float) -> float:
+        """The force ``change`` [N] signed by the lagged reference's ``moved`` [m] (0 below ``demand``)."""
+        return 0.0 if abs(moved) <= self.demand else (change if moved > 0.0 else -change)
 
     def travel(self, position_m: float, lagged_reference_m: float) -> float:
         """The anchor decision for one sample (re-anchor, or keep and update the closest gap).
@@ -334,8 +348,8 @@ class StallMonitor:
 
         Returns
         -------
-        travel, push, demand_push : ndarray, shape (N,)
-            [m, N, N]
+        travel, push, demand_push, long_demand_push : ndarray, shape (N,)
+            [m, N, N, N]
         """
         n = len(reference)
         if n and self._k < 0:
@@ -344,16 +358,22 @@ class StallMonitor:
         refs = np.concatenate([_ring_history(self._refs, self._k, span), reference])
         forces = np.concatenate([_ring_history(self._forces, self._k, window), disturbance])
         lagged = refs[span - self._lag:span - self._lag + n]
-        moved = lagged - refs[:n]
-        change = disturbance - forces[:n]
+        # over span w: the lagged reference's move, refs[window - w:][:n], and the force change
+        short, long = (slice(window - w, window - w + n) for w in self._spans)
+        change = disturbance - forces[short]
         push = np.where(lagged < position, -change, change)
-        demand_push = np.where(np.abs(moved) <= self.demand, 0.0, np.where(moved > 0.0, change, -change))
+        demand_push = self._demand_pushes(lagged - refs[short], change)
+        long_demand_push = self._demand_pushes(lagged - refs[long], disturbance - forces[long])
         travel = np.fromiter(map(self.travel, position.tolist(), lagged.tolist()), dtype=float, count=n)
         if n:
             self._k += n
             _ring_store(self._refs, self._k, refs)
             _ring_store(self._forces, self._k, forces)
-        return travel, push, demand_push
+        return travel, push, demand_push, long_demand_push
+
+    def _demand_pushes(self, moved: np.ndarray, change: np.ndarray) -> np.ndarray:
+        """``_demand_push`` on arrays."""
+        return np.where(np.abs(moved) <= self.demand, 0.0, np.where(moved > 0.0, change, -change))
 
 
 class Cusum:

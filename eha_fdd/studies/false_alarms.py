@@ -13,6 +13,10 @@ largest excursions (a generalised Pareto tail with shape 0; its maximum-likeliho
 their mean excess over the tail's start). The fitted shape of a free generalised Pareto is
 reported beside it: near 0 supports the extrapolation, negative means the tail ends sooner
 (the stated rate is then conservative).
+
+Method cusum ORs two CUSUMs (``CUSUMS``); each threshold is set for its share of the target rate
+(``share_hours``), so the pair's rate is at most the target's (the union bound; equal but for
+alarms both raise at once).
 """
 from __future__ import annotations
 
@@ -22,9 +26,19 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.stats import genpareto
 
+from ..core.pipeline import LATCH_INPUTS
+
 # the largest excursions the tail is fitted to: enough for a 15 % scale error (1/sqrt(n)),
 # few enough to stay in the tail
 TAIL_EXCURSIONS = 40
+
+# method cusum's CUSUMs: (batch-output field, its threshold's DetectionParams field)
+CUSUMS = tuple(zip(LATCH_INPUTS["cusum"][0::2], LATCH_INPUTS["cusum"][1::2]))
+
+
+def share_hours(target_hours: float) -> float:
+    """Mean time between false alarms each of the ``CUSUMS`` is set for [h]: its share of the target's rate."""
+    return target_hours * len(CUSUMS)
 
 
 def excursion_maxima(g: np.ndarray) -> np.ndarray:

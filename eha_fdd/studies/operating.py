@@ -1,6 +1,7 @@
 """Operating characteristic of every method on the randomized bench: detection delay against
 false-alarm rate across thresholds, beside the physical floor, and the CUSUM's stated
-false-alarm rate against the rate observed on held-out free runs.
+false-alarm rate against the rate observed on held-out free runs (its two CUSUMs' thresholds
+scaled together).
 
 Runs are simulated once (``simulate_runs``: the detector's four inputs of each run, cached as
 ``.npz`` with its scenario's facts) and every method is evaluated on the cache, at every
@@ -24,10 +25,10 @@ from ..bench.scenarios import random_scenario
 from ..bench.simulate import simulate
 from ..engine import process_pool
 from ..core.params import DetectorParams
-from ..core.pipeline import LATCH_INPUTS, Detector
+from ..core.pipeline import Detector, latch_ratio
 from ..io.progress import bar
 from .evaluation import DEMAND_HORIZON_S, first_demand
-from .false_alarms import TailFit, bootstrap_rates, excursion_maxima, observed_rate_per_hour
+from .false_alarms import CUSUMS, TailFit, bootstrap_rates, excursion_maxima, observed_rate_per_hour, share_hours
 
 INPUTS = ("torque_n_m", "position_m", "speed_rad_per_s", "reference_m")
 # the demand comes within evaluation.DEMAND_HORIZON_S of the lock; delays beyond 1 s after it are misses here
@@ -126,10 +127,7 @@ def margins(out: dict, det_params: DetectorParams) -> np.ndarray:
     """Per-sample margin the latch would compare with 1 (``pipeline.jam_margin`` before its max):
     -inf where not armed or nan.
     """
-    first, first_tau, second, second_tau = LATCH_INPUTS[det_params.detection.method]
-    d = det_params.detection
-    with np.errstate(invalid="ignore"):
-        ratio = np.minimum(out[first] / getattr(d, first_tau), out[second] / getattr(d, second_tau))
+    ratio = latch_ratio(out, det_params.detection)
     return np.where(out["armed"] & ~np.isnan(ratio), ratio, -np.inf)
 
 
@@ -158,7 +156,7 @@ def _evaluate_one(job) -> dict:
             first = np.searchsorted(run_max, scales)          # first sample with the running max >= c
             r["flag_s"] = [float(t[lock + k]) if k < len(run_max) else None for k in first.tolist()]
         elif det_params.detection.method == "cusum":
-            r["excursions_n_s"] = excursion_maxima(out["cusum_n_s"][out["armed"]]).tolist()
+            r["excursions_n_s"] = {field: excursion_maxima(out[field][out["armed"]]).tolist() for field, _ in CUSUMS}
             # the hours those excursions come from: the armed samples (as eha-fdd calibrate counts)
             r["excursion_hours"] = float(out["armed"].sum()) * det_params.detection.sample_time_s / 3600.0
         result["methods"][name] = r
@@ -181,11 +179,13 @@ SCALES = np.unique(np.concatenate([np.geomspace(0.2, 5.0, 57), [1.0]]))
 KINDS = ("rigid", "compliant", "friction")
 
 
-def calibrate_cusum(results: list[dict], target_hours: float) -> tuple[float, TailFit]:
-    """The CUSUM threshold for ``target_hours`` between false alarms, from nominal runs' excursions."""
-    maxima = np.concatenate([r["methods"]["cusum"]["excursions_n_s"] for r in results])
-    fit = TailFit.fit(maxima, sum(r["methods"]["cusum"]["excursion_hours"] for r in results))
-    return fit.threshold(target_hours), fit
+def calibrate_cusum(results: list[dict], target_hours: float) -> dict[str, TailFit]:
+    """Method cusum's tail fits from nominal runs' excursions, by threshold name; each CUSUM's
+    threshold is its fit's for ``share_hours(target_hours)`` between false alarms.
+    """
+    hours = sum(r["methods"]["cusum"]["excursion_hours"] for r in results)
+    return {tau: TailFit.fit(np.concatenate([r["methods"]["cusum"]["excursions_n_s"][field] for r in results]), hours)
+            for field, tau in CUSUMS}
 
 
 def free_hours(results: list[dict]) -> float:
@@ -243,40 +243,57 @@ def _pct(x: np.ndarray, q: float) -> float:
 VERIFY_COUNT = 10
 
 
-def _excursions(results: list[dict]) -> tuple[list[np.ndarray], np.ndarray]:
-    """Each free run's CUSUM excursion maxima [N*s] and the hours they come from [h]."""
+def _excursions(results: list[dict], field: str) -> tuple[list[np.ndarray], np.ndarray]:
+    """Each free run's excursion maxima of one CUSUM [N*s] and the hours they come from [h]."""
     free = [r["methods"]["cusum"] for r in results if not r["facts"]["jammed"]]
-    return [np.array(r["excursions_n_s"]) for r in free], np.array([r["excursion_hours"] for r in free])
+    return [np.array(r["excursions_n_s"][field]) for r in free], np.array([r["excursion_hours"] for r in free])
 
 
-def cusum_rates(calibration: TailFit, calibration_results: list[dict], results: list[dict], threshold: float) -> dict:
-    """Stated against observed: the calibration's tail against the held-out excursions, counted
-    where they reach, extrapolated by their own tail fit beyond; the stated rate's 5-95 % band
-    over calibration runs drawn with replacement (``false_alarms.bootstrap_rates``); and the
-    check by counting, at the threshold the held-out runs reach ``VERIFY_COUNT`` times.
+def cusum_rates(calibration: dict[str, TailFit], calibration_results: list[dict], results: list[dict],
+                thresholds: dict[str, float]) -> dict:
+    """Stated against observed, with both CUSUMs' thresholds scaled by the same c: the calibration's
+    tails against the held-out excursions, counted where they reach, extrapolated by their own
+    tail fits beyond; the stated rate's 5-95 % band over calibration runs drawn with replacement
+    (``false_alarms.bootstrap_rates``, the same draws for both CUSUMs); and the check by
+    counting, at the scale the held-out runs reach ``VERIFY_COUNT`` times. A rate at c is the
+    sum of the two CUSUMs' (alarms both raise at once counted twice: the union bound).
     """
-    by_run, hours_by_run = _excursions(results)
-    maxima, hours = np.concatenate(by_run), float(hours_by_run.sum())
-    try:
-        held = TailFit.fit(maxima, hours)
-    except ValueError:      # too few held-out excursions for a tail: counts only
-        held = None
-    grid = np.linspace(calibration.start_n_s, max(threshold, float(maxima.max(initial=0.0))) * 1.05, 80)
-    drawn = bootstrap_rates(*_excursions(calibration_results), np.append(grid, threshold))
-    band = np.percentile(drawn, [5, 95], axis=0)
-    checked = float(np.sort(maxima)[-VERIFY_COUNT]) if len(maxima) >= VERIFY_COUNT else math.nan
-    return dict(threshold_n_s=threshold, calibration=calibration.as_dict(),
-                held_out=held.as_dict() if held else None,
-                stated_per_h=float(calibration.rate_per_hour(threshold)),
-                stated_band_per_h=band[:, -1].tolist(),
-                observed_extrapolated_per_h=float(held.rate_per_hour(threshold)) if held else math.nan,
-                observed_count=int(np.sum(maxima >= threshold)), observed_hours=hours,
-                counted_check=dict(threshold_n_s=checked, counted_per_h=VERIFY_COUNT / hours,
-                                   stated_per_h=float(calibration.rate_per_hour(checked))),
-                grid_n_s=grid.tolist(), predicted_per_h=calibration.rate_per_hour(grid).tolist(),
-                predicted_band_per_h=band[:, :-1].tolist(),
-                observed_per_h=observed_rate_per_hour(maxima, hours, grid).tolist(),
-                held_out_fit_per_h=held.rate_per_hour(grid).tolist() if held else [math.nan] * len(grid))
+    held, counted, maxima_by_cusum, band_parts = {}, [], {}, []
+    for field, tau in CUSUMS:
+        by_run, hours_by_run = _excursions(results, field)
+        maxima, hours = np.concatenate(by_run), float(hours_by_run.sum())
+        maxima_by_cusum[tau] = maxima
+        counted.append(maxima / thresholds[tau])
+        try:
+            held[tau] = TailFit.fit(maxima, hours)
+        except ValueError:      # too few held-out excursions for a tail: counts only
+            pass
+    scaled = np.concatenate(counted)
+    start = max(fit.start_n_s / thresholds[tau] for tau, fit in calibration.items())   # in both tails
+    grid = np.linspace(start, max(1.0, float(scaled.max(initial=0.0))) * 1.05, 80)
+    scales = np.append(grid, 1.0)
+
+    def total(rate) -> np.ndarray:
+        return sum(rate(tau, scales * h) for tau, h in thresholds.items())
+
+    for field, tau in CUSUMS:
+        band_parts.append(bootstrap_rates(*_excursions(calibration_results, field), scales * thresholds[tau]))
+    band = np.percentile(sum(band_parts), [5, 95], axis=0)
+    stated = total(lambda tau, h: calibration[tau].rate_per_hour(h))
+    observed = total(lambda tau, h: observed_rate_per_hour(maxima_by_cusum[tau], hours, h))
+    held_fit = total(lambda tau, h: held[tau].rate_per_hour(h)) if len(held) == len(CUSUMS) else scales * math.nan
+    checked = float(np.sort(scaled)[-VERIFY_COUNT]) if len(scaled) >= VERIFY_COUNT else math.nan
+    return dict(thresholds_n_s=thresholds, calibration={tau: fit.as_dict() for tau, fit in calibration.items()},
+                held_out={tau: fit.as_dict() for tau, fit in held.items()},
+                stated_per_h=float(stated[-1]), stated_band_per_h=band[:, -1].tolist(),
+                observed_extrapolated_per_h=float(held_fit[-1]),
+                observed_count=int(np.sum(scaled >= 1.0)), observed_hours=hours,
+                counted_check=dict(scale=checked, counted_per_h=VERIFY_COUNT / hours,
+                                   stated_per_h=float(sum(calibration[tau].rate_per_hour(checked * h)
+                                                          for tau, h in thresholds.items()))),
+                grid_scale=grid.tolist(), predicted_per_h=stated[:-1].tolist(),
+                predicted_band_per_h=band[:, :-1].tolist(), observed_per_h=observed[:-1].tolist(),
+                held_out_fit_per_h=held_fit[:-1].tolist())
 
 
 def markdown(summaries: dict[str, dict], rates: dict | None, target_hours: float) -> str:
@@ -292,10 +309,11 @@ def markdown(summaries: dict[str, dict], rates: dict | None, target_hours: float
         rows.append(f"| {name} | {100 * s['detection']:.1f} % ({kinds}) | {s['false_alarms']} "
                     f"({s['free_runs']}, {s['hours']:.2f} h) | {s['p50']:.3f} / {s['p95']:.3f} / {s['max']:.3f} "
                     f"| {rate} |")
-    if rates is not None and math.isfinite(rates["counted_check"]["threshold_n_s"]):
+    if rates is not None and math.isfinite(rates["counted_check"]["scale"]):
         c = rates["counted_check"]
-        rows.append(f"\ncusum checked by counting at h = {c['threshold_n_s']:.3g} N*s (the held-out runs' "
-                    f"{VERIFY_COUNT}th largest excursion): stated {c['stated_per_h']:.3g}/h, counted "
+        h = ", ".join(f"{tau} {c['scale'] * v:.3g} N*s" for tau, v in rates["thresholds_n_s"].items())
+        rows.append(f"\ncusum checked by counting at {c['scale']:.3g}x its thresholds ({h}; the held-out runs' "
+                    f"{VERIFY_COUNT}th largest excursion of either): stated {c['stated_per_h']:.3g}/h, counted "
                     f"{c['counted_per_h']:.3g}/h")
     return "\n".join(rows) + "\n"
 
@@ -332,17 +350,18 @@ def plot(summaries: dict[str, dict], rates: dict | None, out_dir: Path) -> None:
     ax[2].set_title("run by run, configured thresholds")
     ax[2].legend(fontsize=7)
     if rates is not None:
-        g = np.array(rates["grid_n_s"])
+        g = np.array(rates["grid_scale"])
         ax[1].semilogy(g, rates["predicted_per_h"], "b-", label="stated: calibration runs' tail fit")
         ax[1].fill_between(g, *rates["predicted_band_per_h"], color="b", alpha=0.15,
                            label="stated, 5-95 % over calibration runs resampled")
         ax[1].semilogy(g, rates["held_out_fit_per_h"], "g--", label="held-out runs' tail fit")
         obs = np.array(rates["observed_per_h"])
         ax[1].semilogy(g[obs > 0], obs[obs > 0], "r.", label="held-out: counted")
-        ax[1].axvline(rates["threshold_n_s"], color="k", ls=":", label="threshold for the target")
-        ax[1].set_xlabel("CUSUM threshold h [N*s]")
+        ax[1].axvline(1.0, color="k", ls=":", label="thresholds for the target")
+        ax[1].set_xlabel("both CUSUM thresholds x c (1: " + ", ".join(
+            f"{v:.0f}" for v in rates["thresholds_n_s"].values()) + " N*s)")
         ax[1].set_ylabel("false alarms per hour")
-        ax[1].set_title("cusum: stated against observed false-alarm rate")
+        ax[1].set_title("cusum (either CUSUM): stated against observed false-alarm rate")
         ax[1].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out_dir / "operating.png", dpi=90)
@@ -362,13 +381,13 @@ def study(det_params: DetectorParams, cache: Path, out_dir: Path, names: list[st
     rates = None
     if "cusum" in methods:
         calibration = evaluate_cache(cal, {"cusum": methods["cusum"]}, SCALES, free_end_s, workers)
-        h, fit = calibrate_cusum(calibration, target_hours)
-        methods["cusum"] = replace(methods["cusum"],
-                                   detection=replace(methods["cusum"].detection, cusum_threshold_n_s=h))
+        fits = calibrate_cusum(calibration, target_hours)
+        thresholds = {tau: fit.threshold(share_hours(target_hours)) for tau, fit in fits.items()}
+        methods["cusum"] = replace(methods["cusum"], detection=replace(methods["cusum"].detection, **thresholds))
     results = evaluate_cache(jammed + free, methods, SCALES, free_end_s, workers)
     summaries = {m: summarise(results, m) for m in methods}
     if "cusum" in methods:
-        rates = cusum_rates(fit, calibration, results, methods["cusum"].detection.cusum_threshold_n_s)
+        rates = cusum_rates(fits, calibration, results, thresholds)
     (out_dir / "operating.json").write_text(json.dumps(dict(summaries=summaries, cusum_rates=rates,
                                                             target_hours=target_hours), indent=1) + "\n")
     plot(summaries, rates, out_dir)
