@@ -223,9 +223,9 @@ class DetectionParams:
         0.0, mutable=("evaluator",))
     cusum_threshold_n_s: float = spec(
         192.0, "N*s", "eha-fdd calibrate's rule (studies.false_alarms: exponential tail of the CUSUM excursions) "
-        "on 400 free randomized bench runs, seeds 0-399, cut to the held-out window 17-24 s (0.72 armed h): "
-        "one false alarm per 2000 h, half the 1000 h target's rate, the other half the long CUSUM's "
-        "(README, Detection methods)",
+        "on 400 free randomized bench runs, seeds 0-399, cut to the held-out window 17-24 s (0.72 armed h; tail "
+        "from 16.0 N*s, scale 15.1 N*s): one false alarm per 2000 h, half the 1000 h target's rate, the other "
+        "half the long CUSUM's (README, Detection methods)",
         "threshold h on the CUSUM of the demand push (method cusum; jam when it or the long CUSUM reaches its "
         "threshold); eha-fdd calibrate sets it from nominal recordings for twice a target mean time between "
         "false alarms", 0.0, low_open=True, mutable=("evaluator",))
@@ -241,8 +241,9 @@ class DetectionParams:
         "drift nu subtracted from the long demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_long_threshold_n_s: float = spec(
-        171.0, "N*s", "as cusum_threshold_n_s, on the long CUSUM's excursions of the same runs: one false "
-        "alarm per 2000 h, the other half of the target's rate (README, Detection methods)",
+        171.0, "N*s", "as cusum_threshold_n_s, on the long CUSUM's excursions of the same runs (61 in all; "
+        "tail from 6.3 N*s, scale 14.2 N*s): one false alarm per 2000 h, the other half of the target's rate "
+        "(README, Detection methods)",
         "threshold on the CUSUM of the long demand push (method cusum; ORed with the first); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
 
