@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from eha_fdd.core.residuals import Cusum
-from eha_fdd.studies.false_alarms import TailFit, bootstrap_rates, excursion_maxima, observed_rate_per_hour
+from eha_fdd.studies.false_alarms import (CUSUMS, TailFit, bootstrap_rates, excursion_maxima, observed_rate_per_hour,
+                                          share_hours)
 from eha_fdd.studies.operating import separation_z
 
 
@@ -51,6 +52,24 @@ def test_cusum_of_iid_gaussian_increments_matches_the_counted_rate():
     counted = observed_rate_per_hour(held, hours, h)
     assert np.all(counted > 0)
     np.testing.assert_allclose(fit.rate_per_hour(h), counted, rtol=0.5)
+
+
+def test_two_cusums_each_for_their_share_together_give_the_target_rate():
+    """Method cusum ORs two CUSUMs, each set for share_hours(target): on held-out stretches the
+    alarms of either, counted, come at the target rate (union bound: coincidences are rare).
+    """
+    assert len(CUSUMS) == 2 and share_hours(1000.0) == 2000.0
+    rng = np.random.default_rng(5)
+    n, target = 2_000_000, 9.0                          # 556 h: ~60 alarms expected
+    hours = n / 3600.0
+    alarms = 0
+    for drift, sigma in ((1.0, 1.0), (2.0, 1.5)):       # two evidences, as the short and the long push
+        c = Cusum(drift, 1.0)
+        fit = TailFit.fit(excursion_maxima(c.run(rng.normal(0.0, sigma, n))), hours, tail=200)
+        c.reset()
+        held = excursion_maxima(c.run(rng.normal(0.0, sigma, n)))
+        alarms += int(np.sum(held >= fit.threshold(share_hours(target))))
+    assert alarms / hours == pytest.approx(1.0 / target, rel=0.5)
 
 
 def test_bootstrap_band_holds_the_truth_and_narrows_with_more_runs():

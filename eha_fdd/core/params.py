@@ -247,6 +247,7 @@ class DetectionParams:
         "threshold on the CUSUM of the long demand push (method cusum; ORed with the first); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
 
+
 @dataclass
 class ServiceParams:
     """Live-service behaviour of the nodes (no effect on the numbers)."""
