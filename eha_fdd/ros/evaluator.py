@@ -249,8 +249,10 @@ class EvaluatorNode(ManagedNode):
             inputs = dict(zip(EVALUATOR_INPUTS, self._last_values))
             msg.indicators = list(self.evaluator.latch_inputs(ev.variance_n2_per_s2, ev.error_mean_m,
                                                               ev.flow_rms_m_per_s, inputs["stall_travel_m"],
-                                                              inputs["stall_push_n"], ev.cusum_n_s))
-            msg.margin = min(v / t for v, t in zip(msg.indicators, msg.thresholds))
+                                                              inputs["stall_push_n"], ev.cusum_n_s,
+                                                              ev.cusum_long_n_s))
+            ratios = [v / t for v, t in zip(msg.indicators, msg.thresholds)]
+            msg.margin = max(ratios) if self.evaluator.latch.either else min(ratios)   # as pipeline.latch_ratio
         msg.state = (JamStatus.STATE_JAM if msg.latched else JamStatus.STATE_STALE if stale
                      else JamStatus.STATE_WARMING_UP if ev is None or not ev.armed
                      else JamStatus.STATE_SUSPECT if suspect else JamStatus.STATE_OK)

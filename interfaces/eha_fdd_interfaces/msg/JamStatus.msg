@@ -17,6 +17,6 @@ string method                       # detection.method
 string[] indicator_names            # the two indicators the method ANDs, units in the names (stall_push_n)
 float64[] indicators                # their values at the last sample, in those units (empty before it)
 float64[] thresholds                # their thresholds, in the same order and units
-float64 margin                      # min over both of indicator / threshold: >= 1 when armed is a jam
+float64 margin                      # min over both of indicator / threshold (max where the method ORs them: cusum): >= 1 when armed is a jam
 uint64 samples                      # samples decided on since configure
 uint64 dropped                      # samples dropped: late, duplicated or non-finite
