@@ -1,4 +1,5 @@
 """hardware_id from service.hardware_id or the namespace, and config/diagnostic_analyzers.yaml."""
+import os
 from pathlib import Path
 
 import pytest
@@ -120,3 +121,32 @@ def test_jam_status_is_the_decision_stamped_beside_the_flag(client):
     assert last.margin >= 1.0
     # sent on the rise too, stamped with the sample that raised the flag
     assert any(s.state == JamStatus.STATE_JAM and s.header.stamp == s.jam_stamp for s in status)
+
+
+def test_without_the_message_package_the_flag_and_diagnostics_still_come(client, monkeypatch, tmp_path):
+    """Where eha_fdd_interfaces is not built (tools/bootstrap.py on a machine without a C compiler), the
+    evaluator publishes no eha_fdd/jam_status, and still gives the jam flag and its /diagnostics.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    from std_msgs.msg import Header
+
+    from eha_fdd import contract
+    from eha_fdd.ros.common import LATCHED_QOS, STATUS_QOS
+
+    shadow = tmp_path / "eha_fdd_interfaces"     # first on the node's path: the package does not import
+    shadow.mkdir()
+    (shadow / "__init__.py").write_text("raise ImportError('eha_fdd_interfaces: not built (test)')\n")
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(tmp_path), os.environ.get("PYTHONPATH")])))
+    node, start = client
+    start("evaluator", {"detection.warmup_s": 0.0, "detection.method": "thesis"})
+    jam_stamp, diag = [], []
+    node.create_subscription(Header, contract.JAM_STAMP.name, jam_stamp.append, LATCHED_QOS)
+    node.create_subscription(DiagnosticArray, contract.DIAGNOSTICS.name,
+                             lambda m: diag.extend(s for s in m.status if s.name == "/evaluator: jam"), STATUS_QOS)
+    feed = DisturbanceFeed(node)
+    assert spin_until(node, lambda: feed.pub.get_subscription_count() > 0, 20.0)
+    feed(400, 1e6, 1e-3)
+    assert spin_until(node, lambda: jam_stamp and diag
+                      and {kv.key: kv.value for kv in diag[-1].values}["jam"] == "True", 30.0)
+    assert node.count_publishers(contract.JAM_STATUS.name) == 0
+    assert node.count_publishers(contract.JAM.name) == 1

@@ -108,3 +108,21 @@ def test_colcon_build_installs_ament_layout(tmp_path):
                          timeout=120)
     assert run.returncode == 2 and "detection.rate_cutoff_hz" in run.stderr, run.stderr
     assert "Traceback" not in run.stderr
+
+
+def test_bootstrap_without_a_compiler_skips_the_message_package(monkeypatch, tmp_path, capsys):
+    """On a machine with python3 alone, the README's commands still set everything else up: the message
+    package is skipped in one line (no stamp written: a later run with a compiler builds it).
+    """
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bootstrap_under_test", REPO / "tools" / "bootstrap.py")
+    bootstrap = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bootstrap)
+    monkeypatch.setattr(bootstrap, "INTERFACES_STAMP", tmp_path / "stamp")
+    monkeypatch.setattr(bootstrap.shutil, "which", lambda tool: None if tool in ("cc", "c++") else f"/usr/bin/{tool}")
+    monkeypatch.setattr(bootstrap.subprocess, "call", lambda *a, **k: pytest.fail(f"ran {a[0]}"))
+    bootstrap.ensure_interfaces()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not building interfaces/eha_fdd_interfaces: no cc or c++" in err[0], err
+    assert not (tmp_path / "stamp").exists()

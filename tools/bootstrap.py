@@ -103,19 +103,29 @@ def ensure_interfaces():
     digest = interfaces_digest()
     if INTERFACES_STAMP.is_file() and INTERFACES_STAMP.read_text().strip() == digest:
         return
-    missing = [tool for tool in ("cmake", "cc", "c++") if shutil.which(tool) is None]
-    if missing:
-        raise BootstrapError(f"building {INTERFACES.relative_to(REPO)} needs {', '.join(missing)} "
-                             "(Debian/Ubuntu: apt install cmake g++)")
+    missing = [tool for tool in ("cc", "c++") if shutil.which(tool) is None]
+    if missing:   # everything but eha_fdd/jam_status works without it (ros/common.interfaces_installed)
+        log(f"not building {INTERFACES.relative_to(REPO)}: no {' or '.join(missing)} (Debian/Ubuntu: apt install g++); "
+            "eha_fdd/jam_status is not published, its fields stay in /diagnostics")
+        return
+    # cmake and a build tool from PyPI where the machine has none
+    tools = {"cmake": "cmake", "ninja": "ninja"} if shutil.which("make") is None else {"cmake": "cmake"}
+    wheels = [wheel for tool, wheel in tools.items() if shutil.which(tool) is None and not (BIN / tool).exists()]
+    if wheels:
+        log(f"installing {' and '.join(wheels)} from PyPI into the venv to build the message package")
+        if subprocess.call([str(BIN / "python"), "-m", "pip", "install", "-q", *wheels]) != 0:
+            raise BootstrapError(f"pip install {' '.join(wheels)} failed (see the output above)")
+    cmake = shutil.which("cmake") or str(BIN / "cmake")
+    generator = ["-G", "Ninja"] if "ninja" in tools else []
     build = VENV / "build" / INTERFACES.name
     shutil.rmtree(build, ignore_errors=True)   # configured afresh: an old cache may name another venv
     build.mkdir(parents=True)
     build_log = build / "build.log"
     env = dict(child_env(), CMAKE_PREFIX_PATH=str(VENV), AMENT_PREFIX_PATH=str(VENV))
     log(f"building the message package {INTERFACES.relative_to(REPO)} into the venv (~15 s)")
-    steps = [["cmake", "-S", str(INTERFACES), "-B", str(build), f"-DCMAKE_INSTALL_PREFIX={VENV}",
+    steps = [[cmake, "-S", str(INTERFACES), "-B", str(build), *generator, f"-DCMAKE_INSTALL_PREFIX={VENV}",
               f"-DPython3_EXECUTABLE={BIN / 'python'}", "-DBUILD_TESTING=OFF"],
-             ["cmake", "--build", str(build), "--target", "install", "--parallel", str(os.cpu_count() or 1)]]
+             [cmake, "--build", str(build), "--target", "install", "--parallel", str(os.cpu_count() or 1)]]
     with open(build_log, "w") as out:
         for cmd in steps:
             if subprocess.call(cmd, cwd=REPO, env=env, stdout=out, stderr=subprocess.STDOUT) != 0:

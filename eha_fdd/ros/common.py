@@ -221,12 +221,34 @@ class ParameterBinding:
             return SetParametersResult(successful=False, reason=str(exc))
 
 
+def interfaces_installed() -> bool:
+    """Whether the message package eha_fdd_interfaces (``contract.JAM_STATUS_MSG``) is importable. A colcon or
+    ROS install always has it; tools/bootstrap.py builds it only where it finds a C and a C++ compiler.
+    Without it eha_fdd/jam_status is not published, recorded or bridged, and its fields stay in the
+    evaluator's /diagnostics key/values.
+    """
+    try:
+        import eha_fdd_interfaces.msg  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def available(msgtype: str) -> bool:
+    """Whether messages of ``msgtype`` (pkg/msg/Name) can be made here: all but the project's own package's
+    where it is not built (``interfaces_installed``).
+    """
+    return not msgtype.startswith("eha_fdd_interfaces/") or interfaces_installed()
+
+
 def with_interfaces(store):
     """``store`` (a rosbags typestore) with the messages of eha_fdd_interfaces (``contract.JAM_STATUS_MSG``),
     read from the .msg files that package installs in share/ of its prefix, whose lib/pythonX.Y/site-packages
     holds its module (a colcon install, a ROS install, the venv): recordings and the Foxglove bridge then
-    carry them as any other message.
+    carry them as any other message. Unchanged where the package is not installed.
     """
+    if not interfaces_installed():
+        return store
     import eha_fdd_interfaces
     from rosbags.typesys import get_types_from_msg
 

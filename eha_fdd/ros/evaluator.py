@@ -29,7 +29,6 @@ import time
 from operator import itemgetter
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from eha_fdd_interfaces.msg import JamStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Bool, Header
@@ -40,7 +39,13 @@ from ..core.params import DetectorParams
 from ..core.pairing import GapWatch
 from ..core.pipeline import EVALUATOR_INPUTS, LATCH_INPUTS, METHOD_INPUTS, Evaluator
 from ..io.cdr import PATHS, MessageDecoder, header_frame_id
-from .common import LATCHED_QOS, STATUS_QOS, ManagedNode, drain, finite, publish_status, run_node, sensor_qos, set_stamp
+from .common import (LATCHED_QOS, STATUS_QOS, ManagedNode, drain, finite, interfaces_installed, publish_status,
+                     run_node, sensor_qos, set_stamp)
+
+if interfaces_installed():
+    from eha_fdd_interfaces.msg import JamStatus
+else:
+    JamStatus = None
 
 # the evaluator's inputs in the disturbance message: all its fields but the disturbance itself, whose
 # meanings depend on the layout (the same field positions in every one)
@@ -90,7 +95,12 @@ class EvaluatorNode(ManagedNode):
         qos = sensor_qos(svc.qos_depth)
         self.pub_jam = self.qos.publisher(Bool, contract.JAM.name, LATCHED_QOS)
         self.pub_jam_stamp = self.qos.publisher(Header, contract.JAM_STAMP.name, LATCHED_QOS)
-        self.pub_jam_status = self.qos.publisher(JamStatus, contract.JAM_STATUS.name, LATCHED_QOS)
+        self.pub_jam_status = None
+        if JamStatus is not None:
+            self.pub_jam_status = self.qos.publisher(JamStatus, contract.JAM_STATUS.name, LATCHED_QOS)
+        else:
+            self.get_logger().warning(f"{contract.JAM_STATUS.name} not published: message package eha_fdd_interfaces "
+                                      "not installed (its fields are in /diagnostics)")
         self.pub_ind = self.qos.publisher(Vector3Stamped, contract.INDICATORS.name, qos)
         self.pub_diag = self.create_lifecycle_publisher(DiagnosticArray, contract.DIAGNOSTICS.name, STATUS_QOS)
         self._decimation = svc.indicator_decimation
@@ -234,6 +244,8 @@ class EvaluatorNode(ManagedNode):
         """eha_fdd/jam_status: the decision as the status reports it, stamped with the last sample's stamp;
         the indicators are the two the method's latch ANDs (core.pipeline.LATCH_INPUTS).
         """
+        if self.pub_jam_status is None:
+            return
         d, ev = self.params.values["detection"], self.last
         msg = JamStatus(hardware_id=self.hardware_id, latched=self.evaluator.latch.jam, method=d.method,
                         samples=self.samples, dropped=self.dropped)

@@ -16,7 +16,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from .. import contract
 from ..core.spec import ParameterError
 from ..io.recordings import _typestore
-from .common import qos_profile, run_node, with_interfaces
+from .common import available, qos_profile, run_node, with_interfaces
 
 DEFAULT_PORT = 8765   # Foxglove's default WebSocket port
 # resolved relative to the node's namespace, like the detector's own topics
@@ -40,7 +40,7 @@ class FoxgloveBridge(Node):
             raise ParameterError(f"--foxglove port {port}: cannot serve ({exc})") from None
         store = with_interfaces(_typestore())
         self.channels = {}
-        for topic in contract.ALL:
+        for topic in filter(lambda t: available(t.msgtype), contract.ALL):
             name = self.resolve_topic_name(topic.name)
             schema = foxglove.Schema(name=topic.msgtype, encoding="ros2msg",
                                      data=store.generate_msgdef(topic.msgtype, ros_version=2)[0].encode())

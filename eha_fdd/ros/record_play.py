@@ -115,8 +115,9 @@ def _shutdown(context, node=None, executor=None) -> None:
 
 
 def _select_topics(topics: list[str] | None) -> dict[str, str]:
-    if not topics:
-        return dict(TOPICS)
+    if not topics:   # all that can be made here (ros.common.available: JamStatus only where built)
+        from .common import available
+        return {t: mt for t, mt in TOPICS.items() if available(mt)}
     chosen = {}
     for t in topics:
         name = t if t.startswith("/") else "/" + t
