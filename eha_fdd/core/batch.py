@@ -3,8 +3,8 @@
 ``Detector.run(..., fast=True)`` lands here. It is not bit-identical to ``step()``: the observer
 is run in its modal coordinates (one first-order recursion, ``recursion.first_order``, per
 eigenvalue of the scaled discrete matrix), the low-passes by the same recursion, and the windows
-by cumulative sums; rounding differs. Tolerance (tested over the Table 5.1 cases, both structures and all four methods): every
-output within ``FAST_RTOL`` of that output's peak magnitude over the run (nan where
+by cumulative sums; rounding differs. Tolerance (tested over the Table 5.1 cases, both structures
+and all four methods): every output within ``FAST_RTOL`` of that output's peak magnitude over the run (nan where
 ``step()`` has nan), and the same decisions sample by sample, hence the same jam stamp, on
 every tested run; only an indicator within that tolerance of its threshold could decide
 differently.
@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
+
 from .decision import jam_index
 from .observers import STATE_SCALE, ObserverDesign
 from .recursion import first_order
@@ -38,7 +39,8 @@ class _Modal:
     is five independent first-order recursions. Scaling first keeps the eigenvector matrix
     well conditioned (cond ~ 500 for the default designs), so the modal round trip costs
     about 1e-13 relative. Of a complex-conjugate pair only one mode is run (the state is
-    real, so the other is its conjugate); real modes run in real arithmetic."""
+    real, so the other is its conjugate); real modes run in real arithmetic.
+    """
 
     def __init__(self, design: ObserverDesign):
         s = STATE_SCALE
@@ -74,6 +76,7 @@ class _Modal:
             State before the last sample's update.
         z_end : ndarray, shape (5,)
             State after it.
+
         """
         u_re, u_im = self.b_re @ w, self.b_im @ w
         q0 = self.vinv @ z0
@@ -121,6 +124,7 @@ def window_stats(window, x: np.ndarray, squares: bool = True):
         Their mean [U] (Eq. 5.22; the moving average of Eq. 5.25).
     m2 : ndarray, shape (N,), or None
         Their sum of squared deviations from the mean [U^2] (s_n of Eq. 5.28), None without ``squares``.
+
     """
     n = window.n
     hist = np.asarray(window.history()[-(n - 1):] if n > 1 else [], dtype=float)
@@ -211,6 +215,7 @@ def run_fast(det, cols: list[np.ndarray], stamps_ns, fields: tuple[str, ...]) ->
     -------
     dict
         As ``Detector.run``.
+
     """
     n = len(cols[0])
     out = {name: np.empty(n, dtype=bool if name in ("armed", "detect", "confirm", "jam") else float)

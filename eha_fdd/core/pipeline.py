@@ -70,6 +70,7 @@ class Estimator:
     last_state : list of float or None
         Its state at that sample, before the update: ``design.model.states`` + the
         disturbance variable, or ``pressure.states``.
+
     """
 
     def __init__(self, design: ObserverDesign, detection: DetectionParams, eha: EhaParams,
@@ -83,8 +84,8 @@ class Estimator:
         self._a = eha.area_ratio
         self.rate = RateFilter(detection.rate_cutoff_hz, detection.sample_time_s)
         self.flow = FlowMismatch(eha.pump_displacement_m3_per_rad, eha.piston_area_m2, eha.area_ratio,
-                                 eha.capacitance_m3_per_pa, detection.flow_cutoff_hz, detection.flow_leak_time_constant_s,
-                                 detection.sample_time_s)
+                                 eha.capacitance_m3_per_pa, detection.flow_cutoff_hz,
+                                 detection.flow_leak_time_constant_s, detection.sample_time_s)
         self.stall = StallMonitor(int(round(detection.stall_lag_s / detection.sample_time_s)),
                                   detection.stall_band_m, detection.stall_follow_ratio,
                                   max(1, int(round(detection.stall_force_window_s / detection.sample_time_s))),
@@ -127,6 +128,7 @@ class Estimator:
             Disturbance [N] (positive opposing extension), its rate [N/s], |e| [m], velocity [m/s],
             load pressure [Pa], flow mismatch [m/s], stall travel [m], push [N], demand push and long
             demand push [N].
+
         """
         if (self.pressure is not None and pressure_a_pa is not None and pressure_b_pa is not None
                 and math.isfinite(pressure_a_pa) and math.isfinite(pressure_b_pa)):
@@ -162,6 +164,7 @@ class Estimator:
         -------
         list of float, length 5
             z, in ``design``'s state order.
+
         """
         z = self._z
         if z is None:
@@ -184,6 +187,7 @@ class Estimator:
             Its state at that sample, before the update (becomes ``last_state``).
         z_next : list of float, length 5
             Its state after the update: where the next sample continues.
+
         """
         self.pressure_feedback = False
         self.last_state = z_last
@@ -216,12 +220,16 @@ def make_estimator(eha: EhaParams, observer: ObserverParams, detection: Detectio
     Parameters
     ----------
     eha : EhaParams
+        The EHA's physical parameters (SI).
     observer : ObserverParams
+        Poles and the pressure-feedback choice.
     detection : DetectionParams
+        Sample time, filters and windows of the residuals.
 
     Returns
     -------
     Estimator
+
     """
     t = detection.sample_time_s
     pressure = None if observer.pressure_feedback == "off" else design_pressure_observer(eha, observer, t)
@@ -241,6 +249,7 @@ class LoadSimEstimator:
         Its areas.
     p : LoadSimObserverParams
         Its valve's full-scale voltage.
+
     """
 
     def __init__(self, design: FeedbackDesign, load_sim: LoadSimParams, p: LoadSimObserverParams):
@@ -275,6 +284,7 @@ class LoadSimEstimator:
         -------
         float
             Force on the rod [N], positive opposing its extension.
+
         """
         u, ext = valve_command * self._volts, -position_m
         p_l = pressure_a_pa - self._ratio * pressure_b_pa
@@ -347,6 +357,7 @@ class Evaluator:
     cusum, cusum_long : Cusum
         Fed with the demand push and the long demand push once the warm-up is over.
     latch : JamLatch
+
     """
 
     def __init__(self, detection: DetectionParams):
@@ -361,6 +372,8 @@ class Evaluator:
         Parameters
         ----------
         detection : DetectionParams
+            The new detection section.
+
         """
         self.method = detection.method
         first, first_tau, second, second_tau = LATCH_INPUTS[self.method]
@@ -395,11 +408,13 @@ class Evaluator:
         Parameters
         ----------
         n : int
+            Samples to count.
 
         Returns
         -------
         ndarray of int, shape (n,)
             Each sample's count since the restart, 1-based: what ``arm`` takes as ``seen``.
+
         """
         seen = self._seen + np.arange(1, n + 1)
         self._seen += n
@@ -417,6 +432,7 @@ class Evaluator:
         Returns
         -------
         bool or ndarray of bool, shape (N,)
+
         """
         return seen > self._warmup
 
@@ -437,6 +453,7 @@ class Evaluator:
         Returns
         -------
         bool or ndarray of bool, shape (N,)
+
         """
         warm = self.warm(seen)
         if self.method in ("stall", "cusum"):
@@ -456,6 +473,7 @@ class Evaluator:
         -------
         first, second : float or ndarray, shape (N,)
             ``JamLatch``'s ``indicator`` and ``error_mean``.
+
         """
         values = (variance, error_mean, flow_rms, stall_travel, stall_push, cusum, cusum_long)
         return values[self._inputs[0]], values[self._inputs[1]]
@@ -477,6 +495,7 @@ class Evaluator:
         Returns
         -------
         Evaluation
+
         """
         var = self.variance.step(rate_n_per_s)   # sigma over the last n rates, Eq. 5.21-5.23 by Eq. 5.26-5.28
         err = self.error.step(abs_error_m)       # x_bar|e|, the moving average of Eq. 5.25
@@ -507,6 +526,7 @@ def latch_ratio(out: dict[str, np.ndarray], detection: DetectionParams) -> np.nd
     -------
     ndarray, shape (N,)
         nan where an indicator is nan.
+
     """
     first, first_tau, second, second_tau = LATCH_INPUTS[detection.method]
     pick = np.fmax if detection.method in LATCH_EITHER else np.minimum   # fmax: a nan indicator never decides
@@ -531,6 +551,7 @@ def jam_margin(out: dict[str, np.ndarray], detection: DetectionParams) -> float:
     -------
     float
         The margin (1: at threshold), -inf if never armed.
+
     """
     ratio = latch_ratio(out, detection)
     return float(np.max(ratio[out["armed"] & ~np.isnan(ratio)], initial=-np.inf))
@@ -562,6 +583,7 @@ class Detector:
     evaluator : Evaluator
     gaps : GapWatch
         Watches the stamps ``run`` is given (``service.max_gap_s``).
+
     """
 
     def __init__(self, params: DetectorParams):
@@ -594,6 +616,7 @@ class Detector:
         Returns
         -------
         Output
+
         """
         est = self.estimator.step(torque_n_m, position_m, speed_rad_per_s, reference_m, pressure_a_pa, pressure_b_pa)
         return Output(est, self.evaluator.step(est.rate_n_per_s, est.abs_error_m, est.flow_mismatch_m_per_s,
@@ -627,6 +650,7 @@ class Detector:
             ``BATCH_FIELDS`` as ndarrays of shape (N,) (float, or bool for armed, detect,
             confirm, jam), ``pressure_feedback`` (bool, shape (N,)), and ``jam_index`` (int:
             the first sample with the flag raised, or -1).
+
         """
         cols = [np.asarray(a, dtype=float) for a in (torque_n_m, position_m, speed_rad_per_s, reference_m)]
         n = len(cols[0])

@@ -28,6 +28,7 @@ class RateFilter:
         Low-pass cut-off [Hz].
     sample_time_s : float
         T [s].
+
     """
 
     def __init__(self, cutoff_hz: float, sample_time_s: float):
@@ -55,6 +56,7 @@ class RateFilter:
         -------
         float
             Its rate [N/s] (0 at the first sample).
+
         """
         if self._y is None:
             return self._start(u)
@@ -75,6 +77,7 @@ class RateFilter:
         -------
         ndarray, shape (N,)
             Rates [N/s].
+
         """
         rate = np.empty_like(u)
         if not len(u):
@@ -120,6 +123,7 @@ class FlowMismatch:
         High-pass time constant [s].
     sample_time_s : float
         T [s].
+
     """
 
     def __init__(self, displacement_m3_per_rad: float, piston_area_m2: float, area_ratio: float,
@@ -162,6 +166,7 @@ class FlowMismatch:
         -------
         float
             Delivered minus measured rod velocity, filtered [m/s] (0 at the first sample).
+
         """
         area = self.area_a if pressure_pa >= 0.0 else self.area_b
         if self._y is None:
@@ -185,6 +190,7 @@ class FlowMismatch:
         -------
         ndarray, shape (N,)
             [m/s].
+
         """
         area = np.where(pressure >= 0.0, self.area_a, self.area_b)
         out = np.empty_like(speed)
@@ -245,6 +251,7 @@ class StallMonitor:
         Least move of the lagged reference over a push's span that signs its demand push [m].
     long_samples : int
         Span of the long demand push's force difference [samples].
+
     """
 
     def __init__(self, lag_samples: int, band_m: float, follow_ratio: float, force_samples: int,
@@ -288,6 +295,7 @@ class StallMonitor:
             [N]
         demand_push, long_demand_push : float
             [N]
+
         """
         self._k += 1
         refs, forces = self._refs, self._forces
@@ -324,6 +332,7 @@ class StallMonitor:
         -------
         float
             The travel it leaves [m].
+
         """
         anchor = self._anchor
         if anchor is None or abs(position_m - anchor[0]) > self.band + self.ratio * abs(lagged_reference_m - anchor[1]):
@@ -351,6 +360,7 @@ class StallMonitor:
         -------
         travel, push, demand_push, long_demand_push : ndarray, shape (N,)
             [m, N, N, N]
+
         """
         n = len(reference)
         if n and self._k < 0:
@@ -390,6 +400,7 @@ class Cusum:
         nu, in x's unit.
     sample_time_s : float
         T [s].
+
     """
 
     def __init__(self, drift: float, sample_time_s: float):
@@ -412,6 +423,7 @@ class Cusum:
         -------
         float
             g after it [x's unit * s].
+
         """
         self.g = max(0.0, self.g + (x - self.drift) * self.t)
         return self.g
@@ -425,10 +437,12 @@ class Cusum:
         Parameters
         ----------
         x : ndarray, shape (N,)
+            The evidence per sample, as ``step`` takes it [N].
 
         Returns
         -------
         ndarray, shape (N,)
+
         """
         if not len(x):
             return np.empty(0)
@@ -462,6 +476,7 @@ class _RingWindow:
     ----------
     n : int
         Window length [samples].
+
     """
 
     min_n = 1
@@ -493,6 +508,7 @@ class _RingWindow:
         Returns
         -------
         list of float, length ``count``
+
         """
         if self._count < self.n:
             return self._buf[:self._count]
@@ -505,6 +521,7 @@ class _RingWindow:
         ----------
         values : sequence of float
             Oldest first.
+
         """
         self.reset()
         for u in [float(v) for v in values[-self.n:]]:
@@ -524,6 +541,7 @@ class WindowedVariance(_RingWindow):
     ----------
     n : int
         Window length [samples], >= 2: the n of Eq. 5.21.
+
     """
 
     min_n = 2
@@ -545,6 +563,7 @@ class WindowedVariance(_RingWindow):
         -------
         float
             Sample variance of the window so far, in u's unit squared; nan below 2 values.
+
         """
         buf, n, pos = self._buf, self.n, self._pos
         if self._count < n:
@@ -589,6 +608,7 @@ class MovingAverage(_RingWindow):
     ----------
     n : int
         Window length [samples], >= 1.
+
     """
 
     def reset(self) -> None:
@@ -607,6 +627,7 @@ class MovingAverage(_RingWindow):
         -------
         float
             Mean of the window so far, in u's unit.
+
         """
         pos = self._pos
         if self._count < self.n:
@@ -630,10 +651,13 @@ def run(stat, values) -> np.ndarray:
     Parameters
     ----------
     stat : RateFilter, WindowedVariance or MovingAverage
+        Stepped in place.
     values : array_like, shape (N,)
+        Its inputs, in order.
 
     Returns
     -------
     ndarray, shape (N,)
+
     """
     return np.array([stat.step(float(v)) for v in values])
