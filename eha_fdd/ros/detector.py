@@ -118,10 +118,17 @@ class DetectorNode(ManagedNode):
         for done, sample in self.pairer.add(stamp, index, value):
             self._ready += self.pressures.add_sample(done, sample, int(now * 1e9))
 
+    def _while_active(self, take):
+        """A raw-message callback running ``take(raw)`` only while the node is active: an inactive
+        managed node takes nothing.
+        """
+        def on_message(raw: bytes) -> None:
+            if self.active:
+                take(raw)
+        return on_message
+
     def _on_input(self, index: int, topic: str, decode: MessageDecoder):
         def on_message(raw: bytes) -> None:
-            if not self.active:
-                return
             now = time.monotonic()
             self._take(index, topic, decode, raw, now)
             if self._ready:   # a sample is complete: take what else has arrived, then process them all
@@ -129,28 +136,24 @@ class DetectorNode(ManagedNode):
                     for more in drain(sub, self._drain_limit):
                         self._take(i, name, dec, more, now)
                 self._process_ready()
-        return on_message
+        return self._while_active(on_message)
 
     def _on_pressure(self, index: int, decode: MessageDecoder):
         def on_message(raw: bytes) -> None:
-            if not self.active:
-                return
             stamp, (value,) = decode(raw)
             self._ready += self.pressures.add_part(stamp, index, value, int(time.monotonic() * 1e9))
             self._process_ready()
-        return on_message
+        return self._while_active(on_message)
 
     def _on_load_sim(self, index: int, decode: MessageDecoder):
         def on_message(raw: bytes) -> None:
-            if not self.active:
-                return
             stamp, (value,) = decode(raw)
             for done, sample in self.load_sim_pairer.add(stamp, index, value):
                 if self.load_sim_gaps.check(done):
                     self.load_sim.reset()
                 self.pub_load_sim.publish(encode_wrench_stamped(done, "load_sim",
                                                                 (self.load_sim.step(*sample), 0.0, 0.0, 0.0, 0.0, 0.0)))
-        return on_message
+        return self._while_active(on_message)
 
     def _process_ready(self) -> None:
         block, self._ready = self._ready, []

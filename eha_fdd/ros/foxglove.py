@@ -7,7 +7,6 @@ both. ``eha-fdd run --foxglove [PORT]`` starts it; alone: ``python -m eha_fdd.ro
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
 from rclpy.node import Node
@@ -17,16 +16,12 @@ from .. import contract
 from ..core.spec import ParameterError
 from ..io.recordings import _typestore
 from .common import available, qos_profile, run_node, with_interfaces
+from .record_play import message_class
 
 DEFAULT_PORT = 8765   # Foxglove's default WebSocket port
 # resolved relative to the node's namespace, like the detector's own topics
 # a viewer may fall behind: best effort, so a slow one costs the publishers no resends
 VIEW_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
-
-
-def _message_class(msgtype: str):
-    pkg, _, name = msgtype.split("/")
-    return getattr(importlib.import_module(f"{pkg}.msg"), name)
 
 
 class FoxgloveBridge(Node):
@@ -46,7 +41,7 @@ class FoxgloveBridge(Node):
                                      data=store.generate_msgdef(topic.msgtype, ros_version=2)[0].encode())
             channel = foxglove.Channel(name, message_encoding="cdr", schema=schema)
             self.channels[name] = channel
-            self.create_subscription(_message_class(topic.msgtype), topic.name, self._forward(channel),
+            self.create_subscription(message_class(topic.msgtype), topic.name, self._forward(channel),
                                      qos_profile(topic.qos) if topic.qos.transient_local else VIEW_QOS, raw=True)
         self.get_logger().info(f"Foxglove: ws://127.0.0.1:{self.server.port} ({len(self.channels)} channels)")
 
