@@ -244,10 +244,12 @@ def test_live_decoder_equals_the_typed_path_and_the_encoder_rclpy():
 
 @pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
 @pytest.mark.parametrize("batch", [7, 40_000])
-def test_bulk_reading_is_rosbags_order_and_values(tmp_path, monkeypatch, storage, batch):
+@pytest.mark.parametrize("other_at", [4, 1])
+def test_bulk_reading_is_rosbags_order_and_values(tmp_path, monkeypatch, storage, batch, other_at):
     """The bulk readers (SQLite3 aggregates per log-time range, MCAP chunk indexes) yield what
     ``rosbags``' ``Reader.messages`` does, in its order: log times written out of order and tied
-    across topics, messages of several byte lengths on one topic, a topic not read between.
+    across topics, messages of several byte lengths on one topic, a topic not read between, added
+    after the inputs or among them (SQLite3: the topic ids read are a range, or not).
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
 
@@ -257,7 +259,8 @@ def test_bulk_reading_is_rosbags_order_and_values(tmp_path, monkeypatch, storage
     rng = np.random.default_rng(5)
     path = tmp_path / "bag"
     plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
-    topics = list(REQUIRED.items()) + [("/eha/other", ("sensor_msgs/msg/JointState", "position"))]
+    topics = list(REQUIRED.items())
+    topics.insert(other_at, ("/eha/other", ("sensor_msgs/msg/JointState", "position")))
     with Writer(path, version=9, storage_plugin=plugin) as writer:
         conns = [writer.add_connection(t, mt, typestore=STORE) for t, (mt, _) in topics]
         for k in range(300):

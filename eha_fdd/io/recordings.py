@@ -147,6 +147,10 @@ class _Sqlite3Storage:
         from rosbags.interfaces import Connection, MessageDefinition, MessageDefinitionFormat
 
         self.db = sqlite3.connect(f"file:{urllib.parse.quote(str(self.path))}?mode=ro&immutable=1", uri=True)
+        # pages read in place, not copied into SQLite's page cache: ~0.4 s of CPU per 10 minutes of a
+        # seven-topic 1 kHz recording; SQLite caps the mapping at its compile-time limit (2 GiB) and
+        # reads the rest as before. The file is opened read-only and immutable: nothing is written to it
+        self.db.execute("PRAGMA mmap_size = 1099511627776")
         none = MessageDefinition(MessageDefinitionFormat.NONE, "")
         self.connections = [Connection(id=i, topic=name, msgtype=msgtype, msgdef=none, digest="", msgcount=0,
                                        ext=None, owner=self)
@@ -313,8 +317,9 @@ def _sqlite_batches(storage, own, fields, store):
     timestamp index's own order), in batches of log time holding about ``BATCH_MESSAGES`` of
     them. Each batch is one row of SQLite aggregates -- the topic ids and byte lengths as text,
     the messages' bytes concatenated (the aggregates take the ordered subquery's rows in its
-    order) -- since a Python tuple per message cost as much as the reading itself."""
-    ids = tuple(set(own))
+    order) -- since a Python tuple per message cost as much as the reading itself. (Reading by row
+    id instead, sequential pages, then checking and sorting by log time, measured no faster once the
+    file is memory-mapped: the log times as text cost what the index walk had.)"""
     to_reader = np.zeros(max(own) + 1, dtype=np.int64)
     for x, c in own.items():
         to_reader[x] = c.id
@@ -324,10 +329,11 @@ def _sqlite_batches(storage, own, fields, store):
     wanted = max(sum(c.msgcount for c in own.values()), 1)      # metadata.yaml's counts
     span = (last - first + 1) * BATCH_MESSAGES // wanted + 1
     query = ("SELECT CAST(group_concat(topic_id) AS BLOB), CAST(group_concat(length(data)) AS BLOB), "
-             "CAST(group_concat(data, '') AS BLOB) FROM (SELECT topic_id, data FROM messages WHERE topic_id IN "
-             f"({','.join('?' * len(ids))}) AND timestamp >= ? AND timestamp < ? ORDER BY timestamp, id)")
+             "CAST(group_concat(data, '') AS BLOB) FROM (SELECT topic_id, data FROM messages WHERE "
+             f"{_topic_filter(sorted(own))} AND timestamp >= ? AND timestamp < ? "
+             "ORDER BY timestamp, id)")
     for start in range(first, last + 1, span):
-        topics, lengths, data = storage.db.execute(query, (*ids, start, start + span)).fetchone()
+        topics, lengths, data = storage.db.execute(query, (start, start + span)).fetchone()
         if topics is None:
             continue
         cids = to_reader[np.fromstring(topics, dtype=np.int64, sep=",")]
@@ -341,6 +347,15 @@ def _sqlite_batches(storage, own, fields, store):
             at = cids == cid
             decoded[cid] = _decode_records(buf, starts[at], lengths[at], *fields[cid], store)
         yield cids, decoded
+
+
+def _topic_filter(ids: list[int]) -> str:
+    """SQL keeping the rows of the topic ``ids`` (sorted): a range when they are consecutive, as a
+    recorder numbers the topics it subscribes to -- an IN list costs ~0.2 s more per 10 minutes of
+    a seven-topic 1 kHz recording, evaluated on every row the timestamp index walks."""
+    if ids[-1] - ids[0] + 1 == len(ids):
+        return f"topic_id BETWEEN {ids[0]} AND {ids[-1]}"
+    return f"topic_id IN ({','.join(map(str, ids))})"
 
 
 def _decode_records(buf, starts, sizes, msgtype, field, store):
