@@ -9,11 +9,12 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _config():
-    """The docstring codes and the excluded files, from .flake8 (one statement of the style)."""
+    """The docstring codes and the excluded files (none now), from .flake8 (one statement of the style)."""
     cfg = configparser.ConfigParser()
     cfg.read(REPO / ".flake8")
     ignore = cfg.get("pep257", "add-ignore").split(",")
-    excludes = [str(REPO / f.strip().rstrip(",")) for f in cfg.get("flake8", "exclude").split() if f.strip()]
+    excludes = [str(REPO / f.strip().rstrip(","))
+                for f in cfg.get("flake8", "exclude", fallback="").split() if f.strip()]
     return ignore, excludes
 
 
@@ -22,5 +23,6 @@ def _config():
 def test_pep257(monkeypatch):
     monkeypatch.chdir(REPO)
     ignore, excludes = _config()
-    rc = main(argv=[str(REPO), str(REPO / "test"), "--add-ignore", *ignore, "--exclude", *excludes])
+    rc = main(argv=[str(REPO), str(REPO / "test"), "--add-ignore", *ignore,
+                    *(["--exclude", *excludes] if excludes else [])])
     assert rc == 0, "Found code style errors / warnings"

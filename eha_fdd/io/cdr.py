@@ -34,7 +34,8 @@ _LE = b"\x00\x01"   # CDR_LE encapsulation
 
 class _Shape:
     """Where one message's fields are: offsets of its length fields (with their values), of its
-    string bytes (must be ASCII, or ``rosbags`` decides), of the stamp and of the wanted value."""
+    string bytes (must be ASCII, or ``rosbags`` decides), of the stamp and of the wanted value.
+    """
 
     def __init__(self, row: bytes, msgtype: str, field: int, fields: tuple[int, ...] = (), strict: bool = True):
         self.lengths: list[tuple[int, int]] = []
@@ -98,7 +99,8 @@ class _Irregular(Exception):
 
 def decode_rows(rows: np.ndarray, msgtype: str, field: str, store) -> tuple[np.ndarray, np.ndarray]:
     """``header.stamp`` in ns (int64) and the value of ``field`` (float64, NaN for an empty array)
-    of each row of ``rows`` (n messages of one byte length, uint8, shape (n, length))."""
+    of each row of ``rows`` (n messages of one byte length, uint8, shape (n, length)).
+    """
     index = FIELDS[(msgtype, field)]
     n = len(rows)
     stamps, values = np.empty(n, dtype=np.int64), np.empty(n, dtype=float)
@@ -156,7 +158,8 @@ def decode_one(raw: bytes, msgtype: str, field: str, store) -> tuple[int, float]
 
 def column(rows: np.ndarray, offset: int, dtype: str) -> np.ndarray:
     """One little-endian field of every row, as a copy (read through a strided, unaligned view:
-    rows need only have contiguous bytes)."""
+    rows need only have contiguous bytes).
+    """
     return rows[:, offset:offset + np.dtype(dtype).itemsize].view(dtype)[:, 0].copy()
 
 
@@ -167,7 +170,8 @@ class MessageDecoder:
     length fields differ from its layout's, a big-endian one or one the walk cannot follow goes
     through ``deserialize(raw)`` (a message object: rclpy's ``deserialize_message`` live, raising
     for damaged bytes). Bytes after the last field are allowed (rclpy leaves up to 8 after an empty
-    array). ``fields`` are indexes into ``LAYOUTS[msgtype]``; an empty array field reads NaN."""
+    array). ``fields`` are indexes into ``LAYOUTS[msgtype]``; an empty array field reads NaN.
+    """
 
     def __init__(self, msgtype: str, fields: tuple[int, ...], deserialize):
         self.msgtype, self.fields = msgtype, tuple(fields)
@@ -239,7 +243,8 @@ _STAMP = struct.Struct("<iI")
 def encode_wrench_stamped(stamp_ns: int, frame_id: str, values) -> bytes:
     """A ``geometry_msgs/msg/WrenchStamped`` as little-endian CDR (what rclpy's serializer
     writes, tested equal): force x, y, z then torque x, y, z from ``values``, for
-    ``Publisher.publish`` of serialized bytes (no Python message object built)."""
+    ``Publisher.publish`` of serialized bytes (no Python message object built).
+    """
     sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
     text = frame_id.encode() + b"\0"
     head = struct.pack(f"<4siII{len(text)}s", b"\x00\x01\x00\x00", sec, nanosec, len(text), text)

@@ -74,7 +74,8 @@ def _typestore():
 
 class _LazyTypestore:
     """The typestore, built (~0.3 s of CPU: hundreds of message classes) only when a message
-    needs ``rosbags``' own decoding, which a regular recording never does."""
+    needs ``rosbags``' own decoding, which a regular recording never does.
+    """
 
     def __getattr__(self, name):
         return getattr(_typestore(), name)
@@ -122,7 +123,8 @@ def stream_recording(path: str | Path, service: ServiceParams | None = None,
     """``read_recording`` in consecutive batches of samples (about ``BATCH_MESSAGES`` messages
     each, so memory does not grow with the recording); ``dropped`` counts the drops so far, the
     last batch (possibly empty) the total. No load cell. Errors as ``read_recording``'s, raised
-    when reached."""
+    when reached.
+    """
     for stamps, values, dropped, _, _ in _paired(path, service, plausibility, with_force=False):
         yield _samples(stamps, values, dropped)
 
@@ -138,12 +140,13 @@ class _Sqlite3Storage:
     messages table that rosbags' ``Sqlite3Reader`` makes on opening (per-topic counts, time
     range: 2-4 s of CPU for 10 minutes at 1 kHz) for figures metadata.yaml states and replay
     never uses. Its connections are the topics table's; ``_LightReader`` gives them the
-    recording's QoS and format, so ``Reader.messages`` matches them as it matches rosbags' own."""
+    recording's QoS and format, so ``Reader.messages`` matches them as it matches rosbags' own.
+    """
 
     def __init__(self, path):
         self.path, self.connections, self.db = path, [], None
 
-    def open(self) -> None:
+    def open(self) -> None:  # noqa: A003 (the name rosbags' storage interface calls)
         from rosbags.interfaces import Connection, MessageDefinition, MessageDefinitionFormat
 
         self.db = sqlite3.connect(f"file:{urllib.parse.quote(str(self.path))}?mode=ro&immutable=1", uri=True)
@@ -171,14 +174,14 @@ class _Sqlite3Storage:
 
 
 def _light_reader(path):
-    """rosbags' ``Reader`` of a recording, its SQLite3 files opened by ``_Sqlite3Storage``."""
+    """The rosbags ``Reader`` of a recording, its SQLite3 files opened by ``_Sqlite3Storage``."""
     from rosbags.rosbag2 import Reader
     from rosbags.rosbag2.reader import DirectoryReader
 
     class Directory(DirectoryReader):
         STORAGE_PLUGINS = {**DirectoryReader.STORAGE_PLUGINS, "sqlite3": _Sqlite3Storage}
 
-        def open(self) -> None:
+        def open(self) -> None:  # noqa: A003 (rosbags' Reader interface)
             super().open()
             ext = {(c.topic, c.msgtype): c.ext for c in self.connections}
             for storage in self.storages:
@@ -251,7 +254,8 @@ def _paired(path, service, plausibility, with_force):
 def _coalesced(batches):
     """Consecutive decoded batches joined into batches of at least ``BATCH_MESSAGES`` messages: what
     is paid per batch (pairing, the detector's vectorised run) is then paid per ~10 s of inputs,
-    not per MCAP chunk (a 768 KiB chunk of a seven-topic rig recording holds ~1 000 input messages)."""
+    not per MCAP chunk (a 768 KiB chunk of a seven-topic rig recording holds ~1 000 input messages).
+    """
     pending, n = [], 0
     for batch in batches:
         pending.append(batch)
@@ -276,7 +280,8 @@ def _decoded_batches(reader, wanted, fields, store):
     """(connection ids in log order, {id: (stamps, values) in that order}) per batch, in the
     order ``reader.messages`` yields them. MCAP chunks are read straight from their message
     indexes, SQLite3 rows in bulk through the standard library's sqlite3; message-compressed
-    bags, and any chunk whose index does not match its data, through ``rosbags``."""
+    bags, and any chunk whose index does not match its data, through ``rosbags``.
+    """
     from rosbags.rosbag2.storage_mcap import McapReader
 
     top = reader.storage
@@ -319,7 +324,8 @@ def _sqlite_batches(storage, own, fields, store):
     the messages' bytes concatenated (the aggregates take the ordered subquery's rows in its
     order) -- since a Python tuple per message cost as much as the reading itself. (Reading by row
     id instead, sequential pages, then checking and sorting by log time, measured no faster once the
-    file is memory-mapped: the log times as text cost what the index walk had.)"""
+    file is memory-mapped: the log times as text cost what the index walk had.)
+    """
     to_reader = np.zeros(max(own) + 1, dtype=np.int64)
     for x, c in own.items():
         to_reader[x] = c.id
@@ -352,7 +358,8 @@ def _sqlite_batches(storage, own, fields, store):
 def _topic_filter(ids: list[int]) -> str:
     """SQL keeping the rows of the topic ``ids`` (sorted): a range when they are consecutive, as a
     recorder numbers the topics it subscribes to -- an IN list costs ~0.2 s more per 10 minutes of
-    a seven-topic 1 kHz recording, evaluated on every row the timestamp index walks."""
+    a seven-topic 1 kHz recording, evaluated on every row the timestamp index walks.
+    """
     if ids[-1] - ids[0] + 1 == len(ids):
         return f"topic_id BETWEEN {ids[0]} AND {ids[-1]}"
     return f"topic_id IN ({','.join(map(str, ids))})"
@@ -397,7 +404,8 @@ def _mcap_batches(storage, own, fields, store):
 
 def _message_index(bio, chunk, cid):
     """(log times, offsets in the uncompressed chunk) of one channel's messages, or None if the
-    record is not the channel's message index."""
+    record is not the channel's message index.
+    """
     from rosbags.rosbag2.storage_mcap import read_exact
 
     offset = chunk.message_index_offsets.get(cid)
@@ -414,7 +422,8 @@ def _message_index(bio, chunk, cid):
 
 def _chunk_batch(buf, chunk, index, own, fields, store):
     """A chunk's messages of ``own`` channels decoded from their index, or None where the index
-    does not describe the data (then rosbags scans the chunk)."""
+    does not describe the data (then rosbags scans the chunk).
+    """
     if any(v is None for v in index.values()):
         return None
     per = []
@@ -426,7 +435,8 @@ def _chunk_batch(buf, chunk, index, own, fields, store):
         head = _records(buf, offsets, 0, 31)
         length = cdr.column(head, 1, "<u8").astype(np.int64)
         if (np.any(head[:, 0] != 0x05) or np.any(length < 22) or np.any(offsets + 9 + length > len(buf))
-                or np.any(cdr.column(head, 9, "<u2") != cid) or np.any(cdr.column(head, 15, "<u8").astype(np.int64) != times)
+                or np.any(cdr.column(head, 9, "<u2") != cid)
+                or np.any(cdr.column(head, 15, "<u8").astype(np.int64) != times)
                 or times[0] < chunk.message_start_time or times[-1] > chunk.message_end_time):
             return None
         st, val = _decode_records(buf, offsets + 31, length - 22, *fields[own[cid].id], store)
@@ -439,7 +449,8 @@ def _records(buf, offsets, skip, size):
     """Bytes [offset + skip, offset + skip + size) of each record, as rows: a strided view when
     the records are evenly spaced (a recorder writing fixed-size messages in turn), else a copy
     (rows taken from the view of every size-byte window of ``buf``: one index per record, not
-    one per byte)."""
+    one per byte).
+    """
     as_strided = np.lib.stride_tricks.as_strided
     step = int(offsets[1] - offsets[0]) if len(offsets) > 1 else size
     if step > 0 and np.all(np.diff(offsets) == step):
@@ -517,7 +528,8 @@ def read_ground_truth(path: str | Path) -> dict | None:
 
 def check_samples(path: str | Path, samples: Samples, sample_time_s: float) -> None:
     """Refuse what the fixed-step observers cannot process: no complete sample at all, or samples
-    at another rate (they are discretised for ``sample_time_s``; resampling would invent data)."""
+    at another rate (they are discretised for ``sample_time_s``; resampling would invent data).
+    """
     topics = ", ".join(REQUIRED)
     if len(samples.stamp_ns) == 0:
         raise RecordingError(f"recording '{path}': no complete input sample on {topics}")
