@@ -113,3 +113,33 @@ def test_pairer_releases_in_stamp_order_only_complete_plausible_samples(parts):
         assert all(math.isfinite(v) and abs(v) <= b for v, b in zip(values, bounds))
     assert pairer.released == len(out)
     assert not pairer.pending
+
+
+@PROPERTY
+@given(n=st.integers(50, 400), latency=st.lists(st.integers(0, 4), min_size=4, max_size=4),
+       damage=st.lists(st.tuples(st.floats(0.0, 1.0), st.integers(0, 3),
+                                 st.sampled_from(("lost", "again", "again later", "late"))), max_size=6),
+       cuts=st.lists(st.floats(0.0, 1.0), max_size=4))
+def test_add_many_equals_add_for_batches_with_a_few_irregular_parts(n, latency, damage, cuts):
+    """A regular stream (each topic in stamp order, with its own latency) with a few parts lost,
+    repeated or late at random places, in batches cut anywhere: ``add_many`` releases the samples
+    ``add`` does part by part, with the same counts and pending state after every batch.
+    """
+    parts = [(k + latency[t], k, t) for k in range(n) for t in range(4)]   # (arrival, stamp, topic) [ms]
+    for where, topic, kind in damage:
+        k = int(where * (n - 1))
+        if kind == "lost":
+            parts = [p for p in parts if p[1:] != (k, topic)]
+        else:   # repeated at once (sample still pending) or 2 ms later, or 30 ms late (past the window)
+            parts.append((k + latency[topic] + {"again": 0, "again later": 2, "late": 30}[kind], k, topic))
+    parts.sort()
+    one, bulk = (StampPairer(4, 5_000_000, 40, (5.5,) * 4) for _ in range(2))
+    bounds = sorted({0, len(parts), *(int(c * len(parts)) for c in cuts)})
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        batch = [(k * 1_000_000, t, float(k % 13 - 6)) for _, k, t in parts[a:b]]   # 2 in 13 implausible
+        rows = [r for s, i, v in batch for r in one.add(s, i, v)]
+        got_s, got_v = bulk.add_many(*zip(*batch))
+        np.testing.assert_array_equal(got_s, [r[0] for r in rows])
+        np.testing.assert_array_equal(got_v, np.array([r[1] for r in rows], dtype=float).reshape(-1, 4))
+        assert ((bulk.pending, bulk.complete, bulk.last, bulk.released, bulk.dropped, bulk.implausible)
+                == (one.pending, one.complete, one.last, one.released, one.dropped, one.implausible))

@@ -106,8 +106,10 @@ class StampPairer:
 
         Where the batch is regular -- no part late or repeated, no sample given up (by the reorder
         window or the pending limit) -- the result is simply the completed samples in stamp order,
-        computed on arrays; anything else goes part by part through ``add``. Both give the same
-        samples, counts and state (tested).
+        computed on arrays. A batch that is not is halved, and each half added the same way, so
+        that only the irregular parts' neighbourhoods (pieces of at most ``PIECE`` parts) go part
+        by part through ``add``: a recording losing a part now and then pairs almost all on arrays.
+        Both give the same samples, counts and state (tested).
 
         Parameters
         ----------
@@ -125,16 +127,30 @@ class StampPairer:
         values : ndarray, shape (K, n_parts)
 
         """
-        stamps = np.asarray(stamps, dtype=np.int64)
-        indices = np.asarray(indices, dtype=np.int64)
-        values = np.asarray(values, dtype=float)
-        if not self.complete:
+        pieces: list[tuple[np.ndarray, np.ndarray]] = []
+        self._add_halves(np.asarray(stamps, dtype=np.int64), np.asarray(indices, dtype=np.int64),
+                         np.asarray(values, dtype=float), pieces)
+        if len(pieces) == 1:
+            return pieces[0]
+        return np.concatenate([p[0] for p in pieces]), np.concatenate([p[1] for p in pieces])
+
+    PIECE = 64   # parts below which an irregular piece goes part by part rather than halved again
+
+    def _add_halves(self, stamps, indices, values, pieces):
+        """``add_many``'s rule: the parts on arrays if regular, else halved; releases appended to ``pieces``."""
+        if not self.complete:   # (a complete sample waiting behind an incomplete one: not regular)
             fast = self._add_regular(stamps, indices, values)
             if fast is not None:
-                return fast
+                pieces.append(fast)
+                return
+        if len(stamps) > self.PIECE:
+            half = len(stamps) // 2
+            self._add_halves(stamps[:half], indices[:half], values[:half], pieces)
+            self._add_halves(stamps[half:], indices[half:], values[half:], pieces)
+            return
         rows = [r for s, i, v in zip(stamps.tolist(), indices.tolist(), values.tolist()) for r in self.add(s, i, v)]
-        return (np.array([r[0] for r in rows], dtype=np.int64),
-                np.array([r[1] for r in rows], dtype=float).reshape(len(rows), self.n))
+        pieces.append((np.array([r[0] for r in rows], dtype=np.int64),
+                       np.array([r[1] for r in rows], dtype=float).reshape(len(rows), self.n)))
 
     def _add_regular(self, stamps, indices, values):
         """The batch on arrays, or None if it is not regular (see ``add_many``)."""
