@@ -166,8 +166,8 @@ class StampPairer:
             return np.zeros(0, dtype=np.int64), np.zeros((0, self.n))
         if self.last is not None and stamps.min() <= self.last:
             return None   # late parts
-        if self._rejected and np.isin(stamps, np.fromiter(self._rejected, dtype=np.int64)).any():
-            return None
+        # (a stamp already counted dropped and newer than ``last`` is a pending sample given a repeated
+        # part: counted once, it completes or not as any other, and a further repeat is found below)
         # one sort by (stamp, part) gives the samples, repeated parts, and each sample's first and last event
         order = np.lexsort((indices, stamps))
         st, ix = stamps[order], indices[order]
