@@ -517,14 +517,14 @@ def latch_ratio(out: dict[str, np.ndarray], detection: DetectionParams) -> np.nd
 
     Parameters
     ----------
-    out : dict of ndarray, each shape (N,)
-        ``Detector.run``'s output.
+    out : dict of ndarray, each shape (N,), or of float
+        ``Detector.run``'s output, or one sample's two indicators by their ``LATCH_INPUTS`` names.
     detection : DetectionParams
         The method and thresholds it ran with.
 
     Returns
     -------
-    ndarray, shape (N,)
+    ndarray, shape (N,), or float
         nan where an indicator is nan.
 
     """

@@ -37,7 +37,7 @@ from std_srvs.srv import Trigger
 from .. import contract
 from ..core.params import DetectorParams
 from ..core.pairing import GapWatch
-from ..core.pipeline import EVALUATOR_INPUTS, LATCH_INPUTS, METHOD_INPUTS, Evaluator
+from ..core.pipeline import EVALUATOR_INPUTS, LATCH_INPUTS, METHOD_INPUTS, Evaluator, latch_ratio
 from ..io.cdr import PATHS, MessageDecoder, header_frame_id
 from .common import (LATCHED_QOS, STATUS_QOS, ManagedNode, drain, finite, interfaces_installed, publish_status,
                      run_node, sensor_qos, set_stamp)
@@ -263,8 +263,7 @@ class EvaluatorNode(ManagedNode):
                                                               ev.flow_rms_m_per_s, inputs["stall_travel_m"],
                                                               inputs["stall_push_n"], ev.cusum_n_s,
                                                               ev.cusum_long_n_s))
-            ratios = [v / t for v, t in zip(msg.indicators, msg.thresholds)]
-            msg.margin = max(ratios) if self.evaluator.latch.either else min(ratios)   # as pipeline.latch_ratio
+            msg.margin = float(latch_ratio(dict(zip(msg.indicator_names, msg.indicators)), d))
         msg.state = (JamStatus.STATE_JAM if msg.latched else JamStatus.STATE_STALE if stale
                      else JamStatus.STATE_WARMING_UP if ev is None or not ev.armed
                      else JamStatus.STATE_SUSPECT if suspect else JamStatus.STATE_OK)
