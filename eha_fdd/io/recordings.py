@@ -165,9 +165,11 @@ class _Sqlite3Storage:
     def messages(self, connections, start=None, stop=None):
         """(connection, log time, bytes) of ``connections`` by log time (for message-compressed bags)."""
         by_id = {c.id: c for c in connections}
-        rows = self.db.execute(f"SELECT topic_id, timestamp, data FROM messages WHERE topic_id IN "
-                               f"({','.join('?' * len(by_id))}) AND timestamp >= ? AND timestamp < ? "
-                               "ORDER BY timestamp, id", (*by_id, start or 0, stop or 2**63 - 1))
+        if not by_id:
+            return
+        rows = self.db.execute(f"SELECT topic_id, timestamp, data FROM messages WHERE {_topic_filter(sorted(by_id))} "
+                               "AND timestamp >= ? AND timestamp < ? ORDER BY timestamp, id",
+                               (start or 0, stop or 2**63 - 1))
         while batch := rows.fetchmany(BATCH_MESSAGES):
             for cid, log_ns, data in batch:
                 yield by_id[cid], log_ns, data
@@ -368,11 +370,11 @@ def _topic_filter(ids: list[int]) -> str:
 def _decode_records(buf, starts, sizes, msgtype, field, store):
     """(stamps, values) of the messages at ``buf[start:start + size]``, decoded a byte length at a time."""
     if len(sizes) and sizes[0] == sizes[-1] and (sizes == sizes[0]).all():
-        return cdr.decode_rows(_records(buf, starts, 0, int(sizes[0])), msgtype, field, store)
+        return cdr.decode_rows(_records(buf, starts, int(sizes[0])), msgtype, field, store)
     st, val = np.empty(len(starts), dtype=np.int64), np.empty(len(starts))
     for size in np.unique(sizes).tolist():
         at = sizes == size
-        st[at], val[at] = cdr.decode_rows(_records(buf, starts[at], 0, size), msgtype, field, store)
+        st[at], val[at] = cdr.decode_rows(_records(buf, starts[at], size), msgtype, field, store)
     return st, val
 
 
@@ -432,7 +434,7 @@ def _chunk_batch(buf, chunk, index, own, fields, store):
         times, offsets = times[order], offsets[order]
         if len(offsets) == 0 or offsets.min() < 0 or offsets.max() + 31 > len(buf):
             return None
-        head = _records(buf, offsets, 0, 31)
+        head = _records(buf, offsets, 31)
         length = cdr.column(head, 1, "<u8").astype(np.int64)
         if (np.any(head[:, 0] != 0x05) or np.any(length < 22) or np.any(offsets + 9 + length > len(buf))
                 or np.any(cdr.column(head, 9, "<u2") != cid)
@@ -445,8 +447,8 @@ def _chunk_batch(buf, chunk, index, own, fields, store):
     return cids[np.lexsort((offsets, times))], {p[2][0]: (p[3], p[4]) for p in per}
 
 
-def _records(buf, offsets, skip, size):
-    """Bytes [offset + skip, offset + skip + size) of each record, as rows: a strided view when
+def _records(buf, offsets, size):
+    """Bytes [offset, offset + size) of each record, as rows: a strided view when
     the records are evenly spaced (a recorder writing fixed-size messages in turn), else a copy
     (rows taken from the view of every size-byte window of ``buf``: one index per record, not
     one per byte).
@@ -454,9 +456,8 @@ def _records(buf, offsets, skip, size):
     as_strided = np.lib.stride_tricks.as_strided
     step = int(offsets[1] - offsets[0]) if len(offsets) > 1 else size
     if step > 0 and np.all(np.diff(offsets) == step):
-        start = int(offsets[0]) + skip
-        return as_strided(buf[start:], shape=(len(offsets), size), strides=(step, 1), writeable=False)
-    return as_strided(buf, shape=(len(buf) - size + 1, size), strides=(1, 1), writeable=False)[offsets + skip]
+        return as_strided(buf[int(offsets[0]):], shape=(len(offsets), size), strides=(step, 1), writeable=False)
+    return as_strided(buf, shape=(len(buf) - size + 1, size), strides=(1, 1), writeable=False)[offsets]
 
 
 def write_recording(path: str | Path, signals: dict[str, np.ndarray], storage: str = "mcap",
