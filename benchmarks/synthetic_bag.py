@@ -35,14 +35,24 @@ ROOT = Path(tempfile.gettempdir()) / "eha_fdd_bench"
 TILE_S = 10
 
 
+def _unmade(path: Path) -> Path | None:
+    """None if the bag at ``path`` was made whole before; else its marker file to write once it is,
+    with anything a stopped run left there removed.
+    """
+    done = path / "complete"
+    if done.is_file():
+        return None
+    shutil.rmtree(path, ignore_errors=True)
+    ROOT.mkdir(exist_ok=True)
+    return done
+
+
 def contract_bag(minutes: float, storage: str) -> Path:
     """A recording of the four required topics only, ``minutes`` long (whole tiles of 10 s)."""
     path = ROOT / f"contract-{minutes:g}min-{storage}"
-    done = path / "complete"
-    if done.is_file():
+    done = _unmade(path)
+    if done is None:
         return path
-    shutil.rmtree(path, ignore_errors=True)
-    ROOT.mkdir(exist_ok=True)
     with tempfile.TemporaryDirectory(dir=ROOT) as tmp:
         tile = write_recording(Path(tmp) / "tile", simulate(with_(table_case(9), start_s=17.0, end_s=17.0 + TILE_S)),
                                storage="mcap", with_optional=False)
@@ -77,11 +87,9 @@ STALL_EVERY_S, STALL_MS = 2.0, 12.0      # now and then one publisher stalls and
 def field_bag(minutes: float, storage: str, compressed: bool) -> Path:
     """A recording of ``minutes`` (whole 10 s tiles) as a rig's recorder writes it (module docstring)."""
     path = ROOT / f"field-{minutes:g}min-{storage}{'-zstd' if compressed else ''}"
-    done = path / "complete"
-    if done.is_file():
+    done = _unmade(path)
+    if done is None:
         return path
-    shutil.rmtree(path, ignore_errors=True)
-    ROOT.mkdir(exist_ok=True)
     sig = simulate(with_(table_case(9), start_s=17.0, end_s=17.0 + TILE_S))
     store = _typestore()
     T = store.types
