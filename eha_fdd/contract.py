@@ -105,14 +105,16 @@ DISTURBANCE_FIELDS = (
     ("wrench.torque.y", "stall_travel_m", "m", "reference travel since the rod last moved (method stall)"),
     ("wrench.torque.z", "stall_push_n", "N", "push: disturbance change over the force window towards the reference"),
 )
-# The methods need more residuals than five fields hold, so torque.y and torque.z depend on the
+# The methods need more residuals than five fields hold, so the torque fields depend on the
 # detector's method, and header.frame_id names the layout a message carries: the evaluator maps the fields by
 # it and refuses (ERROR, no decision) a layout that lacks its method's inputs or that it does not
 # know, so a detector and an evaluator set for different methods never give a flag from the wrong
 # quantity. frame_id -> the message's fields, as DISTURBANCE_FIELDS.
 DISTURBANCE_LAYOUTS = {
     FRAME_ID: DISTURBANCE_FIELDS,
-    FRAME_ID + "/demand_push": DISTURBANCE_FIELDS[:-2] + (
+    FRAME_ID + "/demand_push": DISTURBANCE_FIELDS[:-3] + (
+        ("wrench.torque.x", "demand_push_short_n", "N",
+         "short demand push: disturbance change over cusum_short_window_s along the demand's change (method cusum)"),
         ("wrench.torque.y", "demand_push_long_n", "N",
          "long demand push: disturbance change over cusum_long_window_s along the demand's change (method cusum)"),
         ("wrench.torque.z", "demand_push_n", "N",

@@ -350,9 +350,9 @@ def _feed(node, stamps, out, frame_id: str) -> None:
 
 
 def test_evaluator_runs_cusum_from_the_layout_the_detector_states(live_node, cusum_jam):
-    """Method cusum live: the demand push comes in torque.z of layout 'eha/demand_push' and the long
-    demand push in its torque.y, and the node raises the flag at the offline run's sample with the
-    same two CUSUMs. A layout without the method's input
+    """Method cusum live: the demand push comes in torque.z of layout 'eha/demand_push', the long
+    demand push in its torque.y and the short one in its torque.x, and the node raises the flag at
+    the offline run's sample with the same three CUSUMs. A layout without the method's input
     (the stall push in torque.z, 'eha') or one it does not know is refused: ERROR naming what is missing,
     no flag, every message counted, never a decision from the wrong quantity.
     """
@@ -363,19 +363,21 @@ def test_evaluator_runs_cusum_from_the_layout_the_detector_states(live_node, cus
     stamps, out = cusum_jam
     node = live_node(EvaluatorNode)
     assert node.set_parameters([Parameter("detection.method", value="cusum")])[0].successful
-    frame = contract.disturbance_layout(("demand_push_n", "demand_push_long_n"))
+    frame = contract.disturbance_layout(("demand_push_n", "demand_push_long_n", "demand_push_short_n"))
     assert frame == "eha/demand_push"
     _feed(node, stamps, out, frame)
     assert node.jam_stamp == stamps[out["jam_index"]] and node.problem == "" and node.refused == 0
-    assert node.last.cusum_n_s == pytest.approx(out["cusum_n_s"][-1], rel=1e-12)
-    assert node.last.cusum_long_n_s == pytest.approx(out["cusum_long_n_s"][-1], rel=1e-12)
-    assert out["cusum_long_n_s"][-1] > 0.0            # not trivial: the long CUSUM has evidence to carry
+    for g in ("cusum_n_s", "cusum_long_n_s", "cusum_short_n_s"):
+        assert getattr(node.last, g) == pytest.approx(out[g][-1], rel=1e-12), g
+        assert out[g].max() > 0.0, g                  # not trivial: each CUSUM has evidence to carry
+    # not the same quantity in two fields: the pushes differ
+    assert np.abs(out["demand_push_short_n"] - out["demand_push_n"]).max() > 100.0
     assert _status_of(node)[0] == "ERROR JAM"
 
     node.evaluator.latch.reset()
     node.jam_stamp = None
-    for wrong, needle in ((contract.FRAME_ID, "method 'cusum' needs demand_push_n, demand_push_long_n; the detector "
-                                              "sends layout 'eha'"),
+    for wrong, needle in ((contract.FRAME_ID, "method 'cusum' needs demand_push_n, demand_push_long_n, "
+                                              "demand_push_short_n; the detector sends layout 'eha'"),
                           ("base_link", "no disturbance layout of that name")):
         before = node.refused
         _feed(node, stamps + 10**10 * (1 + before), out, wrong)   # later stamps: none is late
@@ -390,9 +392,9 @@ def test_evaluator_runs_cusum_from_the_layout_the_detector_states(live_node, cus
 
 
 def test_detector_sends_the_layout_of_its_method(live_node, cusum_jam):
-    """Set to cusum (at run time), the detector sends the long demand push and the demand push in
-    torque.y and torque.z under frame_id 'eha/demand_push', the values of the offline run bit for bit;
-    back to stall, the stall travel and push under 'eha'.
+    """Set to cusum (at run time), the detector sends the short demand push, the long one and the
+    demand push in torque.x, torque.y and torque.z under frame_id 'eha/demand_push', the values of
+    the offline run bit for bit; back to stall, the flow mismatch, the stall travel and push under 'eha'.
     """
     import rclpy
     from geometry_msgs.msg import WrenchStamped
@@ -410,7 +412,7 @@ def test_detector_sends_the_layout_of_its_method(live_node, cusum_jam):
     got = {}
     listener.create_subscription(WrenchStamped, contract.DISTURBANCE.name, lambda m: got.setdefault(
         (m.header.frame_id, m.header.stamp.sec * 10**9 + m.header.stamp.nanosec),
-        (m.wrench.torque.y, m.wrench.torque.z)), SENSOR_QOS)
+        (m.wrench.torque.x, m.wrench.torque.y, m.wrench.torque.z)), SENSOR_QOS)
     send = _sender(node)
     columns = {"eha/torque_command": "torque_n_m", "eha/position": "position_m",
                "eha/motor_speed": "speed_rad_per_s", "eha/position_reference": "reference_m"}
@@ -418,8 +420,9 @@ def test_detector_sends_the_layout_of_its_method(live_node, cusum_jam):
         deadline = time.monotonic() + 20.0
         while node.pub_dist.get_subscription_count() == 0 and time.monotonic() < deadline:
             rclpy.spin_once(listener, timeout_sec=0.05)
-        for method, frame, names, offset in (("cusum", "eha/demand_push", ("demand_push_long_n", "demand_push_n"), 0),
-                                             ("stall", "eha", ("stall_travel_m", "stall_push_n"), 10**10)):
+        for method, frame, names, offset in (
+                ("cusum", "eha/demand_push", ("demand_push_short_n", "demand_push_long_n", "demand_push_n"), 0),
+                ("stall", "eha", ("flow_mismatch_m_per_s", "stall_travel_m", "stall_push_n"), 10**10)):
             assert node.set_parameters([Parameter("detection.method", value=method)])[0].successful
             for k, stamp in enumerate(stamps.tolist()):
                 for topic in INPUTS:

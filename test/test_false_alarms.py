@@ -54,16 +54,17 @@ def test_cusum_of_iid_gaussian_increments_matches_the_counted_rate():
     np.testing.assert_allclose(fit.rate_per_hour(h), counted, rtol=0.5)
 
 
-def test_two_cusums_each_for_their_share_together_give_the_target_rate():
-    """Method cusum ORs two CUSUMs, each set for share_hours(target): on held-out stretches the
-    alarms of either, counted, come at the target rate (union bound: coincidences are rare).
+def test_cusums_each_for_their_share_together_give_the_target_rate():
+    """Method cusum ORs its three CUSUMs, each set for share_hours(target), a third of the rate: on
+    held-out stretches the alarms of any, counted, come at the target rate (union bound:
+    coincidences are rare).
     """
-    assert len(CUSUMS) == 2 and share_hours(1000.0) == 2000.0
+    assert len(CUSUMS) == 3 and share_hours(1000.0) == 3000.0
     rng = np.random.default_rng(5)
     n, target = 2_000_000, 9.0                          # 556 h: ~60 alarms expected
     hours = n / 3600.0
     alarms = 0
-    for drift, sigma in ((1.0, 1.0), (2.0, 1.5)):       # two evidences, as the short and the long push
+    for drift, sigma in ((1.0, 1.0), (2.0, 1.5), (1.5, 1.2)):   # three evidences, as the three pushes
         c = Cusum(drift, 1.0)
         fit = TailFit.fit(excursion_maxima(c.run(rng.normal(0.0, sigma, n))), hours, tail=200)
         c.reset()

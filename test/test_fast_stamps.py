@@ -100,17 +100,17 @@ INDICATOR = st.one_of(st.floats(0.0, 2.0), st.just(float("nan")), st.just(float(
 
 
 @PROPERTY
-@given(rows=st.lists(st.tuples(INDICATOR, INDICATOR, st.booleans()), max_size=60), cut=st.integers(0, 60),
-       held=st.booleans(), either=st.booleans())
-def test_latch_run_equals_step_sample_by_sample(rows, cut, held, either):
+@given(rows=st.lists(st.tuples(INDICATOR, INDICATOR, INDICATOR, st.booleans()), max_size=60),
+       cut=st.integers(0, 60), held=st.booleans(), either=st.booleans(), tests=st.sampled_from([2, 3]))
+def test_latch_run_equals_step_sample_by_sample(rows, cut, held, either, tests):
     """JamLatch.run decides and latches as step() does, from a raised flag too, in any cut, ANDing
-    or ORing (``either``) its tests.
+    or ORing (``either``) its two or three tests.
     """
-    one, many = JamLatch(1.0, 1.0, either), JamLatch(1.0, 1.0, either)
+    one, many = JamLatch((1.0, 1.0, 0.5)[:tests], either), JamLatch((1.0, 1.0, 0.5)[:tests], either)
     one.jam = many.jam = held
-    expected = [tuple(one.step(*r)) for r in rows]
-    cols = [np.array([r[i] for r in rows], dtype=float if i < 2 else bool) for i in range(3)]
-    parts = [many.run(*(c[a:b] for c in cols)) for a, b in ((0, cut), (cut, len(rows)))]
+    expected = [tuple(one.step(r[:tests], r[3])) for r in rows]
+    cols = [np.array([r[i] for r in rows], dtype=float if i < 3 else bool) for i in range(4)]
+    parts = [many.run([c[a:b] for c in cols[:tests]], cols[3][a:b]) for a, b in ((0, cut), (cut, len(rows)))]
     got = list(zip(*(np.concatenate([p[i] for p in parts]).tolist() for i in range(3))))
     assert got == expected
     assert many.jam == one.jam

@@ -127,41 +127,57 @@ def test_jam_detected_after_the_lock_and_never_on_the_free_run(jammed, free, str
 
 # --- JamLatch -------------------------------------------------------------------------------
 def test_latch_rises_only_when_both_at_or_over_threshold_and_armed():
-    latch = JamLatch(10.0, 1.0)
-    assert latch.step(9.999, 5.0, True) == Decision(False, True, False)
-    assert latch.step(50.0, 0.999, True) == Decision(True, False, False)
-    assert latch.step(50.0, 5.0, False) == Decision(False, False, False)   # not armed: nothing
+    latch = JamLatch((10.0, 1.0))
+    assert latch.step((9.999, 5.0), True) == Decision(False, True, False)
+    assert latch.step((50.0, 0.999), True) == Decision(True, False, False)
+    assert latch.step((50.0, 5.0), False) == Decision(False, False, False)   # not armed: nothing
     assert not latch.jam
-    assert latch.step(10.0, 1.0, True) == Decision(True, True, True)      # >= : at threshold
+    assert latch.step((10.0, 1.0), True) == Decision(True, True, True)      # >= : at threshold
     assert latch.jam
 
 
 def test_latch_with_either_rises_on_one_test_alone():
     """Two sequential tests (method cusum's CUSUMs): either at or over its threshold raises the flag."""
     for first, second, expect in ((10.0, 0.0, True), (0.0, 1.0, True), (9.999, 0.999, False)):
-        latch = JamLatch(10.0, 1.0, either=True)
-        assert latch.step(first, second, True).jam == expect
-        assert not JamLatch(10.0, 1.0, either=True).step(first, second, False).jam   # not armed: nothing
-    latch = JamLatch(10.0, 1.0, either=True)
-    assert latch.step(math.nan, 1.0, True) == Decision(False, True, True)    # a nan test does not block the other
+        latch = JamLatch((10.0, 1.0), either=True)
+        assert latch.step((first, second), True).jam == expect
+        assert not JamLatch((10.0, 1.0), either=True).step((first, second), False).jam   # not armed: nothing
+    latch = JamLatch((10.0, 1.0), either=True)
+    assert latch.step((math.nan, 1.0), True) == Decision(False, True, True)    # a nan test does not block the other
+
+
+def test_latch_of_three_tests_ors_or_ands_them_all():
+    """Method cusum's three CUSUMs: any one at its threshold raises the flag, detect is the first
+    test, confirm the others; ANDed, all three are needed.
+    """
+    for values, expect in (((1.0, 0.0, 0.0), Decision(True, False, True)),
+                           ((0.0, 2.0, 0.0), Decision(False, True, True)),
+                           ((0.0, 0.0, 3.0), Decision(False, True, True)),
+                           ((0.99, 1.99, 2.99), Decision(False, False, False)),
+                           ((math.nan, math.nan, 3.0), Decision(False, True, True))):
+        assert JamLatch((1.0, 2.0, 3.0), either=True).step(values, True) == expect
+        assert not JamLatch((1.0, 2.0, 3.0), either=True).step(values, False).jam      # not armed: nothing
+    both = JamLatch((1.0, 2.0, 3.0))
+    assert both.step((1.0, 2.0, 2.99), True) == Decision(True, False, False)        # the third blocks the AND
+    assert both.step((1.0, 2.0, 3.0), True) == Decision(True, True, True)
 
 
 def test_latch_holds_until_reset():
-    latch = JamLatch(10.0, 1.0)
-    latch.step(20.0, 2.0, True)
-    for args in [(0.0, 0.0, True), (math.nan, math.nan, True), (0.0, 0.0, False)]:
+    latch = JamLatch((10.0, 1.0))
+    latch.step((20.0, 2.0), True)
+    for args in [((0.0, 0.0), True), ((math.nan, math.nan), True), ((0.0, 0.0), False)]:
         assert latch.step(*args).jam
     latch.reset()
     assert not latch.jam
-    assert latch.step(0.0, 0.0, True) == Decision(False, False, False)
-    assert latch.step(20.0, 2.0, True).jam
+    assert latch.step((0.0, 0.0), True) == Decision(False, False, False)
+    assert latch.step((20.0, 2.0), True).jam
 
 
 @pytest.mark.parametrize("variance, error", [(math.nan, 5.0), (50.0, math.nan), (math.nan, math.nan)])
 def test_latch_nan_never_raises(variance, error):
-    latch = JamLatch(10.0, 1.0)
+    latch = JamLatch((10.0, 1.0))
     for _ in range(3):
-        d = latch.step(variance, error, True)
+        d = latch.step((variance, error), True)
         assert not d.jam
     assert d.detect == (variance == variance) and d.confirm == (error == error)
 

@@ -173,8 +173,8 @@ def test_rate_filter_reset():
     assert r.step(5e3) == 0.0 and r.step(5e3) == 0.0
 
 
-def _stall(ref, pos, force, lag=30, band=20e-6, ratio=0.2, window=100, demand=5e-6, long=300):
-    m = StallMonitor(lag, band, ratio, window, demand, long)
+def _stall(ref, pos, force, lag=30, band=20e-6, ratio=0.2, window=100, demand=5e-6, spans=(100, 300, 50)):
+    m = StallMonitor(lag, band, ratio, window, demand, spans)
     return np.array([m.step(r, y, f) for r, y, f in zip(ref, pos, force)])
 
 
@@ -226,7 +226,7 @@ def test_stall_reference_closing_in_on_a_rod_that_got_there_first_is_no_travel()
 
 
 def test_stall_reset_forgets_the_anchor():
-    m = StallMonitor(0, 0.0, 0.0, 1, 0.0, 3)
+    m = StallMonitor(0, 0.0, 0.0, 1, 0.0, (1, 3))
     m.step(0.0, 0.0, 0.0)
     assert m.step(1e-3, 0.0, 0.0)[0] == pytest.approx(1e-3)
     m.reset()
@@ -235,8 +235,8 @@ def test_stall_reset_forgets_the_anchor():
 
 def test_demand_push_is_the_force_change_along_the_lagged_reference_both_ways():
     """A lock turns the demand's change into force of its sign, out and back, whether the rod
-    gives (compliant) or not, over the short span and the long one; a force change while the
-    demand holds still is no evidence.
+    gives (compliant) or not, over each span; a force change while the demand holds still is no
+    evidence.
     """
     k = np.arange(3000)
     ref = 0.05 + 0.5e-3 * np.sin(2 * np.pi * k / 1000)             # 0.5 mm, 1 Hz
@@ -244,15 +244,16 @@ def test_demand_push_is_the_force_change_along_the_lagged_reference_both_ways():
     for give in (0.0, 0.9):                                         # rigid; the rod follows 90 %
         pos = 0.05 + give * (lagged - 0.05)
         force = 3e7 * (lagged - 0.05)                                # the drive's force tracks the demand
-        out = _stall(ref, pos, force, long=300)
-        for column, span in ((2, 100), (3, 300)):
+        out = _stall(ref, pos, force, spans=(100, 300, 50))
+        for column, span in ((2, 100), (3, 300), (4, 50)):
             moved = lagged - np.concatenate([np.full(span, lagged[0]), lagged[:-span]])
             moving = np.abs(moved) > 5e-6
             assert out[moving, column].min() > 0.0                    # positive out and back
             change = force - np.concatenate([np.full(span, force[0]), force[:-span]])
             np.testing.assert_allclose(out[moving, column], np.abs(change[moving]), rtol=1e-12)
-        # not the same quantity: over 0.3 s the 1 Hz demand moves further (or back) than over 0.1 s
-        assert np.abs(out[:, 3] - out[:, 2]).max() > 1e3
+        # not the same quantity: over 0.3 s the 1 Hz demand moves further (or back) than over 0.1 s,
+        # over 50 ms less far
+        assert np.abs(out[:, 3] - out[:, 2]).max() > 1e3 and np.abs(out[:, 4] - out[:, 2]).max() > 1e3
     held = _stall(np.full(500, 0.05), np.full(500, 0.05), 10.0 * np.arange(500))
     assert np.all(held[:, 2:] == 0.0) and held[-1, 1] == pytest.approx(1000.0)
 
@@ -263,9 +264,9 @@ def test_stall_run_equals_step_bit_for_bit_in_chunks():
     pos = ref + rng.normal(0, 3e-6, 1500)
     force = np.cumsum(rng.normal(0, 50.0, 1500))
     stepped = _stall(ref, pos, force)
-    m = StallMonitor(30, 20e-6, 0.2, 100, 5e-6, 300)
+    m = StallMonitor(30, 20e-6, 0.2, 100, 5e-6, (100, 300, 50))
     chunks = [m.run(ref[a:b], pos[a:b], force[a:b]) for a, b in ((0, 1), (1, 170), (170, 1500))]
-    ran = np.column_stack([np.concatenate([c[i] for c in chunks]) for i in range(4)])
+    ran = np.column_stack([np.concatenate([c[i] for c in chunks]) for i in range(5)])
     assert np.array_equal(stepped, ran)
 
 

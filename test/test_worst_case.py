@@ -44,22 +44,22 @@ def test_margin_is_at_least_one_exactly_when_the_latch_rises(runs, method):
         outcomes.add(margin >= 1.0)
         # thresholds at the indicators of the closest sample: margin exactly 1, and the flag rises;
         # one ulp higher on the deciding threshold, margin and latch agree again
-        first, first_tau, second, second_tau = LATCH_INPUTS[method]
+        tests = LATCH_INPUTS[method]
         ratio = latch_ratio(out, p.detection)
         k = int(np.nanargmax(np.where(out["armed"], ratio, np.nan)))
         if method in LATCH_EITHER:
-            # either test decides: both thresholds scaled to that sample's margin, the deciding one
+            # any test decides: every threshold scaled to that sample's margin, the deciding one
             # exactly at its indicator there
             if ratio[k] <= 0:
                 continue
-            edge = {tau: getattr(p.detection, tau) * float(ratio[k]) for tau in (first_tau, second_tau)}
-            lead, lead_tau = ((first, first_tau) if out[first][k] / getattr(p.detection, first_tau) >= ratio[k]
-                              else (second, second_tau))
+            edge = {tau: getattr(p.detection, tau) * float(ratio[k]) for _, tau in tests}
+            lead, lead_tau = next((name, tau) for name, tau in tests
+                                  if out[name][k] / getattr(p.detection, tau) >= ratio[k])
             edge[lead_tau] = float(out[lead][k])
         else:
-            if out[first][k] <= 0 or out[second][k] <= 0:
+            if any(out[name][k] <= 0 for name, _ in tests):
                 continue
-            edge, lead_tau = {first_tau: float(out[first][k]), second_tau: float(out[second][k])}, first_tau
+            edge, lead_tau = {tau: float(out[name][k]) for name, tau in tests}, tests[0][1]
         for taus, expect_one in ((edge, True), ({**edge, lead_tau: np.nextafter(edge[lead_tau], np.inf)}, None)):
             q = _params(method, **taus)
             out_q = detect(sig, q)

@@ -19,9 +19,9 @@ def add_arguments(parser) -> None:
                         help="stall push threshold = factor x the largest push seen while the stall travel was over "
                         "its threshold (kept when it never was)")
     parser.add_argument("--target-hours", type=float, default=1000.0,
-                        help="cusum thresholds: for this mean time between false alarms [h], each of the two "
-                        "CUSUMs for half its rate, from the tail of the recordings' excursions of each (a threshold "
-                        "is kept when they have too few)")
+                        help="cusum thresholds: for this mean time between false alarms [h], each of the k "
+                        "CUSUMs for 1/k of its rate, from the tail of the recordings' excursions of each (a "
+                        "threshold is kept when they have too few)")
 
 
 def main(args) -> int:

@@ -26,6 +26,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from .decision import jam_index
 from .observers import STATE_SCALE, ObserverDesign
+from .pipeline import CUSUMS
 from .recursion import first_order
 
 FAST_RTOL = 1e-9
@@ -154,7 +155,7 @@ def window_stats(window, x: np.ndarray, squares: bool = True):
 
 
 def _evaluate(ev, rate: np.ndarray, abs_error: np.ndarray, flow: np.ndarray, travel: np.ndarray, push: np.ndarray,
-              demand_push: np.ndarray, long_demand_push: np.ndarray, out: dict, sl: slice) -> None:
+              demand_pushes: list[np.ndarray], out: dict, sl: slice) -> None:
     """``Evaluator.step`` over a block, by its own rules (``warm``, ``arm``, ``latch_inputs``, ``JamLatch.run``)."""
     count, _, m2 = window_stats(ev.variance, rate)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -165,14 +166,14 @@ def _evaluate(ev, rate: np.ndarray, abs_error: np.ndarray, flow: np.ndarray, tra
     seen = ev.count(len(rate))
     # the CUSUMs are fed once warm; the warm samples of a block without restarts are its tail
     warm = np.asarray(ev.warm(seen))
-    g, g_long = np.full(len(rate), ev.cusum.g), np.full(len(rate), ev.cusum_long.g)
-    g[warm] = ev.cusum.run(demand_push[warm])
-    g_long[warm] = ev.cusum_long.run(long_demand_push[warm])
+    g = [np.full(len(rate), cusum.g) for cusum in ev.cusums]
+    for gi, cusum, x in zip(g, ev.cusums, demand_pushes):
+        gi[warm] = cusum.run(x[warm])
     armed = ev.arm(seen, count, err_count, flow_count)
     # i(t) (Eq. 5.20) AND mu(t) (Eq. 5.25), latched
-    detect, confirm, jam = ev.latch.run(*ev.latch_inputs(var, err, flow_rms, travel, push, g, g_long), armed)
+    detect, confirm, jam = ev.latch.run(ev.latch_inputs(var, err, flow_rms, travel, push, *g), armed)
     for name, values in (("variance_n2_per_s2", var), ("error_mean_m", err), ("flow_rms_m_per_s", flow_rms),
-                         ("cusum_n_s", g), ("cusum_long_n_s", g_long), ("armed", armed), ("detect", detect),
+                         *zip((c.g for c in CUSUMS), g), ("armed", armed), ("detect", detect),
                          ("confirm", confirm), ("jam", jam)):
         out[name][sl] = values
 
@@ -188,13 +189,13 @@ def _block(det, cols: list[np.ndarray], out: dict, sl: slice) -> None:
     rate = est.rate.run(d)
     abs_error = np.abs(reference - position, out=out["abs_error_m"][sl])    # |e|, Eq. 5.24
     flow = est.flow.run(speed, position, pressure)
-    travel, push, demand_push, long_demand_push = est.stall.run(reference, position, d)
+    travel, push, *demand_pushes = est.stall.run(reference, position, d)
     for name, values in (("disturbance_n", d), ("rate_n_per_s", rate),
                          ("velocity_m_per_s", velocity), ("load_pressure_pa", pressure),
                          ("flow_mismatch_m_per_s", flow), ("stall_travel_m", travel), ("stall_push_n", push),
-                         ("demand_push_n", demand_push), ("demand_push_long_n", long_demand_push)):
+                         *zip((c.push for c in CUSUMS), demand_pushes)):
         out[name][sl] = values
-    _evaluate(det.evaluator, rate, abs_error, flow, travel, push, demand_push, long_demand_push, out, sl)
+    _evaluate(det.evaluator, rate, abs_error, flow, travel, push, demand_pushes, out, sl)
 
 
 def run_fast(det, cols: list[np.ndarray], stamps_ns, fields: tuple[str, ...]) -> dict[str, np.ndarray]:

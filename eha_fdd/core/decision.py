@@ -1,5 +1,5 @@
-"""The jam decision of Section 5.1.4: two thresholds, their AND (or, for two sequential tests, their
-OR), and a latch.
+"""The jam decision of Section 5.1.4: two thresholds, their AND (or, for sequential tests, the OR
+of two or more), and a latch.
 
 Each rule is written once and serves both paths: ``JamLatch.decide`` compares one sample (floats,
 ``step``) or many (arrays, ``run``); ``jam_index`` finds the first raised sample in either path's
@@ -7,19 +7,20 @@ output.
 """
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
 
 
 class Decision(NamedTuple):
-    detect: bool    # i(t), Eq. 5.20: variance of the disturbance rate >= tau (or method flow's indicator)
-    confirm: bool   # mu(t), Eq. 5.25: moving average of |e| >= tau_j
+    detect: bool    # i(t), Eq. 5.20: variance of the disturbance rate >= tau (or the method's first test)
+    confirm: bool   # mu(t), Eq. 5.25: moving average of |e| >= tau_j (or the method's other tests, AND / OR)
     jam: bool       # latched i AND mu (i OR mu with ``JamLatch.either``)
 
 
 class JamLatch:
-    """Raise the jam flag when both indicators (with ``either``: one of them) are at or over
+    """Raise the jam flag when every indicator (with ``either``: one of them) is at or over its
     threshold; hold it until reset.
 
     ``armed`` is False while windows fill or the observer settles: no jam is raised
@@ -27,12 +28,11 @@ class JamLatch:
 
     Parameters
     ----------
-    detect_threshold : float
-        tau of Eq. 5.20, in the first indicator's unit ((N/s)^2 for the variance of the rate).
-    error_threshold : float
-        tau_j of Eq. 5.25, in the second indicator's unit (m for the moving average of |e|).
+    thresholds : tuple of float
+        One per test, in its indicator's unit: tau of Eq. 5.20 ((N/s)^2 for the variance of the
+        rate), then tau_j of Eq. 5.25 (m for the moving average of |e|), or the method's.
     either : bool
-        OR the two tests instead of ANDing them (two CUSUMs: ``pipeline.LATCH_EITHER``).
+        OR the tests instead of ANDing them (the CUSUMs: ``pipeline.LATCH_EITHER``).
 
     Attributes
     ----------
@@ -41,9 +41,8 @@ class JamLatch:
 
     """
 
-    def __init__(self, detect_threshold: float, error_threshold: float, either: bool = False):
-        self.detect_threshold = detect_threshold
-        self.error_threshold = error_threshold
+    def __init__(self, thresholds: tuple[float, ...], either: bool = False):
+        self.thresholds = tuple(thresholds)
         self.either = either
         self.jam = False
 
@@ -51,36 +50,35 @@ class JamLatch:
         """Lower the flag (a service call; restarts after gaps keep it)."""
         self.jam = False
 
-    def decide(self, indicator, error_mean, armed):
-        """The two threshold tests, unlatched: one sample (floats) or many (arrays).
+    def decide(self, indicators, armed):
+        """The threshold tests, unlatched: one sample (floats) or many (arrays).
 
         Parameters
         ----------
-        indicator : float or ndarray, shape (N,)
-            First indicator (``pipeline.LATCH_INPUTS``); nan never passes.
-        error_mean : float or ndarray, shape (N,)
-            Second indicator; nan never passes.
+        indicators : sequence of float or of ndarray, shape (N,)
+            One per threshold (``pipeline.LATCH_INPUTS``); nan never passes.
         armed : bool or ndarray of bool, shape (N,)
             Whether each sample may decide at all.
 
         Returns
         -------
         detect, confirm : bool or ndarray of bool, shape (N,)
-            i(t) and mu(t), each False where not armed.
+            i(t), the first test, and mu(t), the others (ANDed, with ``either`` ORed), each False
+            where not armed.
 
         """
         # comparisons with nan are False: a nan indicator never raises the flag
-        detect = armed & (indicator >= self.detect_threshold)     # i(t), Eq. 5.20
-        confirm = armed & (error_mean >= self.error_threshold)    # mu(t), Eq. 5.25
-        return detect, confirm
+        passed = [armed & (x >= tau) for x, tau in zip(indicators, self.thresholds)]   # Eq. 5.20, Eq. 5.25
+        combine = (lambda a, b: a | b) if self.either else (lambda a, b: a & b)
+        return passed[0], functools.reduce(combine, passed[2:], passed[1])
 
-    def step(self, indicator: float, error_mean: float, armed: bool) -> Decision:
+    def step(self, indicators, armed: bool) -> Decision:
         """One sample: ``decide``, then latch i AND mu (i OR mu with ``either``).
 
         Parameters
         ----------
-        indicator, error_mean : float
-            The two indicators (see ``decide``).
+        indicators : sequence of float
+            One per threshold (see ``decide``).
         armed : bool
             False while windows fill or the observer settles (no decision).
 
@@ -90,18 +88,18 @@ class JamLatch:
             detect, confirm, and the flag after this sample.
 
         """
-        detect, confirm = self.decide(indicator, error_mean, armed)
+        detect, confirm = self.decide(indicators, armed)
         if (detect or confirm) if self.either else (detect and confirm):
             self.jam = True
-        return Decision(detect, confirm, self.jam)
+        return Decision(bool(detect), bool(confirm), self.jam)
 
-    def run(self, indicator: np.ndarray, error_mean: np.ndarray, armed: np.ndarray):
+    def run(self, indicators, armed: np.ndarray):
         """``step`` over consecutive samples at once (identical results), leaving the same flag.
 
         Parameters
         ----------
-        indicator, error_mean : ndarray, shape (N,)
-            The two indicators per sample (see ``decide``).
+        indicators : sequence of ndarray, shape (N,)
+            One per threshold, per sample (see ``decide``).
         armed : ndarray of bool, shape (N,)
             Per sample, as in ``step``.
 
@@ -110,7 +108,7 @@ class JamLatch:
         detect, confirm, jam : ndarray of bool, shape (N,)
 
         """
-        detect, confirm = self.decide(indicator, error_mean, armed)
+        detect, confirm = self.decide(indicators, armed)
         # the latch: raised at the first sample with both (either), held from there (and from before)
         jam = np.logical_or.accumulate((detect | confirm) if self.either else (detect & confirm)) | self.jam
         if len(jam):

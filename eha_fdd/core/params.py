@@ -222,13 +222,13 @@ class DetectionParams:
         "drift nu subtracted from the demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_threshold_n_s: float = spec(
-        192.0, "N*s", "eha-fdd calibrate's rule (studies.false_alarms: exponential tail of the CUSUM excursions) "
-        "on 400 free randomized bench runs, seeds 0-399, cut to the held-out window 17-24 s (0.72 armed h; tail "
-        "from 16.0 N*s, scale 15.1 N*s): one false alarm per 2000 h, half the 1000 h target's rate, the other "
-        "half the long CUSUM's (README, Detection methods)",
-        "threshold h on the CUSUM of the demand push (method cusum; jam when it or the long CUSUM reaches its "
-        "threshold); eha-fdd calibrate sets it from nominal recordings for twice a target mean time between "
-        "false alarms", 0.0, low_open=True, mutable=("evaluator",))
+        198.0, "N*s", "eha-fdd calibrate's rule (studies.false_alarms: exponential tail of the CUSUM excursions) "
+        "on 400 free randomized bench runs, seeds 0-399, cut to the held-out window 17-24 s (0.72 armed h; 146 "
+        "excursions, tail from 16.0 N*s, scale 15.1 N*s): one false alarm per 3000 h, a third of the 1000 h "
+        "target's rate, the long and the short CUSUM a third each (README, Detection methods)",
+        "threshold h on the CUSUM of the demand push (method cusum; jam when it, the long or the short CUSUM "
+        "reaches its threshold); eha-fdd calibrate sets it from nominal recordings for three times a target mean "
+        "time between false alarms", 0.0, low_open=True, mutable=("evaluator",))
     cusum_long_window_s: float = spec(
         0.3, "s", "chosen: 3x the force window; compliant locks (5e7-1e8 N/m) and friction locks slipping past "
         "breakaway build force several times slower than a rigid one (README: 0.5 s detects the same)",
@@ -241,10 +241,25 @@ class DetectionParams:
         "drift nu subtracted from the long demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_long_threshold_n_s: float = spec(
-        171.0, "N*s", "as cusum_threshold_n_s, on the long CUSUM's excursions of the same runs (61 in all; "
-        "tail from 6.3 N*s, scale 14.2 N*s): one false alarm per 2000 h, the other half of the target's rate "
-        "(README, Detection methods)",
-        "threshold on the CUSUM of the long demand push (method cusum; ORed with the first); eha-fdd calibrate "
+        177.0, "N*s", "as cusum_threshold_n_s, on the long CUSUM's excursions of the same runs (61 in all; "
+        "tail from 6.3 N*s, scale 14.2 N*s): one false alarm per 3000 h (README, Detection methods)",
+        "threshold on the CUSUM of the long demand push (method cusum; ORed with the others); eha-fdd calibrate "
+        "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
+    cusum_short_window_s: float = spec(
+        0.05, "s", "chosen: half the force window; a rigid lock builds kN within tens of ms, and over 50 ms a "
+        "2 kN 2 Hz load sine changes by 1.24 kN (README, Detection methods)",
+        "horizon of the short demand push: the force change along the demand's change over this span (method cusum)",
+        0.001, 10.0)
+    cusum_short_drift_n: float = spec(
+        2000.0, "N", "chosen: above the 1.24 kN a 2 kN 2 Hz load sine changes by in 50 ms, so that free "
+        "excursions are rare; 1.5 kN lets them through (h 91 N*s, no gain on the development split; README)",
+        "drift nu subtracted from the short demand push before it is accumulated (method cusum)",
+        0.0, mutable=("evaluator",))
+    cusum_short_threshold_n_s: float = spec(
+        16.6, "N*s", "as cusum_threshold_n_s, on the short CUSUM's excursions of the same runs: one false alarm "
+        "per 3000 h; only 16 excursions (largest 4.7 N*s, tail from 0.05 N*s, scale 1.49 N*s), so h is an "
+        "extrapolation over ten tail scales, to be re-calibrated on many more free hours (README, Detection methods)",
+        "threshold on the CUSUM of the short demand push (method cusum; ORed with the others); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
 
 

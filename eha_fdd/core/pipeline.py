@@ -11,6 +11,7 @@ the two paths cannot decide by different rules.
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -37,6 +38,34 @@ class Estimate(NamedTuple):
     stall_push_n: float
     demand_push_n: float
     demand_push_long_n: float
+    demand_push_short_n: float
+
+
+class CusumSpec(NamedTuple):
+    """One of method cusum's CUSUMs: where its evidence, its parameters and its output are named."""
+
+    push: str        # Estimate field of its demand push [N]
+    window: str      # DetectionParams field of the push's span [s]
+    drift: str       # ... of its drift nu [N]
+    g: str           # Evaluation and batch-output field of the CUSUM [N*s]
+    threshold: str   # DetectionParams field of its threshold h [N*s]
+
+
+# Method cusum's CUSUMs of the demand push over three spans, ORed by the latch, each threshold for
+# its share of the target false-alarm rate (studies.false_alarms.share_hours): 0.1 s for rigid locks,
+# 0.3 s for those that build force slower (compliant, slipping), 50 ms for the first tens of ms.
+CUSUMS = (
+    CusumSpec("demand_push_n", "stall_force_window_s", "cusum_drift_n", "cusum_n_s", "cusum_threshold_n_s"),
+    CusumSpec("demand_push_long_n", "cusum_long_window_s", "cusum_long_drift_n", "cusum_long_n_s",
+              "cusum_long_threshold_n_s"),
+    CusumSpec("demand_push_short_n", "cusum_short_window_s", "cusum_short_drift_n", "cusum_short_n_s",
+              "cusum_short_threshold_n_s"),
+)
+
+
+def _samples(span_s: float, detection: DetectionParams) -> int:
+    """A span [s] in whole samples, at least one."""
+    return max(1, int(round(span_s / detection.sample_time_s)))
 
 
 def _matrix(a) -> tuple:
@@ -88,9 +117,8 @@ class Estimator:
                                  detection.flow_leak_time_constant_s, detection.sample_time_s)
         self.stall = StallMonitor(int(round(detection.stall_lag_s / detection.sample_time_s)),
                                   detection.stall_band_m, detection.stall_follow_ratio,
-                                  max(1, int(round(detection.stall_force_window_s / detection.sample_time_s))),
-                                  detection.cusum_demand_m,
-                                  max(1, int(round(detection.cusum_long_window_s / detection.sample_time_s))))
+                                  _samples(detection.stall_force_window_s, detection), detection.cusum_demand_m,
+                                  tuple(_samples(getattr(detection, c.window), detection) for c in CUSUMS))
         self._area = eha.piston_area_m2
         self.reset()
 
@@ -126,8 +154,8 @@ class Estimator:
         -------
         Estimate
             Disturbance [N] (positive opposing extension), its rate [N/s], |e| [m], velocity [m/s],
-            load pressure [Pa], flow mismatch [m/s], stall travel [m], push [N], demand push and long
-            demand push [N].
+            load pressure [Pa], flow mismatch [m/s], stall travel [m], push [N], the demand pushes of
+            ``CUSUMS`` [N].
 
         """
         if (self.pressure is not None and pressure_a_pa is not None and pressure_b_pa is not None
@@ -305,45 +333,47 @@ class Evaluation(NamedTuple):
     flow_rms_m_per_s: float
     cusum_n_s: float     # CUSUM of the demand push (0 until the warm-up is over)
     cusum_long_n_s: float   # CUSUM of the long demand push (likewise)
+    cusum_short_n_s: float  # CUSUM of the short demand push (likewise)
     armed: bool          # warm-up passed and windows full: the decision may raise the flag
     decision: Decision
 
 
-# What the latch ANDs for each method: (first indicator, its threshold, second indicator, its
-# threshold) as batch-output fields (``BATCH_FIELDS``) and ``DetectionParams`` fields.
 # The Estimate fields each method's evaluation needs (what a transport to the evaluator must carry).
 METHOD_INPUTS = {
     "thesis": ("rate_n_per_s", "abs_error_m"),
     "flow": ("flow_mismatch_m_per_s", "abs_error_m"),
     "stall": ("stall_travel_m", "stall_push_n"),
-    "cusum": ("demand_push_n", "demand_push_long_n"),
+    "cusum": tuple(c.push for c in CUSUMS),
 }
 
 # the Estimate fields ``Evaluator.step`` takes, in its argument order
 EVALUATOR_INPUTS = ("rate_n_per_s", "abs_error_m", "flow_mismatch_m_per_s", "stall_travel_m", "stall_push_n",
-                    "demand_push_n", "demand_push_long_n")
+                    *(c.push for c in CUSUMS))
 
+# The latch's tests for each method: (indicator, its threshold) pairs as batch-output fields
+# (``BATCH_FIELDS``) and ``DetectionParams`` fields; the first is ``Decision.detect``, the rest
+# ``confirm``.
 LATCH_INPUTS = {
-    "thesis": ("variance_n2_per_s2", "variance_threshold_n2_per_s2", "error_mean_m", "error_threshold_m"),
-    "flow": ("flow_rms_m_per_s", "flow_threshold_m_per_s", "error_mean_m", "error_threshold_m"),
-    "stall": ("stall_push_n", "stall_push_threshold_n", "stall_travel_m", "stall_travel_threshold_m"),
-    "cusum": ("cusum_n_s", "cusum_threshold_n_s", "cusum_long_n_s", "cusum_long_threshold_n_s"),
+    "thesis": (("variance_n2_per_s2", "variance_threshold_n2_per_s2"), ("error_mean_m", "error_threshold_m")),
+    "flow": (("flow_rms_m_per_s", "flow_threshold_m_per_s"), ("error_mean_m", "error_threshold_m")),
+    "stall": (("stall_push_n", "stall_push_threshold_n"), ("stall_travel_m", "stall_travel_threshold_m")),
+    "cusum": tuple((c.g, c.threshold) for c in CUSUMS),
 }
-# methods whose latch ORs its two tests: two CUSUMs, each with its threshold for half the target
-# false-alarm rate, so the pair's rate is at most the target's (the union bound)
+# methods whose latch ORs its tests: the CUSUMs, each with its threshold for its share of the
+# target false-alarm rate, so together they are at most the target's (the union bound)
 LATCH_EITHER = frozenset({"cusum"})
 
 
 # the indicators ``Evaluator.latch_inputs`` picks from, in its argument order
-INDICATORS = ("variance_n2_per_s2", "error_mean_m", "flow_rms_m_per_s", "stall_travel_m", "stall_push_n", "cusum_n_s",
-              "cusum_long_n_s")
+INDICATORS = ("variance_n2_per_s2", "error_mean_m", "flow_rms_m_per_s", "stall_travel_m", "stall_push_n",
+              *(c.g for c in CUSUMS))
 
 
 class Evaluator:
     """Windowed variance of the rate (Eq. 5.26-5.28), RMS flow mismatch, moving average of |e|,
-    the CUSUMs of the demand push and of the long demand push, and the latch on (variance, or flow
-    RMS with ``method: flow``) AND |e|; with ``method: stall`` on the stall push AND the stall
-    travel; with ``method: cusum`` on either CUSUM (``LATCH_INPUTS``, ``LATCH_EITHER``).
+    the CUSUMs of the demand pushes (``CUSUMS``), and the latch on (variance, or flow RMS with
+    ``method: flow``) AND |e|; with ``method: stall`` on the stall push AND the stall travel; with
+    ``method: cusum`` on any of the CUSUMs (``LATCH_INPUTS``, ``LATCH_EITHER``).
 
     Parameters
     ----------
@@ -354,16 +384,15 @@ class Evaluator:
     ----------
     variance, error, flow_sq : WindowedVariance, MovingAverage, MovingAverage
         The windows of the rate, of |e| and of the squared flow mismatch.
-    cusum, cusum_long : Cusum
-        Fed with the demand push and the long demand push once the warm-up is over.
+    cusums : list of Cusum
+        One per ``CUSUMS``, fed with its demand push once the warm-up is over.
     latch : JamLatch
 
     """
 
     def __init__(self, detection: DetectionParams):
-        self.latch = JamLatch(0.0, 0.0)
-        self.cusum = Cusum(detection.cusum_drift_n, detection.sample_time_s)
-        self.cusum_long = Cusum(detection.cusum_long_drift_n, detection.sample_time_s)
+        self.latch = JamLatch(())
+        self.cusums = [Cusum(getattr(detection, c.drift), detection.sample_time_s) for c in CUSUMS]
         self.configure(detection)
 
     def configure(self, detection: DetectionParams) -> None:
@@ -376,13 +405,12 @@ class Evaluator:
 
         """
         self.method = detection.method
-        first, first_tau, second, second_tau = LATCH_INPUTS[self.method]
-        self.latch.detect_threshold = getattr(detection, first_tau)
-        self.latch.error_threshold = getattr(detection, second_tau)
+        tests = LATCH_INPUTS[self.method]
+        self.latch.thresholds = tuple(getattr(detection, tau) for _, tau in tests)
         self.latch.either = self.method in LATCH_EITHER
-        self.cusum.drift = detection.cusum_drift_n
-        self.cusum_long.drift = detection.cusum_long_drift_n
-        self._inputs = (INDICATORS.index(first), INDICATORS.index(second))
+        for cusum, c in zip(self.cusums, CUSUMS):
+            cusum.drift = getattr(detection, c.drift)
+        self._inputs = tuple(INDICATORS.index(name) for name, _ in tests)
         warmup = int(round(detection.warmup_s / detection.sample_time_s))
         windows = (detection.variance_window, detection.error_window, detection.flow_window, warmup,
                    detection.method)
@@ -393,12 +421,12 @@ class Evaluator:
             self.flow_sq = MovingAverage(detection.flow_window)
             self._warmup = warmup
             self._seen = 0
-            self.cusum.reset()
-            self.cusum_long.reset()
+            for cusum in self.cusums:
+                cusum.reset()
 
     def restart(self) -> None:
         """Inputs restarted (gap, observer reset): refill windows before deciding again; keep the latch."""
-        for window in (self.variance, self.error, self.flow_sq, self.cusum, self.cusum_long):
+        for window in (self.variance, self.error, self.flow_sq, *self.cusums):
             window.reset()
         self._seen = 0
 
@@ -461,26 +489,24 @@ class Evaluator:
         first = flow_count >= self.flow_sq.n if self.method == "flow" else variance_count >= self.variance.n
         return warm & first & (error_count >= self.error.n)
 
-    def latch_inputs(self, variance, error_mean, flow_rms, stall_travel, stall_push, cusum, cusum_long):
-        """The two indicators the latch takes for the method, as ``LATCH_INPUTS`` names them.
+    def latch_inputs(self, *indicators) -> tuple:
+        """The indicators the latch takes for the method, as ``LATCH_INPUTS`` names them.
 
         Parameters
         ----------
-        variance, error_mean, flow_rms, stall_travel, stall_push, cusum, cusum_long : float or ndarray, shape (N,)
-            [(N/s)^2, m, m/s, m, N, N*s, N*s].
+        *indicators : float or ndarray, shape (N,)
+            ``INDICATORS``, in that order [(N/s)^2, m, m/s, m, N, then N*s per CUSUM].
 
         Returns
         -------
-        first, second : float or ndarray, shape (N,)
-            ``JamLatch``'s ``indicator`` and ``error_mean``.
+        tuple of float or ndarray, shape (N,)
+            ``JamLatch``'s ``indicators``.
 
         """
-        values = (variance, error_mean, flow_rms, stall_travel, stall_push, cusum, cusum_long)
-        return values[self._inputs[0]], values[self._inputs[1]]
+        return tuple(indicators[i] for i in self._inputs)
 
     def step(self, rate_n_per_s: float, abs_error_m: float, flow_mismatch_m_per_s: float = 0.0,
-             stall_travel_m: float = 0.0, stall_push_n: float = 0.0, demand_push_n: float = 0.0,
-             demand_push_long_n: float = 0.0) -> Evaluation:
+             stall_travel_m: float = 0.0, stall_push_n: float = 0.0, *demand_pushes_n: float) -> Evaluation:
         """Add one sample's residuals to the windows and decide.
 
         Parameters
@@ -489,8 +515,10 @@ class Evaluator:
             Disturbance rate [N/s].
         abs_error_m : float
             |e| [m].
-        flow_mismatch_m_per_s, stall_travel_m, stall_push_n, demand_push_n, demand_push_long_n : float, optional
-            The ``flow``, ``stall`` and ``cusum`` methods' residuals [m/s, m, N, N, N].
+        flow_mismatch_m_per_s, stall_travel_m, stall_push_n : float, optional
+            The ``flow`` and ``stall`` methods' residuals [m/s, m, N].
+        *demand_pushes_n : float, optional
+            Method cusum's demand pushes, one per ``CUSUMS`` [N] (missing ones: 0).
 
         Returns
         -------
@@ -502,23 +530,24 @@ class Evaluator:
         flow = math.sqrt(self.flow_sq.step(flow_mismatch_m_per_s * flow_mismatch_m_per_s))
         self._seen += 1
         if self.warm(self._seen):
-            g, g_long = self.cusum.step(demand_push_n), self.cusum_long.step(demand_push_long_n)
+            pushes = demand_pushes_n + (0.0,) * (len(self.cusums) - len(demand_pushes_n))
+            g = tuple(cusum.step(x) for cusum, x in zip(self.cusums, pushes))
         else:
-            g, g_long = self.cusum.g, self.cusum_long.g
+            g = tuple(cusum.g for cusum in self.cusums)
         armed = self.arm(self._seen, self.variance.count, self.error.count, self.flow_sq.count)
-        first, second = self.latch_inputs(var, err, flow, stall_travel_m, stall_push_n, g, g_long)
-        return Evaluation(var, err, flow, g, g_long, armed, self.latch.step(first, second, armed))
+        tests = self.latch_inputs(var, err, flow, stall_travel_m, stall_push_n, *g)
+        return Evaluation(var, err, flow, *g, armed, self.latch.step(tests, armed))
 
 
 def latch_ratio(out: dict[str, np.ndarray], detection: DetectionParams) -> np.ndarray:
-    """Per sample, how close the latch is to the flag: the smaller of its two indicator/threshold
-    ratios where it ANDs them, the larger where it ORs them (``LATCH_EITHER``); >= 1 where both
-    (either) pass. Scaling both thresholds by c moves the flag to where this reaches c.
+    """Per sample, how close the latch is to the flag: the smallest of its indicator/threshold
+    ratios where it ANDs them, the largest where it ORs them (``LATCH_EITHER``); >= 1 where all
+    (any) pass. Scaling every threshold by c moves the flag to where this reaches c.
 
     Parameters
     ----------
     out : dict of ndarray, each shape (N,), or of float
-        ``Detector.run``'s output, or one sample's two indicators by their ``LATCH_INPUTS`` names.
+        ``Detector.run``'s output, or one sample's indicators by their ``LATCH_INPUTS`` names.
     detection : DetectionParams
         The method and thresholds it ran with.
 
@@ -528,10 +557,9 @@ def latch_ratio(out: dict[str, np.ndarray], detection: DetectionParams) -> np.nd
         nan where an indicator is nan.
 
     """
-    first, first_tau, second, second_tau = LATCH_INPUTS[detection.method]
     pick = np.fmax if detection.method in LATCH_EITHER else np.minimum   # fmax: a nan indicator never decides
     with np.errstate(invalid="ignore"):
-        return pick(out[first] / getattr(detection, first_tau), out[second] / getattr(detection, second_tau))
+        return functools.reduce(pick, (out[name] / getattr(detection, tau) for name, tau in LATCH_INPUTS[detection.method]))
 
 
 def jam_margin(out: dict[str, np.ndarray], detection: DetectionParams) -> float:
@@ -564,10 +592,8 @@ class Output(NamedTuple):
     evaluation: Evaluation
 
 
-BATCH_FIELDS = ("disturbance_n", "rate_n_per_s", "abs_error_m", "velocity_m_per_s",
-                "load_pressure_pa", "flow_mismatch_m_per_s", "stall_travel_m", "stall_push_n", "demand_push_n",
-                "demand_push_long_n", "variance_n2_per_s2", "error_mean_m",
-                "flow_rms_m_per_s", "cusum_n_s", "cusum_long_n_s", "armed", "detect", "confirm", "jam")
+# a sample's estimate, indicators and decision, in the order ``step`` gives them
+BATCH_FIELDS = (*Estimate._fields, *Evaluation._fields[:-1], *Decision._fields)
 
 
 class Detector:
@@ -619,9 +645,7 @@ class Detector:
 
         """
         est = self.estimator.step(torque_n_m, position_m, speed_rad_per_s, reference_m, pressure_a_pa, pressure_b_pa)
-        return Output(est, self.evaluator.step(est.rate_n_per_s, est.abs_error_m, est.flow_mismatch_m_per_s,
-                                               est.stall_travel_m, est.stall_push_n, est.demand_push_n,
-                                               est.demand_push_long_n))
+        return Output(est, self.evaluator.step(*(getattr(est, name) for name in EVALUATOR_INPUTS)))
 
     def run(self, torque_n_m, position_m, speed_rad_per_s, reference_m, stamps_ns=None,
             pressure_a_pa=None, pressure_b_pa=None, fast: bool = False) -> dict[str, np.ndarray]:
@@ -665,15 +689,14 @@ class Detector:
         est_step, eval_step = self.estimator.step, self.evaluator.step
         stamps = None if stamps_ns is None else np.asarray(stamps_ns, dtype=np.int64).tolist()
         fed = [False] * n
+        evaluated = [Estimate._fields.index(name) for name in EVALUATOR_INPUTS]
         for k, (u, y, w, r, pa, pb) in enumerate(zip(*(c.tolist() for c in cols), *pressures)):
             if stamps is not None and self.gaps.check(stamps[k]):
                 self.restart()
             e = est_step(u, y, w, r, pa, pb)
             fed[k] = self.estimator.pressure_feedback
-            v = eval_step(e.rate_n_per_s, e.abs_error_m, e.flow_mismatch_m_per_s, e.stall_travel_m, e.stall_push_n,
-                          e.demand_push_n, e.demand_push_long_n)
-            rows[k] = (*e, v.variance_n2_per_s2, v.error_mean_m, v.flow_rms_m_per_s, v.cusum_n_s, v.cusum_long_n_s,
-                       v.armed, *v.decision)
+            v = eval_step(*(e[i] for i in evaluated))
+            rows[k] = (*e, *v[:-1], *v.decision)     # BATCH_FIELDS' order
         table = np.array(rows, dtype=float).reshape(n, len(BATCH_FIELDS))
         out = {name: table[:, i] for i, name in enumerate(BATCH_FIELDS)}
         for name in ("armed", "detect", "confirm", "jam"):

@@ -228,14 +228,15 @@ class StallMonitor:
       that it is positive when the drive pushes towards the reference (positive force opposes
       positive motion) -- a lock turns the controller's effort into force within ~0.1 s, a
       load's own variation is not aligned with the tracking error;
-    - demand push [N]: the same force change, signed by the direction the lagged reference
-      moved over those samples (0 where it moved less than ``demand_m``). Any lock, rigid,
+    - demand push [N]: a force change signed by the direction the lagged reference moved
+      over the same samples (0 where it moved less than ``demand_m``). Any lock, rigid,
       compliant or holding by friction, turns a change of the demand into a force change of the
       same sign, in both directions of travel and whether or not the rod gives a little; a
       free rod turns it into motion. Needs no anchor, so a lock that gives is not re-anchored
       away;
-    - long demand push [N]: the same over ``long_samples`` -- a compliant lock, or a friction
-      lock slipping past breakaway, builds force several times slower than a rigid one.
+    - demand pushes [N]: the same force change and sign over each span of ``demand_samples``
+      (method cusum: a rigid lock builds kN within tens of ms; a compliant lock, or a friction
+      lock slipping past breakaway, builds force several times slower).
 
     Parameters
     ----------
@@ -249,20 +250,21 @@ class StallMonitor:
         Span of the push's force difference [samples].
     demand_m : float
         Least move of the lagged reference over a push's span that signs its demand push [m].
-    long_samples : int
-        Span of the long demand push's force difference [samples].
+    demand_samples : tuple of int
+        Span of each demand push's force difference [samples] (``pipeline.CUSUMS``' order).
 
     """
 
     def __init__(self, lag_samples: int, band_m: float, follow_ratio: float, force_samples: int,
-                 demand_m: float, long_samples: int):
+                 demand_m: float, demand_samples: tuple[int, ...]):
         self.band = band_m
         self.ratio = follow_ratio
         self.demand = demand_m
         self._lag = lag_samples
-        self._spans = (force_samples, long_samples)
-        # the lagged reference now and up to the longer span before: lag + span + 1 references
-        span = max(self._spans)
+        self._force = force_samples
+        self._spans = tuple(demand_samples)
+        # the lagged reference now and up to the longest span before: lag + span + 1 references
+        span = max(force_samples, *self._spans)
         self._refs = [0.0] * (lag_samples + span + 1)
         self._forces = [0.0] * (span + 1)
         self.reset()
@@ -276,8 +278,7 @@ class StallMonitor:
         self._refs[:] = [reference_m] * len(self._refs)
         self._forces[:] = [disturbance_n] * len(self._forces)
 
-    def step(self, reference_m: float, position_m: float,
-             disturbance_n: float) -> tuple[float, float, float, float]:
+    def step(self, reference_m: float, position_m: float, disturbance_n: float) -> tuple[float, ...]:
         """One sample.
 
         Parameters
@@ -293,8 +294,8 @@ class StallMonitor:
             [m]
         push : float
             [N]
-        demand_push, long_demand_push : float
-            [N]
+        *demand_pushes : float
+            One per span of ``demand_samples`` [N].
 
         """
         self._k += 1
@@ -305,14 +306,12 @@ class StallMonitor:
         i, j = self._k % n, self._k % m
         refs[i], forces[j] = reference_m, disturbance_n
         lagged = refs[(i - self._lag) % n]
-        short, long = self._spans
-        change = disturbance_n - forces[(j - short) % m]
+        change = disturbance_n - forces[(j - self._force) % m]
         push = -change if lagged < position_m else change
         # the lagged reference's move over each span, with the force change over it
-        demand_push = self._demand_push(lagged - refs[(i - self._lag - short) % n], change)
-        long_demand_push = self._demand_push(lagged - refs[(i - self._lag - long) % n],
-                                             disturbance_n - forces[(j - long) % m])
-        return self.travel(position_m, lagged), push, demand_push, long_demand_push
+        return (self.travel(position_m, lagged), push,
+                *(self._demand_push(lagged - refs[(i - self._lag - w) % n], disturbance_n - forces[(j - w) % m])
+                  for w in self._spans))
 
     def _demand_push(self, moved: float, change: float) -> float:
         """The force ``change`` [N] signed by the lagged reference's ``moved`` [m] (0 below ``demand``)."""
@@ -358,8 +357,8 @@ class StallMonitor:
 
         Returns
         -------
-        travel, push, demand_push, long_demand_push : ndarray, shape (N,)
-            [m, N, N, N]
+        travel, push, *demand_pushes : ndarray, shape (N,)
+            [m, N, then N per span of ``demand_samples``]
 
         """
         n = len(reference)
@@ -370,17 +369,17 @@ class StallMonitor:
         forces = np.concatenate([_ring_history(self._forces, self._k, window), disturbance])
         lagged = refs[span - self._lag:span - self._lag + n]
         # over span w: the lagged reference's move, refs[window - w:][:n], and the force change
-        short, long = (slice(window - w, window - w + n) for w in self._spans)
-        change = disturbance - forces[short]
+        before = {w: slice(window - w, window - w + n) for w in (self._force, *self._spans)}
+        change = disturbance - forces[before[self._force]]
         push = np.where(lagged < position, -change, change)
-        demand_push = self._demand_pushes(lagged - refs[short], change)
-        long_demand_push = self._demand_pushes(lagged - refs[long], disturbance - forces[long])
+        demand_pushes = [self._demand_pushes(lagged - refs[before[w]], disturbance - forces[before[w]])
+                         for w in self._spans]
         travel = np.fromiter(map(self.travel, position.tolist(), lagged.tolist()), dtype=float, count=n)
         if n:
             self._k += n
             _ring_store(self._refs, self._k, refs)
             _ring_store(self._forces, self._k, forces)
-        return travel, push, demand_push, long_demand_push
+        return travel, push, *demand_pushes
 
     def _demand_pushes(self, moved: np.ndarray, change: np.ndarray) -> np.ndarray:
         """``_demand_push`` on arrays."""

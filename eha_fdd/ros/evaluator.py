@@ -199,8 +199,9 @@ class EvaluatorNode(ManagedNode):
         now = time.monotonic()
         stale = self._last_input is None or now - self._last_input > self.params.values["service"].stale_timeout_s
         ev = self.last
-        first, second = {"flow": ("flow mismatch", "tracking error"),
-                         "stall": ("stall push", "stall travel")}.get(d.method, ("variance", "tracking error"))
+        first, second = {"flow": ("flow mismatch", "tracking error"), "stall": ("stall push", "stall travel"),
+                         "cusum": ("demand push CUSUM", "long or short demand push CUSUM")
+                         }.get(d.method, ("variance", "tracking error"))
         over = [] if ev is None else [name for name, on in ((first, ev.decision.detect),
                                                             (second, ev.decision.confirm)) if on]
         new_missing = self.missing - self._missing_reported
@@ -242,7 +243,7 @@ class EvaluatorNode(ManagedNode):
 
     def _publish_jam_status(self, stale: bool, suspect: bool) -> None:
         """eha_fdd/jam_status: the decision as the status reports it, stamped with the last sample's stamp;
-        the indicators are the two the method's latch ANDs (core.pipeline.LATCH_INPUTS).
+        the indicators are those the method's latch ANDs, or ORs (core.pipeline.LATCH_INPUTS).
         """
         if self.pub_jam_status is None:
             return
@@ -254,15 +255,12 @@ class EvaluatorNode(ManagedNode):
             set_stamp(msg.header, self.last_stamp)
         if self.jam_stamp is not None:
             msg.jam_stamp.sec, msg.jam_stamp.nanosec = divmod(self.jam_stamp, 1_000_000_000)
-        first, first_tau, second, second_tau = LATCH_INPUTS[d.method]
-        msg.indicator_names = [first, second]
-        msg.thresholds = [getattr(d, first_tau), getattr(d, second_tau)]
-        if ev is not None:
-            inputs = dict(zip(EVALUATOR_INPUTS, self._last_values))
-            msg.indicators = list(self.evaluator.latch_inputs(ev.variance_n2_per_s2, ev.error_mean_m,
-                                                              ev.flow_rms_m_per_s, inputs["stall_travel_m"],
-                                                              inputs["stall_push_n"], ev.cusum_n_s,
-                                                              ev.cusum_long_n_s))
+        tests = LATCH_INPUTS[d.method]
+        msg.indicator_names = [name for name, _ in tests]
+        msg.thresholds = [getattr(d, tau) for _, tau in tests]
+        if ev is not None:   # the indicators are the evaluation's, or (stall) the residuals it was given
+            known = {**dict(zip(EVALUATOR_INPUTS, self._last_values)), **ev._asdict()}
+            msg.indicators = [float(known[name]) for name in msg.indicator_names]
             msg.margin = float(latch_ratio(dict(zip(msg.indicator_names, msg.indicators)), d))
         msg.state = (JamStatus.STATE_JAM if msg.latched else JamStatus.STATE_STALE if stale
                      else JamStatus.STATE_WARMING_UP if ev is None or not ev.armed

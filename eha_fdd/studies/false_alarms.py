@@ -14,9 +14,9 @@ their mean excess over the tail's start). The fitted shape of a free generalised
 reported beside it: near 0 supports the extrapolation, negative means the tail ends sooner
 (the stated rate is then conservative).
 
-Method cusum ORs two CUSUMs (``CUSUMS``); each threshold is set for its share of the target rate
-(``share_hours``), so the pair's rate is at most the target's (the union bound; equal but for
-alarms both raise at once).
+Method cusum ORs k CUSUMs (``CUSUMS``); each threshold is set for its share, 1/k, of the target
+rate (``share_hours``), so their OR's rate is at most the target's (the union bound; equal but for
+alarms two raise at once).
 """
 from __future__ import annotations
 
@@ -33,11 +33,11 @@ from ..core.pipeline import LATCH_INPUTS
 TAIL_EXCURSIONS = 40
 
 # method cusum's CUSUMs: (batch-output field, its threshold's DetectionParams field)
-CUSUMS = tuple(zip(LATCH_INPUTS["cusum"][0::2], LATCH_INPUTS["cusum"][1::2]))
+CUSUMS = LATCH_INPUTS["cusum"]
 
 
 def share_hours(target_hours: float) -> float:
-    """Mean time between false alarms each of the ``CUSUMS`` is set for [h]: its share of the target's rate."""
+    """Mean time between false alarms each of the k ``CUSUMS`` is set for [h]: 1/k of the target's rate."""
     return target_hours * len(CUSUMS)
 
 
@@ -150,7 +150,7 @@ def bootstrap_rates(maxima_by_run: list[np.ndarray], hours_by_run, h, draws: int
     Returns
     -------
     ndarray, shape (draws, M)
-        Predicted false alarms per hour [1/h].
+        Predicted false alarms per hour [1/h]; nan for a draw with too few excursions to fit a tail.
 
     """
     rng = np.random.default_rng(seed)
@@ -158,7 +158,11 @@ def bootstrap_rates(maxima_by_run: list[np.ndarray], hours_by_run, h, draws: int
     out = np.empty((draws, np.size(h)))
     for b in range(draws):
         pick = rng.integers(0, len(maxima_by_run), len(maxima_by_run))
-        fit = TailFit.fit(np.concatenate([maxima_by_run[i] for i in pick]), float(hours_by_run[pick].sum()), tail,
-                          with_shape=False)
+        try:
+            fit = TailFit.fit(np.concatenate([maxima_by_run[i] for i in pick]), float(hours_by_run[pick].sum()),
+                              tail, with_shape=False)
+        except ValueError:     # the excursions are in so few runs that this draw missed them
+            out[b] = np.nan
+            continue
         out[b] = fit.rate_per_hour(h)
     return out

@@ -1,6 +1,6 @@
 """Operating characteristic of every method on the randomized bench: detection delay against
 false-alarm rate across thresholds, beside the physical floor, and the CUSUM's stated
-false-alarm rate against the rate observed on held-out free runs (its two CUSUMs' thresholds
+false-alarm rate against the rate observed on held-out free runs (its CUSUMs' thresholds
 scaled together).
 
 Runs are simulated once (``simulate_runs``: the detector's four inputs of each run, cached as
@@ -251,12 +251,13 @@ def _excursions(results: list[dict], field: str) -> tuple[list[np.ndarray], np.n
 
 def cusum_rates(calibration: dict[str, TailFit], calibration_results: list[dict], results: list[dict],
                 thresholds: dict[str, float]) -> dict:
-    """Stated against observed, with both CUSUMs' thresholds scaled by the same c: the calibration's
+    """Stated against observed, with every CUSUM's threshold scaled by the same c: the calibration's
     tails against the held-out excursions, counted where they reach, extrapolated by their own
     tail fits beyond; the stated rate's 5-95 % band over calibration runs drawn with replacement
-    (``false_alarms.bootstrap_rates``, the same draws for both CUSUMs); and the check by
+    (``false_alarms.bootstrap_rates``, the same draws for every CUSUM; nan where a draw has too few
+    excursions of one to fit its tail); and the check by
     counting, at the scale the held-out runs reach ``VERIFY_COUNT`` times. A rate at c is the
-    sum of the two CUSUMs' (alarms both raise at once counted twice: the union bound).
+    sum of the CUSUMs' (alarms two raise at once counted twice: the union bound).
     """
     held, counted, maxima_by_cusum, band_parts = {}, [], {}, []
     for field, tau in CUSUMS:
@@ -269,7 +270,7 @@ def cusum_rates(calibration: dict[str, TailFit], calibration_results: list[dict]
         except ValueError:      # too few held-out excursions for a tail: counts only
             pass
     scaled = np.concatenate(counted)
-    start = max(fit.start_n_s / thresholds[tau] for tau, fit in calibration.items())   # in both tails
+    start = max(fit.start_n_s / thresholds[tau] for tau, fit in calibration.items())   # in every tail
     grid = np.linspace(start, max(1.0, float(scaled.max(initial=0.0))) * 1.05, 80)
     scales = np.append(grid, 1.0)
 
@@ -313,7 +314,7 @@ def markdown(summaries: dict[str, dict], rates: dict | None, target_hours: float
         c = rates["counted_check"]
         h = ", ".join(f"{tau} {c['scale'] * v:.3g} N*s" for tau, v in rates["thresholds_n_s"].items())
         rows.append(f"\ncusum checked by counting at {c['scale']:.3g}x its thresholds ({h}; the held-out runs' "
-                    f"{VERIFY_COUNT}th largest excursion of either): stated {c['stated_per_h']:.3g}/h, counted "
+                    f"{VERIFY_COUNT}th largest excursion of any): stated {c['stated_per_h']:.3g}/h, counted "
                     f"{c['counted_per_h']:.3g}/h")
     return "\n".join(rows) + "\n"
 
@@ -358,10 +359,10 @@ def plot(summaries: dict[str, dict], rates: dict | None, out_dir: Path) -> None:
         obs = np.array(rates["observed_per_h"])
         ax[1].semilogy(g[obs > 0], obs[obs > 0], "r.", label="held-out: counted")
         ax[1].axvline(1.0, color="k", ls=":", label="thresholds for the target")
-        ax[1].set_xlabel("both CUSUM thresholds x c (1: " + ", ".join(
+        ax[1].set_xlabel("every CUSUM threshold x c (1: " + ", ".join(
             f"{v:.0f}" for v in rates["thresholds_n_s"].values()) + " N*s)")
         ax[1].set_ylabel("false alarms per hour")
-        ax[1].set_title("cusum (either CUSUM): stated against observed false-alarm rate")
+        ax[1].set_title("cusum (any CUSUM): stated against observed false-alarm rate")
         ax[1].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out_dir / "operating.png", dpi=90)

@@ -208,7 +208,7 @@ def write_report(records: list[dict], methods: dict[str, DetectorParams], out_di
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     worst = {m: ranked(records, m)[0] for m in methods}
-    thresholds = {m: {tau: getattr(p.detection, tau) for tau in LATCH_INPUTS[p.detection.method][1::2]}
+    thresholds = {m: {tau: getattr(p.detection, tau) for _, tau in LATCH_INPUTS[p.detection.method]}
                   for m, p in methods.items()}
     (out_dir / "worst_case.json").write_text(json.dumps(
         dict(budget=budget, seed=seed, run_stamps_s=[17.0, END_S], thresholds=thresholds, worst=worst,
