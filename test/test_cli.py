@@ -321,6 +321,37 @@ def test_calibrate_thresholds_are_factor_times_max_indicator(bags, replays, work
     assert 0 < vmax < det.detection.variance_threshold_n2_per_s2
 
 
+def test_calibrate_sets_every_cusum_threshold_for_its_share_of_the_target(bags, work, capsys):
+    """--target-hours: each of method cusum's k CUSUMs gets the threshold its own excursions' tail
+    gives for one false alarm in k x the target hours (their OR: one in the target). Drifts of
+    100 N give each CUSUM some 40 excursions on the free case 2 (none at the default drifts). In
+    this process: the console script runs the installed package, not this checkout.
+    """
+    from eha_fdd.app.cli import main as cli
+    from eha_fdd.io.replay import replay_whole
+    from eha_fdd.studies.false_alarms import CUSUMS, TailFit, excursion_maxima
+
+    paths, _ = bags
+    drifts = {"detection": {"cusum_drift_n": 100.0, "cusum_long_drift_n": 100.0, "cusum_short_drift_n": 100.0}}
+    params = write_params(work / "low-drifts.yaml", drifts)
+    out = work / "cusum.yaml"
+    assert cli(["calibrate", str(paths["c2"]), "--out", str(out), "--params-file", str(params),
+                "--target-hours", "10"]) == 0
+    printed = capsys.readouterr().out
+    given, _ = config_file.load(params)
+    written, _ = config_file.load(out)
+    _, o = replay_whole(paths["c2"], given)
+    hours = float(o["armed"].sum()) * given.detection.sample_time_s / 3600.0
+    assert len(CUSUMS) == 3
+    for field, tau in CUSUMS:
+        maxima = excursion_maxima(o[field])
+        assert len(maxima) >= 20, field
+        h = getattr(written.detection, tau)
+        assert h == pytest.approx(TailFit.fit(maxima, hours).threshold(30.0), rel=1e-12), tau
+        assert h != getattr(given.detection, tau) and f"-> {tau}" in printed
+    assert "each for one false alarm in 30 h: together one in 10 h" in printed
+
+
 def test_calibrate_refuses_existing_out(replays, work):
     line = assert_one_line_error(replays["calibrate-existing"], "existing.yaml")
     assert "not overwritten" in line
