@@ -73,6 +73,17 @@ def test_cusums_each_for_their_share_together_give_the_target_rate():
     assert alarms / hours == pytest.approx(1.0 / target, rel=0.5)
 
 
+def test_bootstrap_draw_without_enough_excursions_is_nan_not_an_error():
+    """The short CUSUM's few calibration excursions sit in a few runs: a resampled calibration that
+    misses them cannot fit a tail, and says so (nan) instead of ending the study; the others fit.
+    """
+    by_run = [np.array([5.0, 6.0, 7.0, 8.0, 9.0, 10.0])] + [np.zeros(0)] * 9
+    rates = bootstrap_rates(by_run, np.full(10, 0.1), [20.0], draws=50)
+    missed = np.isnan(rates[:, 0])
+    assert missed.any() and not missed.all()          # 0.9^10: a third of the draws miss the run
+    assert np.all(rates[~missed, 0] > 0.0)
+
+
 def test_bootstrap_band_holds_the_truth_and_narrows_with_more_runs():
     """Runs drawn with replacement: the 5-95 % band of the rate at a far threshold holds the
     true rate in most of 20 independent samples (90 % expected), and four times the runs give
