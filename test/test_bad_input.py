@@ -373,6 +373,16 @@ def test_evaluator_runs_cusum_from_the_layout_the_detector_states(live_node, cus
     # not the same quantity in two fields: the pushes differ
     assert np.abs(out["demand_push_short_n"] - out["demand_push_n"]).max() > 100.0
     assert _status_of(node)[0] == "ERROR JAM"
+    if node.pub_jam_status is not None:   # JamStatus: all three CUSUMs, thresholds, the largest g/h
+        sent = []
+        node.pub_jam_status.publish = sent.append
+        node._publish_jam_status(stale=False, suspect=False)
+        d = node.params.values["detection"]
+        names = ["cusum_n_s", "cusum_long_n_s", "cusum_short_n_s"]
+        taus = [d.cusum_threshold_n_s, d.cusum_long_threshold_n_s, d.cusum_short_threshold_n_s]
+        assert list(sent[-1].indicator_names) == names and list(sent[-1].thresholds) == taus
+        assert list(sent[-1].indicators) == [getattr(node.last, g) for g in names]
+        assert sent[-1].margin == max(getattr(node.last, g) / h for g, h in zip(names, taus)) >= 1.0
 
     node.evaluator.latch.reset()
     node.jam_stamp = None

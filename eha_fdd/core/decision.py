@@ -7,7 +7,7 @@ output.
 """
 from __future__ import annotations
 
-import functools
+import operator
 from typing import NamedTuple
 
 import numpy as np
@@ -68,9 +68,10 @@ class JamLatch:
 
         """
         # comparisons with nan are False: a nan indicator never raises the flag
-        passed = [armed & (x >= tau) for x, tau in zip(indicators, self.thresholds)]   # Eq. 5.20, Eq. 5.25
-        combine = (lambda a, b: a | b) if self.either else (lambda a, b: a & b)
-        return passed[0], functools.reduce(combine, passed[2:], passed[1])
+        first, confirm, *more = map(operator.ge, indicators, self.thresholds)   # Eq. 5.20, Eq. 5.25
+        for other in more:
+            confirm = (confirm | other) if self.either else (confirm & other)
+        return armed & first, armed & confirm
 
     def step(self, indicators, armed: bool) -> Decision:
         """One sample: ``decide``, then latch i AND mu (i OR mu with ``either``).
@@ -91,7 +92,7 @@ class JamLatch:
         detect, confirm = self.decide(indicators, armed)
         if (detect or confirm) if self.either else (detect and confirm):
             self.jam = True
-        return Decision(bool(detect), bool(confirm), self.jam)
+        return Decision(detect, confirm, self.jam)
 
     def run(self, indicators, armed: np.ndarray):
         """``step`` over consecutive samples at once (identical results), leaving the same flag.

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import math
+import operator
 from typing import NamedTuple
 
 import numpy as np
@@ -364,6 +365,9 @@ LATCH_INPUTS = {
 LATCH_EITHER = frozenset({"cusum"})
 
 
+# an Estimate's values ``Evaluator.step`` takes, in its argument order
+_evaluated = operator.itemgetter(*(Estimate._fields.index(name) for name in EVALUATOR_INPUTS))
+
 # the indicators ``Evaluator.latch_inputs`` picks from, in its argument order
 INDICATORS = ("variance_n2_per_s2", "error_mean_m", "flow_rms_m_per_s", "stall_travel_m", "stall_push_n",
               *(c.g for c in CUSUMS))
@@ -410,7 +414,7 @@ class Evaluator:
         self.latch.either = self.method in LATCH_EITHER
         for cusum, c in zip(self.cusums, CUSUMS):
             cusum.drift = getattr(detection, c.drift)
-        self._inputs = tuple(INDICATORS.index(name) for name, _ in tests)
+        self._pick = operator.itemgetter(*(INDICATORS.index(name) for name, _ in tests))
         warmup = int(round(detection.warmup_s / detection.sample_time_s))
         windows = (detection.variance_window, detection.error_window, detection.flow_window, warmup,
                    detection.method)
@@ -503,7 +507,7 @@ class Evaluator:
             ``JamLatch``'s ``indicators``.
 
         """
-        return tuple(indicators[i] for i in self._inputs)
+        return self._pick(indicators)
 
     def step(self, rate_n_per_s: float, abs_error_m: float, flow_mismatch_m_per_s: float = 0.0,
              stall_travel_m: float = 0.0, stall_push_n: float = 0.0, *demand_pushes_n: float) -> Evaluation:
@@ -529,13 +533,12 @@ class Evaluator:
         err = self.error.step(abs_error_m)       # x_bar|e|, the moving average of Eq. 5.25
         flow = math.sqrt(self.flow_sq.step(flow_mismatch_m_per_s * flow_mismatch_m_per_s))
         self._seen += 1
-        if self.warm(self._seen):
-            pushes = demand_pushes_n + (0.0,) * (len(self.cusums) - len(demand_pushes_n))
-            g = tuple(cusum.step(x) for cusum, x in zip(self.cusums, pushes))
-        else:
-            g = tuple(cusum.g for cusum in self.cusums)
+        cusums = self.cusums
+        if len(demand_pushes_n) < len(cusums):
+            demand_pushes_n += (0.0,) * (len(cusums) - len(demand_pushes_n))
+        g = list(map(Cusum.step, cusums, demand_pushes_n)) if self.warm(self._seen) else [c.g for c in cusums]
         armed = self.arm(self._seen, self.variance.count, self.error.count, self.flow_sq.count)
-        tests = self.latch_inputs(var, err, flow, stall_travel_m, stall_push_n, *g)
+        tests = self._pick((var, err, flow, stall_travel_m, stall_push_n, *g))
         return Evaluation(var, err, flow, *g, armed, self.latch.step(tests, armed))
 
 
@@ -559,7 +562,8 @@ def latch_ratio(out: dict[str, np.ndarray], detection: DetectionParams) -> np.nd
     """
     pick = np.fmax if detection.method in LATCH_EITHER else np.minimum   # fmax: a nan indicator never decides
     with np.errstate(invalid="ignore"):
-        return functools.reduce(pick, (out[name] / getattr(detection, tau) for name, tau in LATCH_INPUTS[detection.method]))
+        return functools.reduce(pick, (out[name] / getattr(detection, tau)
+                                       for name, tau in LATCH_INPUTS[detection.method]))
 
 
 def jam_margin(out: dict[str, np.ndarray], detection: DetectionParams) -> float:
@@ -645,7 +649,7 @@ class Detector:
 
         """
         est = self.estimator.step(torque_n_m, position_m, speed_rad_per_s, reference_m, pressure_a_pa, pressure_b_pa)
-        return Output(est, self.evaluator.step(*(getattr(est, name) for name in EVALUATOR_INPUTS)))
+        return Output(est, self.evaluator.step(*_evaluated(est)))
 
     def run(self, torque_n_m, position_m, speed_rad_per_s, reference_m, stamps_ns=None,
             pressure_a_pa=None, pressure_b_pa=None, fast: bool = False) -> dict[str, np.ndarray]:
@@ -689,13 +693,13 @@ class Detector:
         est_step, eval_step = self.estimator.step, self.evaluator.step
         stamps = None if stamps_ns is None else np.asarray(stamps_ns, dtype=np.int64).tolist()
         fed = [False] * n
-        evaluated = [Estimate._fields.index(name) for name in EVALUATOR_INPUTS]
+        evaluated = _evaluated
         for k, (u, y, w, r, pa, pb) in enumerate(zip(*(c.tolist() for c in cols), *pressures)):
             if stamps is not None and self.gaps.check(stamps[k]):
                 self.restart()
             e = est_step(u, y, w, r, pa, pb)
             fed[k] = self.estimator.pressure_feedback
-            v = eval_step(*(e[i] for i in evaluated))
+            v = eval_step(*evaluated(e))
             rows[k] = (*e, *v[:-1], *v.decision)     # BATCH_FIELDS' order
         table = np.array(rows, dtype=float).reshape(n, len(BATCH_FIELDS))
         out = {name: table[:, i] for i, name in enumerate(BATCH_FIELDS)}

@@ -308,14 +308,11 @@ class StallMonitor:
         lagged = refs[(i - self._lag) % n]
         change = disturbance_n - forces[(j - self._force) % m]
         push = -change if lagged < position_m else change
-        # the lagged reference's move over each span, with the force change over it
-        return (self.travel(position_m, lagged), push,
-                *(self._demand_push(lagged - refs[(i - self._lag - w) % n], disturbance_n - forces[(j - w) % m])
-                  for w in self._spans))
-
-    def _demand_push(self, moved: float, change: float) -> float:
-        """The force ``change`` [N] signed by the lagged reference's ``moved`` [m] (0 below ``demand``)."""
-        return 0.0 if abs(moved) <= self.demand else (change if moved > 0.0 else -change)
+        out, back, demand = [self.travel(position_m, lagged), push], i - self._lag, self.demand
+        for w in self._spans:   # the lagged reference's move over each span signs the force change over it
+            moved, change = lagged - refs[(back - w) % n], disturbance_n - forces[(j - w) % m]
+            out.append(0.0 if abs(moved) <= demand else (change if moved > 0.0 else -change))
+        return tuple(out)
 
     def travel(self, position_m: float, lagged_reference_m: float) -> float:
         """The anchor decision for one sample (re-anchor, or keep and update the closest gap).
@@ -382,7 +379,9 @@ class StallMonitor:
         return travel, push, *demand_pushes
 
     def _demand_pushes(self, moved: np.ndarray, change: np.ndarray) -> np.ndarray:
-        """``_demand_push`` on arrays."""
+        """The force ``change`` [N] signed by the lagged reference's ``moved`` [m] (0 below ``demand``), as
+        ``step`` signs it.
+        """
         return np.where(np.abs(moved) <= self.demand, 0.0, np.where(moved > 0.0, change, -change))
 
 
