@@ -9,7 +9,7 @@ import pytest
 
 from eha_fdd.core.decision import Decision, JamLatch
 from eha_fdd.core.params import DetectionParams, DetectorParams, ObserverParams
-from eha_fdd.core.pipeline import BATCH_FIELDS, Detector, Evaluator
+from eha_fdd.core.pipeline import BATCH_FIELDS, CUSUMS, Detector, Evaluator
 
 T = 1e-3
 JAM_AT = 8.0
@@ -233,6 +233,28 @@ def test_default_method_stall_arms_after_the_warm_up_alone():
     ev.restart()
     ev.latch.reset()
     assert not any(ev.step(0.0, 0.0, 0.0, 1e-3, 4e3).decision.jam for _ in range(600))   # push below 5 kN
+
+
+def test_cusum_method_flags_on_each_of_its_cusums_alone():
+    """Method cusum ORs its CUSUMs (pipeline.CUSUMS): a demand push 1 kN over its own drift, the
+    others 0, raises the flag through that CUSUM alone, at the sample its g (1 N*s more a sample)
+    reaches its threshold; at its drift nothing accumulates.
+    """
+    d = DetectionParams(method="cusum", warmup_s=0.0)
+    assert [c.threshold for c in CUSUMS] == ["cusum_threshold_n_s", "cusum_long_threshold_n_s",
+                                             "cusum_short_threshold_n_s"]
+    for k, c in enumerate(CUSUMS):
+        for over, flags in ((1000.0, True), (0.0, False)):
+            ev = Evaluator(d)
+            pushes = [0.0] * len(CUSUMS)
+            pushes[k] = getattr(d, c.drift) + over
+            out = [ev.step(0.0, 0.0, 0.0, 0.0, 0.0, *pushes) for _ in range(400)]
+            first = next((i for i, o in enumerate(out) if o.decision.jam), None)
+            if not flags:
+                assert first is None and getattr(out[-1], c.g) == 0.0, c.g
+                continue
+            assert first == math.ceil(getattr(d, c.threshold)) - 1, c.g
+            assert all(getattr(out[first], o.g) == 0.0 for o in CUSUMS if o != c)
 
 
 def test_nan_indicators_never_raise_the_flag():
