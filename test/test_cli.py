@@ -377,3 +377,11 @@ def test_evaluate_tiny_harness_is_reproducible(tmp_path):
         assert s["free_runs"] == 2 and s["jammed_runs"] == 2
         for f in ("runs.json", "summary.md", "evaluation.png"):
             assert (tmp_path / "e0" / m / f).is_file()
+
+
+def test_operating_refuses_calibration_seeds_among_the_held_out_ones(tmp_path):
+    # same seed, same random scenario: a threshold calibrated on held-out runs would be verified on itself
+    proc = run("operating", "--calibration-runs", 1200, "--seed", 1000, "--free-runs", 10, "--jammed-runs", 10,
+               "--cache", tmp_path / "cache", "--out", tmp_path / "out")
+    assert_one_line_error(proc, "--calibration-seed 0", "0-1199", "1000-1009")
+    assert not (tmp_path / "cache").exists()

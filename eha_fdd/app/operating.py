@@ -9,7 +9,10 @@ HELP = "operating characteristic: delay vs false-alarm rate per method, the phys
 
 def add_arguments(parser) -> None:
     parser.add_argument("--calibration-runs", type=int, default=200,
-                        help="free runs from seed 0 the CUSUM threshold is calibrated on (default 200)")
+                        help="free runs the CUSUM thresholds are calibrated on (default 200)")
+    parser.add_argument("--calibration-seed", type=int, default=0,
+                        help="first calibration seed (default 0); keep the calibration seeds apart from the "
+                             "held-out ones, which are simulated from the same random scenarios")
     parser.add_argument("--free-runs", type=int, default=1000, help="held-out free runs (default 1000)")
     parser.add_argument("--jammed-runs", type=int, default=200, help="held-out jammed runs (default 200)")
     parser.add_argument("--seed", type=int, default=1000, help="first held-out seed (default 1000)")
@@ -26,13 +29,19 @@ def add_arguments(parser) -> None:
 
 
 def main(args) -> int:
+    from ..core.spec import ParameterError
     from ..io import param_file
     from ..studies import operating
 
+    calibration = range(args.calibration_seed, args.calibration_seed + args.calibration_runs)
+    held_out = range(args.seed, args.seed + max(args.free_runs, args.jammed_runs))
+    if calibration and held_out and calibration.start < held_out.stop and held_out.start < calibration.stop:
+        raise ParameterError(f"--calibration-seed {args.calibration_seed}: calibration seeds {calibration.start}-"
+                             f"{calibration.stop - 1} overlap the held-out seeds {held_out.start}-{held_out.stop - 1}")
     det_params, _ = param_file.load(args.params_file)
     cache = Path(args.cache)
     report = operating.study(det_params, cache, Path(args.out), args.method or ["thesis", "stall", "cusum"],
-                             range(args.calibration_runs), range(args.seed, args.seed + args.free_runs),
+                             calibration, range(args.seed, args.seed + args.free_runs),
                              range(args.seed, args.seed + args.jammed_runs), args.free_end_s, args.target_hours,
                              args.workers)
     print(report, end="")
