@@ -1,13 +1,27 @@
 """Run a scenario on the rig at the fixed 1 ms step: controllers, plant, sensors."""
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+
 import numpy as np
 
 from .. import contract
 from ..core.model import load_sim_linearisation
 from .params import BenchParams
-from .plant import Rig
+from .plant import Rig, over_runs
 from .scenarios import Scenario
+
+
+def _gains(p: BenchParams, sample_time_s: float) -> tuple[float, ...]:
+    """One run's controller constants, as RigController.step unpacks them."""
+    c = p.controller
+    lin = load_sim_linearisation(p.load_sim)
+    ff_gain = p.plant.piston_area_m2 / p.plant.pump_displacement_m3_per_rad  # (rad/s) per (m/s)
+    return (c.position_gain_rad_per_s_per_m, c.feedforward * ff_gain, c.speed_gain_n_m_s_per_rad,
+            c.speed_integral_n_m_per_rad, c.force_gain_v_per_n, c.force_integral_v_per_n_s,
+            lin.effective_area_m2 / lin.flow_gain_m3_per_s,   # V per (m/s) of rod motion
+            p.plant.torque_limit_n_m, p.rig.valve_max_v)
 
 
 class RigController:
@@ -16,46 +30,45 @@ class RigController:
     EHA: speed command = K_p e + feed-forward of the reference velocity (no position
     integral: Section 5.3 cancels it), then the drive's PI speed loop -> torque.
     Load simulator: PI force loop plus feed-forward of the EHA rod velocity.
+    ``p`` one BenchParams (floats) or a sequence of them (arrays over runs, as ``plant.Rig``).
     """
 
-    def __init__(self, p: BenchParams, sample_time_s: float):
-        self.c, self.t = p.controller, sample_time_s
-        self.ff_gain = p.plant.piston_area_m2 / p.plant.pump_displacement_m3_per_rad  # (rad/s) per (m/s)
-        lin = load_sim_linearisation(p.load_sim)
-        self.ls_ff = lin.effective_area_m2 / lin.flow_gain_m3_per_s  # V per (m/s) of rod motion
-        self.torque_limit = p.plant.torque_limit_n_m
-        self.valve_max = p.rig.valve_max_v
-        self.speed_int = 0.0
-        self.force_int = 0.0
-        self.prev_ref: float | None = None
-        self.prev_pos: float | None = None
-        self.rod_velocity = 0.0
+    def __init__(self, p: BenchParams | Sequence[BenchParams], sample_time_s: float):
+        o, ps = over_runs(p)
+        self.o, self.t = o, sample_time_s
+        self._gains = tuple(o.column(list(v)) for v in zip(*(_gains(q, sample_time_s) for q in ps)))
+        # the rod velocity's 50 Hz first-order filter, per sample (a float: no numpy scalar in the loop)
+        self._alpha = float(1.0 - np.exp(-2 * np.pi * 50.0 * sample_time_s))
+        self.speed_int = o.each(0.0, len(ps))
+        self.force_int = o.each(0.0, len(ps))
+        self.prev_ref = None      # the first sample has no reference rate, nor rod velocity
+        self.prev_pos = None
+        self.rod_velocity = o.each(0.0, len(ps))
 
-    def preload(self, torque_n_m: float) -> None:
+    def preload(self, torque_n_m) -> None:
         """Start with the speed integrator holding ``torque_n_m`` (a rig already under control)."""
         self.speed_int = torque_n_m
 
-    def step(self, ref_m: float, pos_m: float, speed: float, force_ref_n: float, force_n: float):
-        c, t = self.c, self.t
+    def step(self, ref_m, pos_m, speed, force_ref_n, force_n):
+        minimum, maximum = self.o.minimum, self.o.maximum
+        kp, kff, kw, kwi, kf, kfi, ls_ff, lim, valve_max = self._gains
+        t = self.t
         ref_rate = 0.0 if self.prev_ref is None else (ref_m - self.prev_ref) / t
         self.prev_ref = ref_m
-        w_ref = c.position_gain_rad_per_s_per_m * (ref_m - pos_m) + c.feedforward * self.ff_gain * ref_rate
+        w_ref = kp * (ref_m - pos_m) + kff * ref_rate
         err = w_ref - speed
-        self.speed_int += c.speed_integral_n_m_per_rad * err * t
-        lim = self.torque_limit
-        self.speed_int = min(max(self.speed_int, -lim), lim)       # anti-windup
-        torque = min(max(c.speed_gain_n_m_s_per_rad * err + self.speed_int, -lim), lim)
+        self.speed_int = minimum(maximum(self.speed_int + kwi * err * t, -lim), lim)       # anti-windup
+        torque = minimum(maximum(kw * err + self.speed_int, -lim), lim)
         # rod velocity for the load simulator's feed-forward: 50 Hz-filtered position difference
         if self.prev_pos is not None:
             raw = (pos_m - self.prev_pos) / t
-            self.rod_velocity += (1.0 - np.exp(-2 * np.pi * 50.0 * t)) * (raw - self.rod_velocity)
+            self.rod_velocity = self.rod_velocity + self._alpha * (raw - self.rod_velocity)
         self.prev_pos = pos_m
         ferr = force_ref_n - force_n
-        self.force_int += c.force_integral_v_per_n_s * ferr * t
-        self.force_int = min(max(self.force_int, -self.valve_max), self.valve_max)
+        self.force_int = minimum(maximum(self.force_int + kfi * ferr * t, -valve_max), valve_max)
         # rod extending: the load simulator must retract (x_v < 0) to keep the spring force
-        valve = c.force_gain_v_per_n * ferr + self.force_int - self.ls_ff * self.rod_velocity
-        return torque, min(max(valve, -self.valve_max), self.valve_max)
+        valve = kf * ferr + self.force_int - ls_ff * self.rod_velocity
+        return torque, minimum(maximum(valve, -valve_max), valve_max)
 
 
 SIGNALS = ("t", "reference_m", "position_m", "speed_rad_per_s", "torque_n_m", "load_force_n",
@@ -78,63 +91,78 @@ class BenchRun:
 
     The plant starts at rest at the scenario's position; the torque command sampled
     at k is the controller's output from the measurements at k, held over [k, k+1).
+    A sequence of scenarios with one of parameters (``simulate_many``): the runs in lockstep,
+    sample k of each at once, every value in ``step``'s row an array over the runs.
     """
 
-    def __init__(self, scenario: Scenario, params: BenchParams | None = None, sample_time_s: float = 0.001):
+    def __init__(self, scenario: Scenario | Sequence[Scenario],
+                 params: BenchParams | Sequence[BenchParams] | None = None, sample_time_s: float = 0.001):
         self.p = p = params or BenchParams()
+        o, ps = over_runs(p)
+        self.o = o
         self.T = sample_time_s
         self.rig = Rig(p, sample_time_s)
         self.ctl = RigController(p, sample_time_s)
-        self.rng = np.random.default_rng(scenario.seed)
-        s = p.sensors
-        self._noise_std = np.array([s.position_noise_m, s.speed_noise_rad_per_s, s.force_noise_n]
-                                   + [s.pressure_noise_pa] * 4)[:, None]
-        self.x = self.rig.equilibrium(scenario.position_m)
-        self.ctl.preload(p.plant.pump_displacement_m3_per_rad * (self.x[2] - self.x[3])
-                         + p.plant.motor_friction_n_m_s_per_rad * self.x[4])
+        self.set_scenario(scenario)
+        self.rngs = [np.random.default_rng(s.seed) for s in self.scenarios]
+        self._noise_std = np.array([[s.position_noise_m, s.speed_noise_rad_per_s, s.force_noise_n]
+                                    + [s.pressure_noise_pa] * 4 for s in (q.sensors for q in ps)])[:, :, None]
+        q = o.column([q.sensors.position_resolution_m for q in ps])
+        self._quantum = q, o.where(q > 0.0, q, 1.0)     # the step, and what y is divided by (1: none)
+        self._valve_max = o.column([q.rig.valve_max_v for q in ps])
+        self.x = self.rig.equilibrium(o.column([s.position_m for s in self.scenarios]))
+        self.ctl.preload(o.column([q.plant.pump_displacement_m3_per_rad for q in ps]) * (self.x[2] - self.x[3])
+                         + o.column([q.plant.motor_friction_n_m_s_per_rad for q in ps]) * self.x[4])
         self.k = 0
         self._block = -1
-        self.set_scenario(scenario)
 
-    def set_scenario(self, scenario: Scenario) -> None:
+    def set_scenario(self, scenario: Scenario | Sequence[Scenario]) -> None:
         """Change reference, load or jam time from the next sample on (the state carries over)."""
         self.scenario = scenario
+        self.scenarios = [scenario] if isinstance(scenario, Scenario) else list(scenario)
+        if len(self.scenarios) != self.rig.runs:
+            raise ValueError(f"{len(self.scenarios)} scenarios for {self.rig.runs} runs' parameters")
+        self._start = self.o.column([s.start_s for s in self.scenarios])
+        self._lock_at = self.o.column([math.inf if s.jam_s is None else s.jam_s - 0.5 * self.T
+                                       for s in self.scenarios])
         self._ref_block = -1
 
-    def time_s(self, k: int | None = None) -> float:
-        return self.scenario.start_s + self.T * (self.k if k is None else k)
+    def time_s(self, k: int | None = None):
+        return self._start + self.T * (self.k if k is None else k)
 
     def _refill(self, block: int) -> None:
+        samples = self.o.samples
         if block != self._block:  # noise: one draw per block, whatever the scenario does
-            self._noise = (self.rng.normal(0.0, 1.0, (7, _BLOCK)) * self._noise_std).T.tolist()
+            self._noise = samples(np.stack([rng.normal(0.0, 1.0, (7, _BLOCK)) for rng in self.rngs])
+                                  * self._noise_std)
             self._block = block
-        t = self.scenario.start_s + self.T * (block * _BLOCK + np.arange(_BLOCK))
-        self._ref = self.scenario.reference_m(t).tolist()
-        self._fref = self.scenario.load_reference_n(t).tolist()
+        k = block * _BLOCK + np.arange(_BLOCK)
+        t = [s.start_s + self.T * k for s in self.scenarios]
+        self._ref = samples(np.stack([s.reference_m(ts) for s, ts in zip(self.scenarios, t)]))
+        self._fref = samples(np.stack([s.load_reference_n(ts) for s, ts in zip(self.scenarios, t)]))
         self._ref_block = block
 
     def step(self) -> tuple:
         """Advance one sample; return the measured/true signals of ``SIGNALS`` at its instant."""
-        k, x, rig, p = self.k, self.x, self.rig, self.p
+        k, x, rig, o = self.k, self.x, self.rig, self.o
         block, i = divmod(k, _BLOCK)
         if block != self._ref_block:
             self._refill(block)
         t = self.time_s(k)
-        jam_s = self.scenario.jam_s
-        if jam_s is not None and not rig.locked and t >= jam_s - 0.5 * self.T:
-            rig.engage_lock(x)
+        engage = o.logical_not(rig.locked) & (t >= self._lock_at)
+        if o.any(engage):
+            rig.engage_lock(x, engage)
         n_y, n_w, n_f, n_pa, n_pb, n_la, n_lb = self._noise[i]
         ref, fref = self._ref[i], self._fref[i]
-        q = p.sensors.position_resolution_m
+        q, divisor = self._quantum
         y_meas = x[0] + n_y
-        if q > 0:
-            y_meas = q * round(y_meas / q)
+        y_meas = o.where(q > 0.0, q * o.round(y_meas / divisor), y_meas)
         w_meas = x[4] + n_w
         f_true = rig.load_force_n(x)
         f_meas = f_true + n_f
         torque, valve = self.ctl.step(ref, y_meas, w_meas, fref, f_meas)
         row = (t, ref, y_meas, w_meas, torque, f_meas, x[0], f_true, x[2] + n_pa, x[3] + n_pb, x[5],
-               valve / p.rig.valve_max_v, x[7] + n_la, x[8] + n_lb, float(rig.locked), x[1])
+               valve / self._valve_max, x[7] + n_la, x[8] + n_lb, rig.locked * 1.0, x[1])
         self.x = rig.step(x, torque, valve)
         self.k = k + 1
         return row
@@ -152,3 +180,39 @@ def simulate(scenario: Scenario, params: BenchParams | None = None,
     result = dict(zip(SIGNALS, out))
     result["locked"] = result["locked"].astype(bool)
     return result
+
+
+def simulate_many(runs: Sequence[tuple[Scenario, BenchParams | None]], sample_time_s: float = 0.001,
+                  signals: Sequence[str] = SIGNALS) -> list[dict[str, np.ndarray]]:
+    """``simulate`` of every (scenario, parameters) pair of ``runs``, stepped in lockstep:
+    what ``simulate`` returns for each, in order, restricted to ``signals`` (names of ``SIGNALS``).
+
+    Runs may differ in every parameter and in start, end and jam time, not in
+    ``integration.substeps``. A run that has ended is stepped on with the others until the
+    longest ends (its samples past its end are dropped): batch runs of about one length.
+    Memory: 8 bytes x runs x the longest run's samples x len(signals).
+    """
+    unknown = [s for s in signals if s not in SIGNALS]
+    if unknown:
+        raise ValueError(f"simulate_many signals: {', '.join(unknown)} not among {', '.join(SIGNALS)}")
+    if not runs:
+        return []
+    scenarios = [s for s, _ in runs]
+    for s in scenarios:
+        if not math.isfinite(s.end_s):
+            raise ValueError(f"scenario '{s.name}': end_s {s.end_s} is not finite")
+    lengths = [int(round((s.end_s - s.start_s) / sample_time_s)) for s in scenarios]
+    run = BenchRun(scenarios, [p or BenchParams() for _, p in runs], sample_time_s)
+    keep = [SIGNALS.index(s) for s in signals]
+    out = np.empty((len(runs), len(keep), max(lengths)))     # run by run, each signal contiguous in time
+    for k in range(out.shape[2]):
+        row = run.step()
+        for j, i in enumerate(keep):
+            out[:, j, k] = row[i]
+    results = []
+    for r, n in enumerate(lengths):
+        result = dict(zip(signals, out[r, :, :n]))
+        if "locked" in result:
+            result["locked"] = result["locked"].astype(bool)
+        results.append(result)
+    return results
