@@ -36,7 +36,7 @@ def _cut(scenario):
 @pytest.fixture(scope="module")
 def seeded():
     runs = [(_cut(s), p) for s, p in (random_scenario(seed, jammed) for seed, jammed in SEEDS)]
-    return runs, [simulate(s, p) for s, p in runs], simulate_many(runs)
+    return runs, [simulate(s, p) for s, p in runs], simulate_many(runs, min_lockstep=1)
 
 
 def _assert_same(one: dict, many: dict, name: str) -> None:
@@ -84,7 +84,7 @@ def test_a_batch_mixing_start_end_and_jam_times():
             (with_(table_case(3), start_s=19.2, end_s=20.9, jam_s=20.25), None),
             random_scenario(12, True)]
     runs[3] = (replace(runs[3][0], start_s=21.0, end_s=runs[3][0].jam_s + 0.4), runs[3][1])
-    manys = simulate_many(runs)
+    manys = simulate_many(runs, min_lockstep=1)
     assert [len(m["t"]) for m in manys] == [2700, 1300, 1700, int(round((runs[3][0].end_s - 21.0) * 1e3))]
     for (scenario, params), many in zip(runs, manys):
         _assert_same(simulate(scenario, params), many, scenario.name)
@@ -93,11 +93,14 @@ def test_a_batch_mixing_start_end_and_jam_times():
 
 def test_a_subset_of_signals():
     run = (with_(table_case(2), start_s=18.9, end_s=19.3), None)
-    (many,) = simulate_many([run], signals=("t", "position_m", "locked"))
+    (many,) = simulate_many([run], signals=("t", "position_m", "locked"), min_lockstep=1)
     one = simulate(*run)
     assert list(many) == ["t", "position_m", "locked"]
     np.testing.assert_array_equal(many["t"], one["t"])
     np.testing.assert_allclose(many["position_m"], one["position_m"], rtol=0, atol=RTOL * 0.05)
+    # below min_lockstep: one at a time, on floats, so exactly simulate's numbers
+    (alone,) = simulate_many([run], signals=("position_m",))
+    np.testing.assert_array_equal(alone["position_m"], one["position_m"])
     assert simulate_many([]) == []
 
 
@@ -110,3 +113,27 @@ def test_runs_must_share_the_substeps_and_name_real_signals():
         simulate_many([(scenario, None)], signals=("t", "pressure"))
     with pytest.raises(ValueError, match="end_s inf"):
         simulate_many([(with_(scenario, end_s=float("inf")), None)])
+
+
+def test_operating_cache_from_lockstep_batches(tmp_path):
+    """studies.operating.simulate_runs: each cached run as simulate gives it (the detector's inputs
+    and the facts), a run already cached left as it is."""
+    import json
+
+    from eha_fdd.studies.operating import INPUTS, load_run, simulate_runs
+
+    end_s = 17.6
+    first = simulate_runs([3], False, tmp_path, 1000.0, end_s, workers=1)[0]
+    before = first.read_bytes()
+    paths = simulate_runs([5, 3, 8], False, tmp_path, 1000.0, end_s, workers=2)
+    assert [p.name for p in paths] == ["free-5.npz", "free-3.npz", "free-8.npz"]
+    assert first.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in paths)
+    for seed, path in zip((5, 3, 8), paths):
+        facts, cols = load_run(path)
+        scenario, bench = random_scenario(seed, False)
+        one = simulate(replace(scenario, end_s=end_s), bench)
+        assert facts["seed"] == seed and facts["kind"] == "free" and facts["start_s"] == 17.0
+        assert json.loads(json.dumps(facts)) == facts and facts["position_resolution_m"] == \
+            bench.sensors.position_resolution_m
+        for key, col in zip(INPUTS, cols):
+            np.testing.assert_allclose(col, one[key], rtol=0, atol=RTOL * np.max(np.abs(one[key])))

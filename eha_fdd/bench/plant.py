@@ -65,6 +65,15 @@ def over_runs(params: BenchParams | Sequence[BenchParams]) -> tuple[SimpleNamesp
     return (FLOATS, [params]) if isinstance(params, BenchParams) else (ARRAYS, list(params))
 
 
+def shared_substeps(params: Sequence[BenchParams]) -> int:
+    """The RK4 sub-steps per sample of every run of ``params``; runs in lockstep share one."""
+    substeps = [q.integration.substeps for q in params]
+    if len(set(substeps)) > 1:
+        raise ValueError(f"integration.substeps: differs between the runs ({min(substeps)}..{max(substeps)}); "
+                         "runs in lockstep share one")
+    return substeps[0]
+
+
 def _constants(p: BenchParams) -> tuple[tuple, ...]:
     """One run's rig constants, grouped as the code unpacks them."""
     e, ls, rig = p.plant, p.load_sim, p.rig
@@ -99,13 +108,9 @@ class Rig:
 
     def __init__(self, p: BenchParams | Sequence[BenchParams], sample_time_s: float = 0.001):
         o, ps = over_runs(p)
-        substeps = [q.integration.substeps for q in ps]
-        if len(set(substeps)) > 1:
-            raise ValueError(f"integration.substeps: differs between the runs ({min(substeps)}..{max(substeps)}); "
-                             "runs in lockstep share one")
         self.p, self.o, self.runs = p, o, len(ps)
-        self.h = sample_time_s / substeps[0]
-        self.substeps = substeps[0]
+        self.substeps = shared_substeps(ps)
+        self.h = sample_time_s / self.substeps
         self._eha, self._ls, self._lock, self._slip, (self.torque_limit,) = (
             tuple(o.column(list(values)) for values in zip(*group)) for group in zip(*map(_constants, ps)))
         self._fns = (o.tanh, o.sqrt, o.minimum, o.maximum, o.where)

@@ -9,7 +9,7 @@ import numpy as np
 from .. import contract
 from ..core.model import load_sim_linearisation
 from .params import BenchParams
-from .plant import Rig, over_runs
+from .plant import Rig, over_runs, shared_substeps
 from .scenarios import Scenario
 
 
@@ -83,6 +83,12 @@ OPTIONAL_SIGNALS = {**dict(zip(contract.PRESSURES, ("pressure_a_pa", "pressure_b
 
 
 _BLOCK = 1000  # samples of reference and noise computed at a time
+# Lockstep costs ~2 ms of CPU a sample whatever the runs (numpy's per-call overhead) plus ~5 us a
+# run: from about 30 runs on it beats one run at a time on floats (~0.1 ms a sample), ~20x from
+# 1000 (benchmarks/sim_speed.py). A batch holds 8 bytes x its runs x their samples x the signals
+# kept (11 000 samples of 5 signals: 440 kB a run).
+LOCKSTEP_FROM = 32
+LOCKSTEP_RUNS = 1024
 
 
 class BenchRun:
@@ -183,26 +189,30 @@ def simulate(scenario: Scenario, params: BenchParams | None = None,
 
 
 def simulate_many(runs: Sequence[tuple[Scenario, BenchParams | None]], sample_time_s: float = 0.001,
-                  signals: Sequence[str] = SIGNALS) -> list[dict[str, np.ndarray]]:
+                  signals: Sequence[str] = SIGNALS, min_lockstep: int = LOCKSTEP_FROM) -> list[dict[str, np.ndarray]]:
     """``simulate`` of every (scenario, parameters) pair of ``runs``, stepped in lockstep:
     what ``simulate`` returns for each, in order, restricted to ``signals`` (names of ``SIGNALS``).
 
     Runs may differ in every parameter and in start, end and jam time, not in
     ``integration.substeps``. A run that has ended is stepped on with the others until the
     longest ends (its samples past its end are dropped): batch runs of about one length.
-    Memory: 8 bytes x runs x the longest run's samples x len(signals).
+    Memory: 8 bytes x runs x the longest run's samples x len(signals). Fewer runs than
+    ``min_lockstep`` are simulated one at a time (the same code on floats: cheaper there).
     """
     unknown = [s for s in signals if s not in SIGNALS]
     if unknown:
         raise ValueError(f"simulate_many signals: {', '.join(unknown)} not among {', '.join(SIGNALS)}")
     if not runs:
         return []
-    scenarios = [s for s, _ in runs]
+    scenarios, params = [s for s, _ in runs], [p or BenchParams() for _, p in runs]
     for s in scenarios:
         if not math.isfinite(s.end_s):
             raise ValueError(f"scenario '{s.name}': end_s {s.end_s} is not finite")
+    shared_substeps(params)
+    if len(runs) < min_lockstep:
+        return [{k: sig[k] for k in signals} for sig in (simulate(s, p, sample_time_s) for s, p in zip(scenarios, params))]
     lengths = [int(round((s.end_s - s.start_s) / sample_time_s)) for s in scenarios]
-    run = BenchRun(scenarios, [p or BenchParams() for _, p in runs], sample_time_s)
+    run = BenchRun(scenarios, params, sample_time_s)
     keep = [SIGNALS.index(s) for s in signals]
     out = np.empty((len(runs), len(keep), max(lengths)))     # run by run, each signal contiguous in time
     for k in range(out.shape[2]):
@@ -216,3 +226,14 @@ def simulate_many(runs: Sequence[tuple[Scenario, BenchParams | None]], sample_ti
             result["locked"] = result["locked"].astype(bool)
         results.append(result)
     return results
+
+
+
+
+def lockstep_batches(items: Sequence, workers: int, size: int = LOCKSTEP_RUNS) -> list[list]:
+    """``items`` (runs, or what makes them) in consecutive batches for ``simulate_many``: at most
+    ``size`` each, at least one per worker while there are items, of about equal sizes."""
+    if not items:
+        return []
+    n = max(min(workers, len(items)), -(-len(items) // size))
+    return [list(items[i[0]:i[-1] + 1]) for i in np.array_split(np.arange(len(items)), n)]

@@ -22,12 +22,14 @@ from ..engine import Engine
 from ..io.progress import bar
 from ..bench.params import BenchParams
 from ..bench.scenarios import random_scenario
-from ..bench.simulate import simulate
+from ..bench.simulate import lockstep_batches, simulate_many
 from .table import detect
 
 # 10x the encoder resolution (Section 4.2: 5 um): demand any position sensor can resolve
 DETECTABLE_DEMAND_M = 50e-6
 DEMAND_HORIZON_S = 1.0
+# what a run's evaluation reads of its simulation (table.detect's inputs and the stamps)
+SIMULATED = ("t", "torque_n_m", "position_m", "speed_rad_per_s", "reference_m", "pressure_a_pa", "pressure_b_pa")
 
 
 @dataclass
@@ -66,11 +68,15 @@ def first_demand(t: np.ndarray, reference_m: np.ndarray, jam_s: float) -> float 
     return float(t[after[np.argmax(moved)]]) if moved.any() else None
 
 
-def run_one(job) -> dict[str, RunResult]:
-    """Simulate one seeded scenario once; evaluate every method on it."""
-    seed, jammed, methods, bench_params = job
-    scenario, plant = random_scenario(seed, jammed, bench_params)
-    sig = simulate(scenario, plant)
+def run_batch(job) -> list[dict[str, RunResult]]:
+    """Simulate a batch of seeded scenarios once, in lockstep; evaluate every method on each."""
+    pairs, methods, bench_params = job
+    runs = [random_scenario(seed, jammed, bench_params) for seed, jammed in pairs]
+    return [_evaluate_run(seed, jammed, scenario, plant, sig, methods)
+            for (seed, jammed), (scenario, plant), sig in zip(pairs, runs, simulate_many(runs, signals=SIMULATED))]
+
+
+def _evaluate_run(seed: int, jammed: bool, scenario, plant, sig: dict, methods: dict) -> dict[str, RunResult]:
     t = sig["t"]
     demand = first_demand(t, sig["reference_m"], scenario.jam_s) if jammed else None
     results = {}
@@ -102,12 +108,17 @@ def evaluate(runs: int, seed: int, methods: dict[str, DetectorParams], bench_par
     ``engine`` (default: local processes, one per core).
     """
     bench_params = bench_params or BenchParams()
-    jobs = [(seed + i, jammed, methods, bench_params) for i in range(runs) for jammed in (False, True)]
+    engine = engine or Engine()
+    pairs = [(seed + i, jammed) for i in range(runs) for jammed in (False, True)]
     results: dict[str, list[RunResult]] = {name: [] for name in methods}
-    with engine or Engine() as pool:
-        for per_method in bar(pool.map(run_one, jobs), total=len(jobs), desc="evaluate", unit="run"):
-            for name, r in per_method.items():
-                results[name].append(r)
+    # every run lasts random_scenario's 11 s: batches in seed order lose nothing to lockstep
+    jobs = [(part, methods, bench_params) for part in lockstep_batches(pairs, engine.workers)]
+    with engine as pool, bar(total=len(pairs), desc="evaluate", unit="run") as progress:
+        for batch in pool.map(run_batch, jobs):
+            progress.update(len(batch))
+            for per_method in batch:
+                for name, r in per_method.items():
+                    results[name].append(r)
     return results
 
 

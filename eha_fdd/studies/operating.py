@@ -22,7 +22,7 @@ from scipy.stats import norm
 
 from ..bench.params import BenchParams
 from ..bench.scenarios import random_scenario
-from ..bench.simulate import simulate
+from ..bench.simulate import lockstep_batches, simulate_many
 from ..engine import process_pool
 from ..core.params import DetectorParams
 from ..core.pipeline import Detector, latch_ratio
@@ -79,28 +79,40 @@ def separation_z(target_hours: float, sample_time_s: float) -> float:
     return float(norm.isf(sample_time_s / (target_hours * 3600.0)))
 
 
-def _simulate_one(job) -> str:
-    seed, jammed, out_dir, z, end_s = job
-    path = Path(out_dir) / f"{'jammed' if jammed else 'free'}-{seed}.npz"
-    if path.exists():
-        return str(path)
+def _cache_path(out_dir: Path, seed: int, jammed: bool) -> Path:
+    return Path(out_dir) / f"{'jammed' if jammed else 'free'}-{seed}.npz"
+
+
+def _scenario(seed: int, jammed: bool, end_s: float):
+    """The cached run of ``seed``: a jammed run cut past the demand horizon and the slowest delay of
+    interest, a free run as long as asked (false alarms are counted per hour)."""
     scenario, bench = random_scenario(seed, jammed)
-    # cut: a jammed run past the demand horizon and the slowest delay of interest; a free run
-    # as long as asked (false alarms are counted per hour)
-    scenario = replace(scenario, end_s=min(scenario.end_s, scenario.jam_s + JAMMED_AFTER_LOCK_S if jammed else end_s))
-    sig = simulate(scenario, bench)
-    t = sig["t"]
-    facts = dict(seed=seed, jammed=jammed, reference=scenario.reference, amplitude_m=scenario.amplitude_m,
-                 frequency_hz=scenario.frequency_hz, load_n=scenario.load_n, load_sine_n=scenario.load_sine_n,
-                 load_sine_hz=scenario.load_sine_hz, jam_s=scenario.jam_s,
-                 kind=lock_kind(bench.rig) if jammed else "free",
-                 lock_stiffness_n_per_m=bench.rig.lock_stiffness_n_per_m, lock_breakaway_n=bench.rig.lock_breakaway_n,
-                 position_resolution_m=bench.sensors.position_resolution_m, start_s=float(t[0]))
-    if jammed:
-        facts["demand_s"] = first_demand(t, sig["reference_m"], scenario.jam_s)
-        facts["floor_s"] = floor_delay(t, sig["reference_m"], bench, scenario.jam_s, z)
-    np.savez(path, **{k: sig[k] for k in INPUTS}, facts=json.dumps(facts))
-    return str(path)
+    return replace(scenario, end_s=min(scenario.end_s, scenario.jam_s + JAMMED_AFTER_LOCK_S if jammed else end_s)), bench
+
+
+def _simulate_batch(job) -> list[str]:
+    """Simulate a batch of seeds in lockstep (``simulate_many``) and cache each run."""
+    seeds, jammed, out_dir, z, end_s = job
+    runs = [_scenario(seed, jammed, end_s) for seed in seeds]
+    paths = []
+    for seed, (scenario, bench), sig in zip(seeds, runs, simulate_many(runs, signals=("t",) + INPUTS)):
+        t = sig["t"]
+        facts = dict(seed=seed, jammed=jammed, reference=scenario.reference, amplitude_m=scenario.amplitude_m,
+                     frequency_hz=scenario.frequency_hz, load_n=scenario.load_n, load_sine_n=scenario.load_sine_n,
+                     load_sine_hz=scenario.load_sine_hz, jam_s=scenario.jam_s,
+                     kind=lock_kind(bench.rig) if jammed else "free",
+                     lock_stiffness_n_per_m=bench.rig.lock_stiffness_n_per_m,
+                     lock_breakaway_n=bench.rig.lock_breakaway_n,
+                     position_resolution_m=bench.sensors.position_resolution_m, start_s=float(t[0]))
+        if jammed:
+            facts["demand_s"] = first_demand(t, sig["reference_m"], scenario.jam_s)
+            facts["floor_s"] = floor_delay(t, sig["reference_m"], bench, scenario.jam_s, z)
+        path = _cache_path(out_dir, seed, jammed)
+        partial = path.with_name(path.stem + ".partial.npz")   # a run cut off mid-write is never taken as cached
+        np.savez(partial, **{k: sig[k] for k in INPUTS}, facts=json.dumps(facts))
+        partial.replace(path)
+        paths.append(str(path))
+    return paths
 
 
 def simulate_runs(seeds, jammed: bool, out_dir: Path, target_hours: float, free_end_s: float = 28.0,
@@ -108,14 +120,21 @@ def simulate_runs(seeds, jammed: bool, out_dir: Path, target_hours: float, free_
     """Simulate the seeded random runs not yet in ``out_dir``; return every run's cache file.
 
     Free runs end at ``free_end_s`` (``random_scenario``'s 28 s at most), jammed runs
-    ``JAMMED_AFTER_LOCK_S`` after their lock.
+    ``JAMMED_AFTER_LOCK_S`` after their lock. Missing runs are simulated in lockstep batches
+    (``bench.simulate.LOCKSTEP_RUNS``, of about one length: sorted by it) over ``workers`` processes.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     z = separation_z(target_hours, DetectorParams().detection.sample_time_s)
-    jobs = [(s, jammed, str(out_dir), z, free_end_s) for s in seeds]
-    with process_pool(workers) as pool:
-        return [Path(p) for p in bar(pool.map(_simulate_one, jobs, chunksize=2), total=len(jobs),
-                                     desc="simulate " + ("jammed" if jammed else "free"), unit="run")]
+    seeds = list(seeds)
+    missing = [s for s in seeds if not _cache_path(out_dir, s, jammed).exists()]
+    missing.sort(key=lambda s: _scenario(s, jammed, free_end_s)[0].end_s)
+    jobs = [(part, jammed, str(out_dir), z, free_end_s) for part in lockstep_batches(missing, workers)]
+    if jobs:
+        with process_pool(workers) as pool, bar(total=len(missing), desc="simulate " + ("jammed" if jammed else "free"),
+                                                 unit="run") as progress:
+            for done in pool.map(_simulate_batch, jobs):
+                progress.update(len(done))
+    return [_cache_path(out_dir, s, jammed) for s in seeds]
 
 
 def load_run(path: Path) -> tuple[dict, list[np.ndarray]]:
