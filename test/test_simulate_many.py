@@ -125,6 +125,7 @@ def test_operating_cache_from_lockstep_batches(tmp_path):
     end_s = 17.6
     first = simulate_runs([3], False, tmp_path, 1000.0, end_s, workers=1)[0]
     before = first.read_bytes()
+    (tmp_path / "free-5.partial.npz").write_bytes(b"cut off mid-write")     # a killed run's leftover
     paths = simulate_runs([5, 3, 8], False, tmp_path, 1000.0, end_s, workers=2)
     assert [p.name for p in paths] == ["free-5.npz", "free-3.npz", "free-8.npz"]
     assert first.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in paths)
