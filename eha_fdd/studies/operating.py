@@ -393,7 +393,8 @@ def study(det_params: DetectorParams, cache: Path, out_dir: Path, names: list[st
     method on the held-out runs; write operating.json and operating.png; return the Markdown table.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
-    cal = simulate_runs(calibration_seeds, False, cache / "calibration", target_hours, workers=workers)
+    # calibration runs only as long as they are evaluated (a longer cached run is cut alike)
+    cal = simulate_runs(calibration_seeds, False, cache / "calibration", target_hours, free_end_s, workers=workers)
     jammed = simulate_runs(jammed_seeds, True, cache / "held-out", target_hours, workers=workers)
     free = simulate_runs(free_seeds, False, cache / "held-out", target_hours, free_end_s, workers=workers)
     methods = {m: with_method(det_params, m) for m in names}
