@@ -10,6 +10,7 @@ import functools
 import itertools
 import json
 import math
+import mmap
 import operator
 import sqlite3
 import urllib.parse
@@ -22,7 +23,7 @@ import numpy as np
 from .. import contract
 from ..core.pairing import StampPairer
 from ..core.params import PlausibilityParams, ServiceParams
-from . import cdr
+from . import cdr, sqlite_file
 from .cdr import header_stamp_ns
 from .progress import bar
 
@@ -161,6 +162,18 @@ class _Sqlite3Storage:
 
     def close(self) -> None:
         self.db.close()
+
+    def message_pages(self) -> sqlite_file.MessagePages | None:
+        """The messages read from the file's pages (``sqlite_file``), or None where SQLite must read them."""
+        roots = sqlite_file.roots(self.db)
+        if roots is None or not self.path.stat().st_size:
+            return None
+        with open(self.path, "rb") as f:   # the map outlives the file object, and the arrays made of it
+            mapped = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        try:
+            return sqlite_file.MessagePages(np.frombuffer(mapped, dtype=np.uint8), *roots)
+        except sqlite_file.Unread:
+            return None
 
     def messages(self, connections, start=None, stop=None):
         """(connection, log time, bytes) of ``connections`` by log time (for message-compressed bags)."""
@@ -321,27 +334,48 @@ def _decode_batch(cids: np.ndarray, raws, fields, store):
 
 def _sqlite_batches(storage, own, fields, store):
     """The rows rosbags' ``Sqlite3Reader.messages`` yields (by log time, ties in row order: the
-    timestamp index's own order), in batches of log time holding about ``BATCH_MESSAGES`` of
-    them. Each batch is one row of SQLite aggregates -- the topic ids and byte lengths as text,
-    the messages' bytes concatenated (the aggregates take the ordered subquery's rows in its
-    order) -- since a Python tuple per message cost as much as the reading itself. (Reading by row
-    id instead, sequential pages, then checking and sorting by log time, measured no faster once the
-    file is memory-mapped: the log times as text cost what the index walk had.)
+    timestamp index's own order), about ``BATCH_MESSAGES`` at a time: read from the file's pages
+    (``sqlite_file``: ~2 s of CPU less per 10 minutes of a seven-topic 1 kHz recording than SQLite's
+    index walk), and through SQLite (``_sqlite_queried``) from where the pages are not as rosbag2
+    writes them, if anywhere.
     """
     to_reader = np.zeros(max(own) + 1, dtype=np.int64)
     for x, c in own.items():
         to_reader[x] = c.id
+    wanted = max(sum(c.msgcount for c in own.values()), 1)      # metadata.yaml's counts
+    pages, after = storage.message_pages(), None
+    if pages is not None:
+        read = np.zeros(max(own) + 1, dtype=bool)
+        read[list(own)] = True
+        try:
+            for topics, starts, lengths in pages.batches(read, BATCH_MESSAGES * int(pages.item_cells.sum()) // wanted
+                                                         + 1):
+                if len(topics):
+                    yield _decoded_at(pages.bytes.u8, to_reader[topics], starts, lengths, fields, store)
+            return
+        except sqlite_file.Unread as e:
+            after = e.after
+    yield from _sqlite_queried(storage, own, to_reader, wanted, fields, store, after)
+
+
+def _sqlite_queried(storage, own, to_reader, wanted, fields, store, after):
+    """``_sqlite_batches`` through SQLite, after the index key ``after`` ((log time, row id), or from
+    the start if None), in batches of log time holding about ``BATCH_MESSAGES`` rows. Each batch is
+    one row of SQLite aggregates -- the topic ids and byte lengths as text, the messages' bytes
+    concatenated (the aggregates take the ordered subquery's rows in its order) -- since a Python
+    tuple per message cost as much as the reading itself.
+    """
     first, last = storage.db.execute("SELECT min(timestamp), max(timestamp) FROM messages").fetchone()
     if first is None:
         return
-    wanted = max(sum(c.msgcount for c in own.values()), 1)      # metadata.yaml's counts
+    after_time, after_id = after or (first - 1, 0)
     span = (last - first + 1) * BATCH_MESSAGES // wanted + 1
     query = ("SELECT CAST(group_concat(topic_id) AS BLOB), CAST(group_concat(length(data)) AS BLOB), "
              "CAST(group_concat(data, '') AS BLOB) FROM (SELECT topic_id, data FROM messages WHERE "
-             f"{_topic_filter(sorted(own))} AND timestamp >= ? AND timestamp < ? "
+             f"{_topic_filter(sorted(own))} AND timestamp >= ? AND timestamp < ? AND (timestamp > ? OR id > ?) "
              "ORDER BY timestamp, id)")
-    for start in range(first, last + 1, span):
-        topics, lengths, data = storage.db.execute(query, (start, start + span)).fetchone()
+    for start in range(max(first, after_time), last + 1, span):
+        topics, lengths, data = storage.db.execute(query, (start, start + span, after_time, after_id)).fetchone()
         if topics is None:
             continue
         cids = to_reader[np.fromstring(topics, dtype=np.int64, sep=",")]
@@ -349,12 +383,16 @@ def _sqlite_batches(storage, own, fields, store):
         starts = np.cumsum(lengths) - lengths
         if len(cids) != len(lengths) or starts[-1] + lengths[-1] != len(data):
             raise RecordingError(f"storage '{storage.path}': messages table not read whole")
-        buf = np.frombuffer(data, dtype=np.uint8)
-        decoded = {}
-        for cid in np.unique(cids).tolist():
-            at = cids == cid
-            decoded[cid] = _decode_records(buf, starts[at], lengths[at], *fields[cid], store)
-        yield cids, decoded
+        yield _decoded_at(np.frombuffer(data, dtype=np.uint8), cids, starts, lengths, fields, store)
+
+
+def _decoded_at(buf, cids, starts, sizes, fields, store):
+    """(``cids``, {id: (stamps, values)}) of the messages at ``buf[start:start + size]`` of the connections ``cids``."""
+    decoded = {}
+    for cid in np.unique(cids).tolist():
+        at = cids == cid
+        decoded[cid] = _decode_records(buf, starts[at], sizes[at], *fields[cid], store)
+    return cids, decoded
 
 
 def _topic_filter(ids: list[int]) -> str:
