@@ -242,33 +242,34 @@ def test_live_decoder_equals_the_typed_path_and_the_encoder_rclpy():
         decode(bytes(bad))
 
 
-@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
-@pytest.mark.parametrize("batch", [7, 40_000])
-@pytest.mark.parametrize("other_at", [4, 1])
-def test_bulk_reading_is_rosbags_order_and_values(tmp_path, monkeypatch, storage, batch, other_at):
-    """The bulk readers (SQLite3 aggregates per log-time range, MCAP chunk indexes) yield what
-    ``rosbags``' ``Reader.messages`` does, in its order: log times written out of order and tied
-    across topics, messages of several byte lengths on one topic, a topic not read between, added
-    after the inputs or among them (SQLite3: the topic ids read are a range, or not).
+def write_disordered(path, storage, n, other_at, big_at=None):
+    """``n`` messages of the inputs and one more topic (inserted at ``other_at`` of the topics), log
+    times out of order and tied across topics, some messages longer; ``big_at``: (topic index,
+    message number) of one message too large for an SQLite3 page.
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from eha_fdd.io import recordings
-
-    monkeypatch.setattr(recordings, "BATCH_MESSAGES", batch)
     rng = np.random.default_rng(5)
-    path = tmp_path / "bag"
     plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
     topics = list(REQUIRED.items())
     topics.insert(other_at, ("/eha/other", ("sensor_msgs/msg/JointState", "position")))
     with Writer(path, version=9, storage_plugin=plugin) as writer:
         conns = [writer.add_connection(t, mt, typestore=STORE) for t, (mt, _) in topics]
-        for k in range(300):
-            log = 10**9 + int(rng.integers(0, 40)) * 10**6          # ties and disorder in log time
+        for k in range(n):
+            log = 10**9 + int(rng.integers(0, 40)) * 10**6 + k * 10**5      # ties and disorder in log time
             i = int(rng.integers(len(conns)))
-            field = topics[i][1][1]
             names = ("eha",) if k % 5 else ("eha", "a-longer-joint-name")
+            if big_at is not None and k == big_at[1]:
+                i, names = big_at[0], ("x" * 6000,)
+            field = topics[i][1][1]
             writer.write(conns[i], log, joint(10**9 + k * 10**6, names=names, **{field: [rng.normal()]}))
+    return path
+
+
+def assert_bulk_reading_is_rosbags(path):
+    """``recordings._decoded_batches`` yields what ``rosbags``' ``Reader.messages`` does, in its order."""
+    from eha_fdd.io import recordings
+
     with Reader(path) as reader:
         wanted = [c for c in reader.connections if c.topic in REQUIRED]
         fields = {c.id: REQUIRED[c.topic] for c in wanted}
@@ -284,3 +285,54 @@ def test_bulk_reading_is_rosbags_order_and_values(tmp_path, monkeypatch, storage
                 seen[cid] += 1
     assert [(c, s) for c, s, _ in got] == [(c, s) for c, s, _ in want]
     np.testing.assert_array_equal([v for *_, v in got], [v for *_, v in want])
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+@pytest.mark.parametrize("batch", [7, 40_000])
+@pytest.mark.parametrize("other_at", [4, 1])
+def test_bulk_reading_is_rosbags_order_and_values(tmp_path, monkeypatch, storage, batch, other_at):
+    """The bulk readers (SQLite3 pages, MCAP chunk indexes) yield what ``rosbags``' ``Reader.messages``
+    does, in its order: log times written out of order and tied across topics, messages of several
+    byte lengths on one topic, a topic not read between, added after the inputs or among them
+    (SQLite3: the topic ids read are a range, or not).
+    """
+    from eha_fdd.io import recordings
+
+    monkeypatch.setattr(recordings, "BATCH_MESSAGES", batch)
+    assert_bulk_reading_is_rosbags(write_disordered(tmp_path / "bag", storage, 300, other_at))
+
+
+@pytest.mark.parametrize("big_on", [None, 1, 2])
+def test_sqlite_pages_are_sqlites_rows(tmp_path, monkeypatch, big_on):
+    """The messages read from an SQLite3 file's pages are SQLite's ``ORDER BY timestamp, id`` rows of
+    the topics read, over b-trees of two levels (the index's interior cells hold keys too). A message
+    too large for its page (``big_on``: on the topic not read, 1, or on one read, 2) changes nothing
+    when not read; when read, the pages stop before it and SQLite reads on: the same rows.
+    """
+    import sqlite3
+
+    from eha_fdd.io import recordings, sqlite_file
+
+    path = write_disordered(tmp_path / "bag", "sqlite3", 12_000, 1, None if big_on is None else (big_on, 7000))
+    (db3,) = path.glob("*.db3")
+    db = sqlite3.connect(db3)
+    ids = [i for i, name in db.execute("SELECT id, name FROM topics") if name in REQUIRED]
+    want = db.execute(f"SELECT topic_id, data FROM messages WHERE topic_id IN ({','.join(map(str, ids))}) "
+                      "ORDER BY timestamp, id").fetchall()
+    buf = np.fromfile(db3, dtype=np.uint8)
+    pages = sqlite_file.MessagePages(buf, *sqlite_file.roots(db))
+    assert (pages.items < 0).any() and len(pages.leaf_first) > 1      # interior pages in both trees
+    read = np.zeros(max(ids) + 1, dtype=bool)
+    read[ids] = True
+    got = []
+    try:
+        for topics, starts, lengths in pages.batches(read, 1000):
+            got += [(t, bytes(buf[s:s + n])) for t, s, n in zip(topics.tolist(), starts.tolist(), lengths.tolist())]
+    except sqlite_file.Unread as e:
+        assert big_on == 2 and e.after is not None
+        big = next(i for i, (_, data) in enumerate(want) if len(data) > 6000)
+        assert got == want[:len(got)] and 0 < len(got) <= big < len(got) + 1000    # stopped in the big one's batch
+    else:
+        assert big_on != 2 and got == want
+    monkeypatch.setattr(recordings, "BATCH_MESSAGES", 700)
+    assert_bulk_reading_is_rosbags(path)

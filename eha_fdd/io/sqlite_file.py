@@ -83,7 +83,7 @@ class _Bytes:
         return np.where(widths == 0, types == 9, value >> (8 * (top - widths)))
 
     def varint(self, pos) -> tuple[np.ndarray, np.ndarray]:
-        """SQLite varints (1-9 bytes, big-endian, 7 bits a byte but the ninth's 8) at ``pos``, and the offsets after them."""
+        """Varints (1-9 bytes, big-endian, 7 bits a byte but the ninth's 8) at ``pos``, and the offsets after them."""
         b = self.u8[pos].astype(np.int64)
         value, more, end = b & 0x7F, b >= 0x80, pos + 1
         for k in range(1, 9):
@@ -178,8 +178,8 @@ class MessagePages:
 
     def batches(self, topics: np.ndarray, entries: int):
         """(topic ids, data offsets in the file, data byte lengths) of the messages of the topics read
-        (``topics``: by topic id, whether it is read), in index order, about ``entries`` index entries (messages of every topic) at a time; raises
-        ``Unread`` where the pages stop being read here.
+        (``topics``: by topic id, whether it is read), in index order, about ``entries`` index entries
+        (messages of every topic) at a time; raises ``Unread`` where the pages stop being read here.
         """
         after = None
         ends = np.cumsum(self.item_cells)
