@@ -205,3 +205,28 @@ def test_window_history_and_load_round_trip():
     short = WindowedVariance(5)
     short.load([1.0, 3.0])
     assert not short.full and short.history() == [1.0, 3.0] and short.step(5.0) == 4.0
+
+
+@pytest.mark.parametrize("chunks", [(4100, 900), (1, 9, 64, 65, 1000, 3861)])
+def test_stall_travel_on_arrays_equals_step_bit_for_bit(chunks):
+    """``StallMonitor.run``'s travel (anchors held for many samples decided on arrays) is ``step``'s,
+    bit for bit, over a rod that follows (re-anchoring every few samples), stays put (one anchor for
+    thousands of samples, its closest gap shrinking), is held while the reference turns back, and a
+    NaN position (decided sample by sample), in chunks that split held anchors anywhere.
+    """
+    from eha_fdd.core.residuals import StallMonitor
+
+    rng = np.random.default_rng(11)
+    k = np.arange(5000)
+    ref = 0.05 + 1e-3 * np.sin(2 * np.pi * k / 3000)
+    pos = np.where((k > 1200) & (k < 3500), ref[1200], ref + rng.normal(0, 3e-6, k.size))
+    pos[4200] = np.nan
+    force = np.cumsum(rng.normal(0, 50.0, k.size))
+    stepper = StallMonitor(30, 20e-6, 0.2, 100, 5e-6, 300)
+    stepped = np.array([stepper.step(r, y, f) for r, y, f in zip(ref, pos, force)])
+    m = StallMonitor(30, 20e-6, 0.2, 100, 5e-6, 300)
+    ends = np.cumsum(chunks)
+    ran = [m.run(ref[a:b], pos[a:b], force[a:b]) for a, b in zip(np.r_[0, ends[:-1]], ends)]
+    assert np.array_equal(stepped[:, 0], np.concatenate([r[0] for r in ran]), equal_nan=True)
+    assert m._anchor == stepper._anchor
+    assert stepped[:1200, 0].max() < 50e-6 < 1e-4 < stepped[1200:3500, 0].max()   # re-anchoring; held

@@ -347,7 +347,7 @@ class StallMonitor:
         """``step`` over consecutive samples, bit for bit, leaving the same state.
 
         The pushes are lagged differences, on arrays; the anchor is a sequential decision, made
-        by ``travel`` sample by sample.
+        by ``_travels``.
 
         Parameters
         ----------
@@ -375,12 +375,46 @@ class StallMonitor:
         push = np.where(lagged < position, -change, change)
         demand_push = self._demand_pushes(lagged - refs[short], change)
         long_demand_push = self._demand_pushes(lagged - refs[long], disturbance - forces[long])
-        travel = np.fromiter(map(self.travel, position.tolist(), lagged.tolist()), dtype=float, count=n)
+        travel = self._travels(position, lagged)
         if n:
             self._k += n
             _ring_store(self._refs, self._k, refs)
             _ring_store(self._forces, self._k, forces)
         return travel, push, demand_push, long_demand_push
+
+    HELD = 8   # samples an anchor holds, decided one by one, before the next are decided on arrays
+
+    def _travels(self, position: np.ndarray, lagged: np.ndarray) -> np.ndarray:
+        """``travel`` over consecutive samples, bit for bit, leaving the same anchor. Sample by sample
+        while anchors change; once one has held ``HELD`` samples, on arrays: the first sample that
+        breaks it is searched in windows doubling from 64 samples, and the closest gap up to there is
+        a running minimum (a rod at rest or held keeps one anchor for seconds). Non-finite input:
+        sample by sample throughout (the comparisons' NaN rules are ``travel``'s).
+        """
+        n = len(position)
+        out = np.empty(n)
+        pos, lag = position.tolist(), lagged.tolist()
+        finite = bool(np.isfinite(position).all() and np.isfinite(lagged).all())
+        k, held, window = 0, 0, 64
+        while k < n:
+            anchor = self._anchor
+            if held >= self.HELD and finite and math.isfinite(anchor[2]):
+                stop = min(n, k + window)
+                broken = (np.abs(position[k:stop] - anchor[0])
+                          > self.band + self.ratio * np.abs(lagged[k:stop] - anchor[1]))
+                j = k + int(broken.argmax()) if broken.any() else stop
+                gap = np.abs(lagged[k:j] - anchor[0])
+                closest = np.minimum.accumulate(np.concatenate([[anchor[2]], gap]))
+                out[k:j] = gap - closest[1:]
+                anchor[2] = float(closest[-1])
+                k, window = j, 2 * window
+                if j < stop:   # the sample that breaks it re-anchors, below
+                    held, window = 0, 64
+                continue
+            out[k] = self.travel(pos[k], lag[k])
+            held = held + 1 if self._anchor is anchor else 0
+            k += 1
+        return out
 
     def _demand_pushes(self, moved: np.ndarray, change: np.ndarray) -> np.ndarray:
         """``_demand_push`` on arrays."""
