@@ -168,8 +168,13 @@ class StampPairer:
             return None   # late parts
         # (a stamp already counted dropped and newer than ``last`` is a pending sample given a repeated
         # part: counted once, it completes or not as any other, and a further repeat is found below)
-        # one sort by (stamp, part) gives the samples, repeated parts, and each sample's first and last event
-        order = np.lexsort((indices, stamps))
+        # one sort by (stamp, part) gives the samples, repeated parts, and each sample's first and last event:
+        # of one key, stable (timsort: fast on parts arriving nearly in stamp order), where it fits in int64
+        low = int(stamps.min())
+        if (int(stamps.max()) - low) < (2**63 - 1) // self.n:
+            order = np.argsort((stamps - low) * self.n + indices, kind="stable")
+        else:
+            order = np.lexsort((indices, stamps))
         st, ix = stamps[order], indices[order]
         new_stamp = np.empty(n_events, dtype=bool)
         new_stamp[0] = True
@@ -184,22 +189,25 @@ class StampPairer:
         first = np.minimum.reduceat(order, starts)
         last_part = np.maximum.reduceat(order, starts)
         done = counts == self.n
-        if done.any() and not done[:np.flatnonzero(done)[-1]].all():
+        m = int(np.flatnonzero(done)[-1]) + 1 if done.any() else 0     # the complete samples: the first m
+        if not done[:m].all():
             return None   # an incomplete sample older than a complete one: it waits, or is given up
-        finish = last_part[done]                       # event completing each complete sample
+        finish = last_part[:m]                         # event completing each complete sample
         release = np.maximum.accumulate(finish)        # released once it and all older ones are complete
         # no sample given up: none still incomplete while one more than the window newer is complete
-        older = np.searchsorted(uniq[done], uniq[done] - self.window, side="left")
+        older = np.searchsorted(uniq[:m], uniq[:m] - self.window, side="left")
         if np.any((older > 0) & (release[np.maximum(older - 1, 0)] > finish)):
             return None
-        # pending after each event (before its releases) within the limit
-        events = np.arange(n_events)
-        if (np.searchsorted(np.sort(first), events, side="right")
-                - np.searchsorted(release, events, side="left")).max() > self.limit:
+        # pending after each event (before its releases) within the limit: samples begun by then, less
+        # those released before it
+        begun = np.bincount(first, minlength=n_events).cumsum()
+        released_by = np.bincount(release, minlength=n_events).cumsum()
+        if (begun[0] > self.limit or (n_events > 1 and (begun[1:] - released_by[:-1]).max() > self.limit)):
             return None
+        cell = inverse * self.n + indices             # (sample, part) in the tables, flat: 1-D indexing is faster
         table = np.full((len(uniq), self.n), np.nan)
-        table[inverse, indices] = values
-        out_stamps, out_values = uniq[done], table[done]
+        table.ravel()[cell] = values
+        out_stamps, out_values = uniq[:m], table[:m]
         finite = np.isfinite(out_values).all(axis=1)
         ok = finite & (np.abs(out_values) <= np.asarray(self.bounds)).all(axis=1)
         self.implausible += int((finite & ~ok).sum())
@@ -209,9 +217,9 @@ class StampPairer:
             self.last = int(out_stamps[-1])
         self.released += int(ok.sum())
         have = np.zeros((len(uniq), self.n), dtype=bool)
-        have[inverse, indices] = True
+        have.ravel()[cell] = True
         self.pending = {int(s): [float(v) if h else None for v, h in zip(row, mask)]
-                        for s, row, mask in zip(uniq[~done].tolist(), table[~done].tolist(), have[~done].tolist())}
+                        for s, row, mask in zip(uniq[m:].tolist(), table[m:].tolist(), have[m:].tolist())}
         return out_stamps[ok], out_values[ok]
 
     def _drop(self, stamp: int) -> None:
