@@ -238,7 +238,8 @@ class MessagePages:
                 or np.any((data_type < 12) | ((data_type & 1) != 0))):
             raise Unread(None, "messages table: a row not (id, topic_id, timestamp, blob)")
         body = record + head_size
-        if np.any(b.integers(body + tw, time_type, ts_w) != times):
+        # the cell is the index entry's row: its timestamp's last byte (one gather, not eight) is the entry's
+        if np.any(b.u8[body + tw + ts_w - 1] != (times & 0xFF)) or np.any(ts_w == 0):
             raise Unread(None, "messages table: a row's timestamp is not its index entry's")
         length = (data_type - 12) >> 1
         if np.any(size != head_size + tw + ts_w + length):
