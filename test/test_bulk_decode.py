@@ -242,18 +242,22 @@ def test_live_decoder_equals_the_typed_path_and_the_encoder_rclpy():
         decode(bytes(bad))
 
 
-def write_disordered(path, storage, n, other_at, big_at=None):
+def write_disordered(path, storage, n, other_at, big_at=None, compression=None):
     """``n`` messages of the inputs and one more topic (inserted at ``other_at`` of the topics), log
     times out of order and tied across topics, some messages longer; ``big_at``: (topic index,
-    message number) of one message too large for an SQLite3 page.
+    message number) of one message too large for an SQLite3 page; ``compression``: zstd per
+    "message" or of the "file".
     """
-    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
     rng = np.random.default_rng(5)
     plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
     topics = list(REQUIRED.items())
     topics.insert(other_at, ("/eha/other", ("sensor_msgs/msg/JointState", "position")))
-    with Writer(path, version=9, storage_plugin=plugin) as writer:
+    writer = Writer(path, version=9, storage_plugin=plugin)
+    if compression:
+        writer.set_compression(CompressionMode[compression.upper()], CompressionFormat.ZSTD)
+    with writer:
         conns = [writer.add_connection(t, mt, typestore=STORE) for t, (mt, _) in topics]
         for k in range(n):
             log = 10**9 + int(rng.integers(0, 40)) * 10**6 + k * 10**5      # ties and disorder in log time
@@ -300,6 +304,12 @@ def test_bulk_reading_is_rosbags_order_and_values(tmp_path, monkeypatch, storage
 
     monkeypatch.setattr(recordings, "BATCH_MESSAGES", batch)
     assert_bulk_reading_is_rosbags(write_disordered(tmp_path / "bag", storage, 300, other_at))
+
+
+@pytest.mark.parametrize("compression", ["message", "file"])
+def test_bulk_reading_of_compressed_sqlite3(tmp_path, compression):
+    """Zstd per message (read through ``rosbags``) or of the whole file (its pages read once decompressed)."""
+    assert_bulk_reading_is_rosbags(write_disordered(tmp_path / "bag", "sqlite3", 3000, 1, compression=compression))
 
 
 @pytest.mark.parametrize("big_on", [None, 1, 2])
