@@ -436,6 +436,22 @@ def test_error_corrupt_sqlite3(signals, tmp_path):
     assert str(path) in one_line(e.value)
 
 
+@pytest.mark.parametrize("side, content", [("-wal", b"\x37\x7f\x06\x82" + b"\0" * 28), ("-journal", b"")])
+def test_error_sqlite3_with_writes_beside_it(signals, tmp_path, side, content):
+    # the storage is read immutable and page by page, which would silently miss a WAL's rows
+    path = write_recording(tmp_path / "bag", signals, storage="sqlite3", with_optional=False)
+    db = next(path.glob("*.db3"))
+    read_recording(path)
+    (path / f"{db.name}-shm").write_bytes(b"\0" * 64)      # shared memory alone holds no rows
+    (path / f"{db.name}-wal").write_bytes(b"")               # nor an empty WAL
+    read_recording(path)
+    (path / f"{db.name}{side}").write_bytes(content)
+    with pytest.raises(RecordingError) as e:
+        read_recording(path)
+    assert one_line(e.value) == (f"recording '{path}': {db.name}{side} beside {db.name} holds writes not in it (a "
+                                 f"recording that was not closed): `eha-fdd reindex {path}` can merge them")
+
+
 def test_error_storage_file_missing(mcap_bag, tmp_path):
     path = tmp_path / "bag"
     shutil.copytree(mcap_bag, path)

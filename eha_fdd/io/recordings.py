@@ -58,6 +58,13 @@ def check_bag_dir(path: str | Path) -> Path:
             raise RecordingError(f"recording '{path}': no metadata.yaml beside {', '.join(stored)} (a recording "
                                  f"that was not closed): `eha-fdd reindex {path}` can recover it")
         raise RecordingError(f"recording '{path}': no metadata.yaml (not a rosbag2 directory)")
+    for db in (p for p in storage_files(path) if p.suffix == ".db3"):
+        # storage is opened immutable (SQLite ignores these) and read page by page: refuse, never miss rows
+        wal, journal = db.with_name(db.name + "-wal"), db.with_name(db.name + "-journal")
+        if (wal.is_file() and wal.stat().st_size) or journal.is_file():
+            side = wal if wal.is_file() and wal.stat().st_size else journal
+            raise RecordingError(f"recording '{path}': {side.name} beside {db.name} holds writes not in it (a "
+                                 f"recording that was not closed): `eha-fdd reindex {path}` can merge them")
     return path
 
 
