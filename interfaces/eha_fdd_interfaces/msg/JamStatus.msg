@@ -4,7 +4,7 @@
 
 uint8 STATE_WARMING_UP = 0   # not armed: the observer settling or the windows (re)filling; no jam can rise
 uint8 STATE_OK = 1
-uint8 STATE_SUSPECT = 2      # one of the two indicators at or over its threshold, not both
+uint8 STATE_SUSPECT = 2      # an indicator at or over its threshold, not the jam (AND: not every one)
 uint8 STATE_JAM = 3          # the latched jam flag
 uint8 STATE_STALE = 4        # no residuals from the detector for service.stale_timeout_s
 
@@ -14,9 +14,9 @@ uint8 state                         # STATE_*
 bool latched                        # the jam flag (eha_fdd/jam)
 builtin_interfaces/Time jam_stamp   # input stamp of the sample that raised the flag; zero while none
 string method                       # detection.method
-string[] indicator_names            # the two indicators the method ANDs, units in the names (stall_push_n)
+string[] indicator_names            # the indicators the method tests (two ANDed; cusum: its CUSUMs ORed), units in the names
 float64[] indicators                # their values at the last sample, in those units (empty before it)
 float64[] thresholds                # their thresholds, in the same order and units
-float64 margin                      # min over both of indicator / threshold (max where the method ORs them: cusum): >= 1 when armed is a jam
+float64 margin                      # min of indicator / threshold over the ANDed ones (max over the ORed: cusum): >= 1 when armed is a jam
 uint64 samples                      # samples decided on since configure
 uint64 dropped                      # samples dropped: late, duplicated or non-finite
