@@ -113,10 +113,12 @@ def recordings(minutes: float) -> dict[str, Path]:
     return bags
 
 
-def main(minutes: float, before: Path | None, repeat: int, save: bool) -> None:
+def main(minutes: float, before: Path | None, repeat: int, save: bool, only: list[str] | None = None) -> None:
     span = minutes * 60.0
     trees = [HERE_TREE] + ([before] if before else [])
     for name, bag in recordings(minutes).items():
+        if only and name not in only:
+            continue
         base = baseline_s(bag)
         read, detect, n = split_s(bag)
         ends = best_end_to_end(bag, trees, repeat)
@@ -159,5 +161,7 @@ if __name__ == "__main__":
     ap.add_argument("--before", type=Path, metavar="TREE", help="another checkout to compare end to end")
     ap.add_argument("--repeat", type=int, default=3, help="end-to-end runs per checkout; the best counts")
     ap.add_argument("--no-record", action="store_true", help="print only, leave results.json alone")
+    ap.add_argument("--only", action="append", metavar="NAME",
+                    help="just this recording (e.g. 'field sqlite3'; repeatable): each costs a minute of baseline")
     a = ap.parse_args()
-    main(a.minutes, a.before, a.repeat, not a.no_record)
+    main(a.minutes, a.before, a.repeat, not a.no_record, a.only)
