@@ -217,48 +217,48 @@ class DetectionParams:
         "least move of the lagged reference over the force window that gives the demand push a sign (method cusum)",
         0.0)
     cusum_drift_n: float = spec(
-        2500.0, "N", "chosen: half the 5 kN a rigid lock builds within 0.1 s of a 50 um demand (Basseville & "
-        "Nikiforov: nu = (mu0 + mu1) / 2 with mu0 = 0); above the 2.35 kN a 2 kN 2 Hz load sine changes by in 0.1 s",
+        2000.0, "N", "chosen on the development split (jammed seeds 2000-2299) with every threshold from the 7000-run "
+        "calibration below: 0.5-3.25 kN detect the same, 2 kN two fewer late than 2.5 kN (README, Detection "
+        "methods); below the 2.35 kN a 2 kN 2 Hz load sine changes by in 0.1 s, so free excursions are many",
         "drift nu subtracted from the demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_threshold_n_s: float = spec(
-        198.0, "N*s", "eha-fdd calibrate's rule (studies.false_alarms: exponential tail of the CUSUM excursions) "
-        "on 400 free randomized bench runs, seeds 0-399, cut to the held-out window 17-24 s (0.72 armed h; 146 "
-        "excursions, tail from 16.0 N*s, scale 15.1 N*s): one false alarm per 3000 h, a third of the 1000 h "
+        308.8, "N*s", "eha-fdd calibrate's rule (studies.false_alarms: exponential tail of the CUSUM excursions) "
+        "on 7000 free randomized bench runs, seeds 10000-16999, cut to the held-out window 17-24 s (12.64 armed h; "
+        "5664 excursions, tail from 116.2 N*s, scale 21.0 N*s): one false alarm per 3000 h, a third of the 1000 h "
         "target's rate, the long and the short CUSUM a third each (README, Detection methods)",
         "threshold h on the CUSUM of the demand push (method cusum; jam when it, the long or the short CUSUM "
         "reaches its threshold); eha-fdd calibrate sets it from nominal recordings for three times a target mean "
         "time between false alarms", 0.0, low_open=True, mutable=("evaluator",))
     cusum_long_window_s: float = spec(
-        0.3, "s", "chosen: 3x the force window; compliant locks (5e7-1e8 N/m) and friction locks slipping past "
-        "breakaway build force several times slower than a rigid one (README: 0.5 s detects the same)",
+        0.4, "s", "chosen on the development split (windows 20 ms-0.5 s, drifts 0.5-10 kN): compliant locks "
+        "(5e7-1e8 N/m) and friction locks slipping past breakaway build force several times slower than a rigid "
+        "one; 0.3 s detects 2 fewer (README, Detection methods)",
         "horizon of the long demand push: the force change along the demand's change over this span (method cusum)",
         0.001, 10.0)
     cusum_long_drift_n: float = spec(
-        5000.0, "N", "chosen: half the 10 kN a lock building a third as fast as a rigid one (5 kN per 0.1 s) "
-        "reaches in 0.3 s (nu = (mu0 + mu1) / 2); 4 kN lets so many free excursions through that h is 516 N*s "
-        "(README, Detection methods)",
+        4750.0, "N", "chosen on the development split: 3.5-5 kN detect the same, 4.75 kN the fewest late; "
+        "below 3.5 kN free excursions raise h faster than the locks' evidence (README, Detection methods)",
         "drift nu subtracted from the long demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_long_threshold_n_s: float = spec(
-        177.0, "N*s", "as cusum_threshold_n_s, on the long CUSUM's excursions of the same runs (61 in all; "
-        "tail from 6.3 N*s, scale 14.2 N*s): one false alarm per 3000 h (README, Detection methods)",
+        247.6, "N*s", "as cusum_threshold_n_s, on the long CUSUM's excursions of the same runs (1367 in all; "
+        "tail from 87.2 N*s, scale 17.5 N*s): one false alarm per 3000 h (README, Detection methods)",
         "threshold on the CUSUM of the long demand push (method cusum; ORed with the others); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
     cusum_short_window_s: float = spec(
-        0.05, "s", "chosen: half the force window; a rigid lock builds kN within tens of ms, and over 50 ms a "
-        "2 kN 2 Hz load sine changes by 1.24 kN (README, Detection methods)",
+        0.04, "s", "chosen on the development split: a rigid lock builds kN within tens of ms (README, "
+        "Detection methods)",
         "horizon of the short demand push: the force change along the demand's change over this span (method cusum)",
         0.001, 10.0)
     cusum_short_drift_n: float = spec(
-        2000.0, "N", "chosen: above the 1.24 kN a 2 kN 2 Hz load sine changes by in 50 ms, so that free "
-        "excursions are rare; 1.5 kN lets them through (h 91 N*s, no gain on the development split; README)",
+        750.0, "N", "chosen on the development split: the only drift over 40 ms that detects all 266 (0.5 and 1 kN: "
+        "265; README, Detection methods); a low drift with a high h, many free excursions and a fitted tail",
         "drift nu subtracted from the short demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_short_threshold_n_s: float = spec(
-        16.6, "N*s", "as cusum_threshold_n_s, on the short CUSUM's excursions of the same runs: one false alarm "
-        "per 3000 h; only 16 excursions (largest 4.7 N*s, tail from 0.05 N*s, scale 1.49 N*s), so h is an "
-        "extrapolation over ten tail scales, to be re-calibrated on many more free hours (README, Detection methods)",
+        153.8, "N*s", "as cusum_threshold_n_s, on the short CUSUM's excursions of the same runs (12321 in all; "
+        "tail from 61.8 N*s, scale 10.1 N*s): one false alarm per 3000 h (README, Detection methods)",
         "threshold on the CUSUM of the short demand push (method cusum; ORed with the others); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
 
