@@ -108,7 +108,8 @@ def main() -> None:
     unit = "simulated s / CPU s"
     record("sim_speed", "one run at a time (simulate), before lockstep", rate["before"], unit, "",
            baseline=f"{a.single} free random runs, {a.seconds:g} s each")
-    record("sim_speed", "one run at a time (simulate)", rate["single"], unit, "", baseline=f"before: {rate['before']:.3g}",
+    record("sim_speed", "one run at a time (simulate)", rate["single"], unit, "",
+           baseline=f"before: {rate['before']:.3g}",
            ratio=f"{rate['single'] / rate['before']:.2f}x before")
     for n in a.sizes:
         x = rate[n] / rate["before"]

@@ -29,7 +29,8 @@ SEEDS = ((11, False), (1, False), (2, True), (7, True), (9, True), (4, True), (1
 
 def _cut(scenario):
     """Free runs to 24 s, jammed ones 1.5 s past their lock: the detector's warm-up, the lock and
-    the demand after it, in a few seconds of simulation."""
+    the demand after it, in a few seconds of simulation.
+    """
     return replace(scenario, end_s=24.0 if scenario.jam_s is None else scenario.jam_s + 1.5)
 
 
@@ -78,7 +79,8 @@ def test_lockstep_runs_give_the_same_detection(seeded):
 
 def test_a_batch_mixing_start_end_and_jam_times():
     """Runs of different lengths across noise blocks (1000 samples), locked at different
-    samples or never, one on the default rig (None); each as simulate gives it."""
+    samples or never, one on the default rig (None); each as simulate gives it.
+    """
     runs = [(with_(table_case(1), start_s=18.5, end_s=21.2), None),
             (with_(table_case(2), start_s=17.0, end_s=18.3), BenchParams()),
             (with_(table_case(3), start_s=19.2, end_s=20.9, jam_s=20.25), None),
@@ -117,7 +119,8 @@ def test_runs_must_share_the_substeps_and_name_real_signals():
 
 def test_operating_cache_from_lockstep_batches(tmp_path):
     """studies.operating.simulate_runs: each cached run as simulate gives it (the detector's inputs
-    and the facts), a run already cached left as it is."""
+    and the facts), a run already cached left as it is.
+    """
     import json
 
     from eha_fdd.studies.operating import INPUTS, load_run, simulate_runs

@@ -40,7 +40,8 @@ def _one(values: list) -> float:
 
 def _column(values: list):
     """Per-run values as one: a float where every run has the same (numpy broadcasts it, and
-    scalar arithmetic is cheaper), else an array over runs."""
+    scalar arithmetic is cheaper), else an array over runs.
+    """
     return float(values[0]) if all(v == values[0] for v in values) else np.array(values, dtype=float)
 
 
@@ -122,7 +123,8 @@ class Rig:
 
     def engage_lock(self, x: list, where=True) -> None:
         """Lock the EHA rod where it is (the thesis's bronze-bush locking assembly, Fig. 5.18);
-        with arrays, the runs of the mask ``where``."""
+        with arrays, the runs of the mask ``where``.
+        """
         w = self.o.where
         self.locked = w(where, True, self.locked)
         self.slipping = w(where, False, self.slipping)

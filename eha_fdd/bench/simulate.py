@@ -210,7 +210,8 @@ def simulate_many(runs: Sequence[tuple[Scenario, BenchParams | None]], sample_ti
             raise ValueError(f"scenario '{s.name}': end_s {s.end_s} is not finite")
     shared_substeps(params)
     if len(runs) < min_lockstep:
-        return [{k: sig[k] for k in signals} for sig in (simulate(s, p, sample_time_s) for s, p in zip(scenarios, params))]
+        return [{k: sig[k] for k in signals}
+                for sig in (simulate(s, p, sample_time_s) for s, p in zip(scenarios, params))]
     lengths = [int(round((s.end_s - s.start_s) / sample_time_s)) for s in scenarios]
     run = BenchRun(scenarios, params, sample_time_s)
     keep = [SIGNALS.index(s) for s in signals]
@@ -228,11 +229,10 @@ def simulate_many(runs: Sequence[tuple[Scenario, BenchParams | None]], sample_ti
     return results
 
 
-
-
 def lockstep_batches(items: Sequence, workers: int, size: int = LOCKSTEP_RUNS) -> list[list]:
     """``items`` (runs, or what makes them) in consecutive batches for ``simulate_many``: at most
-    ``size`` each, at least one per worker while there are items, of about equal sizes."""
+    ``size`` each, at least one per worker while there are items, of about equal sizes.
+    """
     if not items:
         return []
     n = max(min(workers, len(items)), -(-len(items) // size))

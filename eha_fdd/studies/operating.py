@@ -85,9 +85,11 @@ def _cache_path(out_dir: Path, seed: int, jammed: bool) -> Path:
 
 def _scenario(seed: int, jammed: bool, end_s: float):
     """The cached run of ``seed``: a jammed run cut past the demand horizon and the slowest delay of
-    interest, a free run as long as asked (false alarms are counted per hour)."""
+    interest, a free run as long as asked (false alarms are counted per hour).
+    """
     scenario, bench = random_scenario(seed, jammed)
-    return replace(scenario, end_s=min(scenario.end_s, scenario.jam_s + JAMMED_AFTER_LOCK_S if jammed else end_s)), bench
+    end_s = min(scenario.end_s, scenario.jam_s + JAMMED_AFTER_LOCK_S if jammed else end_s)
+    return replace(scenario, end_s=end_s), bench
 
 
 def _simulate_batch(job) -> list[str]:
@@ -130,8 +132,8 @@ def simulate_runs(seeds, jammed: bool, out_dir: Path, target_hours: float, free_
     missing.sort(key=lambda s: _scenario(s, jammed, free_end_s)[0].end_s)
     jobs = [(part, jammed, str(out_dir), z, free_end_s) for part in lockstep_batches(missing, workers)]
     if jobs:
-        with process_pool(workers) as pool, bar(total=len(missing), desc="simulate " + ("jammed" if jammed else "free"),
-                                                 unit="run") as progress:
+        desc = "simulate " + ("jammed" if jammed else "free")
+        with process_pool(workers) as pool, bar(total=len(missing), desc=desc, unit="run") as progress:
             for done in pool.map(_simulate_batch, jobs):
                 progress.update(len(done))
     return [_cache_path(out_dir, s, jammed) for s in seeds]
