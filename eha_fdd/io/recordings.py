@@ -41,6 +41,9 @@ class RecordingError(ValueError):
 
 
 STORAGE_IDS = {".mcap": "mcap", ".db3": "sqlite3"}   # storage file suffix -> rosbag2 storage id
+# what SQLite keeps beside a database file: writes not yet in it (a WAL, a hot journal), and the WAL's index
+SQLITE_WRITES = ("-wal", "-journal")
+SQLITE_SIDECARS = (*SQLITE_WRITES, "-shm")
 
 
 def storage_files(path: Path) -> list[Path]:
@@ -60,9 +63,10 @@ def check_bag_dir(path: str | Path) -> Path:
         raise RecordingError(f"recording '{path}': no metadata.yaml (not a rosbag2 directory)")
     for db in (p for p in storage_files(path) if p.suffix == ".db3"):
         # storage is opened immutable (SQLite ignores these) and read page by page: refuse, never miss rows
-        wal, journal = db.with_name(db.name + "-wal"), db.with_name(db.name + "-journal")
-        if (wal.is_file() and wal.stat().st_size) or journal.is_file():
-            side = wal if wal.is_file() and wal.stat().st_size else journal
+        # (an empty WAL holds nothing; a journal at all is a transaction to roll back)
+        side = next((s for suffix in SQLITE_WRITES if (s := db.with_name(db.name + suffix)).is_file()
+                     and (suffix != "-wal" or s.stat().st_size)), None)
+        if side is not None:
             raise RecordingError(f"recording '{path}': {side.name} beside {db.name} holds writes not in it (a "
                                  f"recording that was not closed): `eha-fdd reindex {path}` can merge them")
     return path

@@ -28,10 +28,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .recordings import STORAGE_IDS, RecordingError, storage_files, unreadable
+from .recordings import SQLITE_SIDECARS, STORAGE_IDS, RecordingError, storage_files, unreadable
 
 ORIGINALS = "before-reindex"            # where reindex keeps the files it replaces
-SQLITE_SIDECARS = ("-wal", "-journal", "-shm")
 _WORK = ".reindex-work"                 # reindex's scratch directory inside the bag, removed after
 _MAGIC = b"\x89MCAP0\r\n"
 
