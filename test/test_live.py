@@ -7,6 +7,7 @@ pytest.importorskip("rclpy")
 
 from conftest import dds_domain  # noqa: E402
 
+from eha_fdd import contract  # noqa: E402
 from eha_fdd.ros import run as live  # noqa: E402
 
 DOMAIN = dds_domain(60)  # unique per test module: tests of other modules may run DDS at the same time
@@ -23,6 +24,18 @@ def _free(load_n: float) -> dict:
     return live.run(None, 90.0, until_stamp_s=39.5,
                     bench_overrides={"scenario.reference": "sine", "scenario.amplitude_m": 0.5e-3,
                                      "scenario.frequency_hz": 1.0, "scenario.load_n": load_n})
+
+
+def _stamps_ms(bag, topics: list) -> dict:
+    """Each topic's header stamps in the recording, in whole ms."""
+    from rosbags.highlevel import AnyReader
+
+    out = {t: set() for t in topics}
+    with AnyReader([bag]) as reader:
+        for conn, _, raw in reader.messages([c for c in reader.connections if c.topic in out]):
+            stamp = reader.deserialize(raw, conn.msgtype).header.stamp
+            out[conn.topic].add(round(stamp.sec * 1000 + stamp.nanosec / 1e6))
+    return out
 
 
 def _evaluator(result) -> tuple:
@@ -108,7 +121,12 @@ def test_live_recording_replays_to_the_live_verdict(tmp_path):
     assert live_stamp == float(_evaluator(result)[2]["jam stamp [s]"])
     replay = subprocess.run([str(cli), "replay", str(bag), "--json"], capture_output=True, text=True, timeout=120)
     verdict = json.loads(replay.stdout)
-    # SIGINT can cut the last sample between its topics: at most that one is incomplete
-    assert verdict["jam"] and verdict["dropped"] <= 1, verdict
+    # nothing lost mid-stream: each input topic holds an unbroken run of 1 ms stamps; the only
+    # incomplete samples are at the edges (topics matched a few ms apart, SIGINT between topics)
+    stamps = _stamps_ms(bag, [t.path for t in contract.INPUTS])
+    for topic, got in stamps.items():
+        assert got == set(range(min(got), max(got) + 1)), f"{topic}: samples missing mid-stream"
+    edges = set.union(*stamps.values()) - set.intersection(*stamps.values())
+    assert verdict["jam"] and verdict["dropped"] == len(edges), (verdict, sorted(edges))
     # the recorder may join a few samples late, which only shifts the warm-up: stamps agree to a window
     assert abs(verdict["jam_stamp"] - live_stamp) <= 0.2, (verdict, live_stamp)
