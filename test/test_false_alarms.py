@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from eha_fdd.core.residuals import Cusum
-from eha_fdd.studies.false_alarms import (CUSUMS, TailFit, bootstrap_rates, excursion_maxima, observed_rate_per_hour,
-                                          share_hours)
-from eha_fdd.studies.operating import separation_z
+from eha_fdd.studies.false_alarms import (CUSUMS, TailFit, bootstrap_rates, excursion_maxima, fit_cusums,
+                                          observed_rate_per_hour, share_hours)
+from eha_fdd.studies.operating import calibrate_cusum, separation_z
 
 
 def test_excursion_maxima_one_per_excursion_including_an_open_one():
@@ -25,7 +25,7 @@ def test_tail_fit_recovers_an_exponential_tail_and_inverts():
     rng = np.random.default_rng(1)
     hours, scale = 10.0, 7.0
     maxima = rng.exponential(scale, 20000)            # 2000 excursions per hour
-    fit = TailFit.fit(maxima, hours, tail=400)
+    fit = TailFit.fit(maxima, hours)
     assert fit.scale_n_s == pytest.approx(scale, rel=0.15)
     h = fit.threshold(1000.0)
     assert fit.rate_per_hour(h) == pytest.approx(1e-3, rel=1e-9)
@@ -47,8 +47,10 @@ def test_cusum_of_iid_gaussian_increments_matches_the_counted_rate():
     c.reset()
     held = excursion_maxima(c.run(rng.normal(0.0, 1.0, n)))
     hours = n / 3600.0
-    fit = TailFit.fit(cal, hours, tail=200)
-    h = fit.start_n_s + fit.scale_n_s * np.array([0.5, 1.5])     # ~120 and ~45 alarms expected
+    # the tail's top 200 here: on these many small excursions the larger half is not yet exponential
+    # (TAIL_FRACTION's fit states 3-4x the counted rate, conservative)
+    fit = TailFit.fit(cal, hours, fraction=200 / len(cal))
+    h = np.array([fit.threshold(hours / 120.0), fit.threshold(hours / 45.0)])     # 120 and 45 alarms expected
     counted = observed_rate_per_hour(held, hours, h)
     assert np.all(counted > 0)
     np.testing.assert_allclose(fit.rate_per_hour(h), counted, rtol=0.5)
@@ -66,7 +68,8 @@ def test_cusums_each_for_their_share_together_give_the_target_rate():
     alarms = 0
     for drift, sigma in ((1.0, 1.0), (2.0, 1.5), (1.5, 1.2)):   # three evidences, as the three pushes
         c = Cusum(drift, 1.0)
-        fit = TailFit.fit(excursion_maxima(c.run(rng.normal(0.0, sigma, n))), hours, tail=200)
+        cal = excursion_maxima(c.run(rng.normal(0.0, sigma, n)))
+        fit = TailFit.fit(cal, hours, fraction=200 / len(cal))     # top 200, as above
         c.reset()
         held = excursion_maxima(c.run(rng.normal(0.0, sigma, n)))
         alarms += int(np.sum(held >= fit.threshold(share_hours(target))))
@@ -77,7 +80,7 @@ def test_bootstrap_draw_without_enough_excursions_is_nan_not_an_error():
     """The short CUSUM's few calibration excursions sit in a few runs: a resampled calibration that
     misses them cannot fit a tail, and says so (nan) instead of ending the study; the others fit.
     """
-    by_run = [np.array([5.0, 6.0, 7.0, 8.0, 9.0, 10.0])] + [np.zeros(0)] * 9
+    by_run = [np.arange(5.0, 15.0)] + [np.zeros(0)] * 9         # 10 excursions: a tail of 5, the least
     rates = bootstrap_rates(by_run, np.full(10, 0.1), [20.0], draws=50)
     missed = np.isnan(rates[:, 0])
     assert missed.any() and not missed.all()          # 0.9^10: a third of the draws miss the run
@@ -96,17 +99,36 @@ def test_bootstrap_band_holds_the_truth_and_narrows_with_more_runs():
 
     def band(runs):
         by_run = [rng.exponential(scale, per_run) for _ in range(runs)]
-        return np.percentile(bootstrap_rates(by_run, np.full(runs, run_hours), h, draws=100, tail=200), [5, 95])
+        return np.percentile(bootstrap_rates(by_run, np.full(runs, run_hours), h, draws=100), [5, 95])
 
     held = [low <= truth <= high for low, high in (band(100) for _ in range(20))]
     assert sum(held) >= 15
     widths = [np.mean([math.log(high / low) for low, high in (band(runs) for _ in range(3))]) for runs in (100, 400)]
-    assert widths[1] < widths[0]   # the tail (200) reaches further out: a shorter extrapolation
+    assert widths[1] < widths[0]   # the tail's scale from four times the excursions
 
 
 def test_too_few_excursions_refuse_a_fit():
     with pytest.raises(ValueError, match="too few"):
-        TailFit.fit(np.array([1.0, 2.0]), 1.0)
+        TailFit.fit(np.arange(9.0), 1.0)          # its larger half: 4, under MIN_TAIL
+    assert TailFit.fit(np.arange(10.0), 1.0).start_n_s == 5.0
+
+
+def test_the_tail_is_the_larger_half_fitted_once_for_every_cusum():
+    """One rule for eha-fdd calibrate and the operating study: the exponential's start is the
+    median excursion and its scale their mean excess; a CUSUM with too few excursions gets no
+    fit and the reason, the others theirs.
+    """
+    maxima = np.array([1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0, 16.0])
+    fit = TailFit.fit(maxima, 2.0)
+    assert fit.start_n_s == 8.0 and fit.start_rate_per_h == 2.5
+    assert fit.scale_n_s == pytest.approx(np.mean([2.0, 4.0, 6.0, 8.0]))
+    (_, few), *rest = CUSUMS
+    fits, unfit = fit_cusums({few: maxima[:3], **{tau: maxima for _, tau in rest}}, 2.0)
+    assert list(unfit) == [few] and "too few" in unfit[few]
+    assert set(fits) == {tau for _, tau in rest} and fits[rest[0][1]] == fit
+    with pytest.raises(ValueError, match=f"calibration runs: {few}: 3 CUSUM excursions: too few"):
+        calibrate_cusum([dict(methods=dict(cusum=dict(excursion_hours=2.0, excursions_n_s={
+            field: (maxima[:3] if tau == few else maxima).tolist() for field, tau in CUSUMS})))], 1000.0)
 
 
 def test_separation_z_is_the_per_sample_quantile_of_the_target():

@@ -31,7 +31,7 @@ def main(args) -> int:
     import numpy as np
 
     from ..io import param_file
-    from ..studies.false_alarms import CUSUMS, TailFit, excursion_maxima, share_hours
+    from ..studies.false_alarms import CUSUMS, excursion_maxima, fit_cusums, share_hours
     from ..studies.table import calibrate
     from ..io.progress import bar
     from ..io.replay import replay_whole
@@ -55,18 +55,19 @@ def main(args) -> int:
     # the CUSUMs are fed from the warm-up on whatever the method: their excursions in every recording
     hours = sum(int(o["armed"].sum()) for o in outputs) * d.sample_time_s / 3600.0
     each = share_hours(args.target_hours)
+    maxima = {tau: np.concatenate([excursion_maxima(o[field]) for o in outputs]) for field, tau in CUSUMS}
+    fits, unfit = fit_cusums(maxima, hours)
     taus, notes = {}, []
     for field, tau_name in CUSUMS:
-        maxima = np.concatenate([excursion_maxima(o[field]) for o in outputs])
-        try:
-            fit = TailFit.fit(maxima, hours)
+        if tau_name in fits:
+            fit = fits[tau_name]
             taus[tau_name] = fit.threshold(each)
-            notes.append(f"{field}: {len(maxima)} excursions in {hours:.3g} h, tail from {fit.start_n_s:.4g} N*s at "
-                         f"{fit.start_rate_per_h:.4g}/h, scale {fit.scale_n_s:.4g} N*s -> {tau_name} "
-                         f"{taus[tau_name]:.4g} N*s")
-        except ValueError as exc:
+            notes.append(f"{field}: {len(maxima[tau_name])} excursions in {hours:.3g} h, tail from "
+                         f"{fit.start_n_s:.4g} N*s at {fit.start_rate_per_h:.4g}/h, scale {fit.scale_n_s:.4g} N*s "
+                         f"-> {tau_name} {taus[tau_name]:.4g} N*s")
+        else:
             taus[tau_name] = getattr(d, tau_name)
-            notes.append(f"{field}: {exc}: {tau_name} kept ({taus[tau_name]:g} N*s)")
+            notes.append(f"{field}: {unfit[tau_name]}: {tau_name} kept ({taus[tau_name]:g} N*s)")
     cusum = "; ".join(notes) + (f" (each for one false alarm in {each:g} h: together one in "
                                 f"{args.target_hours:g} h)")
     det_params = replace(det_params, detection=replace(

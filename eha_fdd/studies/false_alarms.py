@@ -8,11 +8,11 @@ excursion maxima's tail is extrapolated as exponential: Siegmund's approximation
 average run length (Basseville & Nikiforov, Eq. 5.2.44; Siegmund 1985) makes the CUSUM's
 tail P(max > h) ~ C exp(-theta h) for any increment law with a finite moment generating
 function, the Cramer-Lundberg form. theta is not computed from i.i.d. theory: the demand
-push is filtered and serially correlated, so the exponential's scale is fitted to the
-largest excursions (a generalised Pareto tail with shape 0; its maximum-likelihood scale is
-their mean excess over the tail's start). The fitted shape of a free generalised Pareto is
-reported beside it: near 0 supports the extrapolation, negative means the tail ends sooner
-(the stated rate is then conservative).
+push is filtered and serially correlated, so the exponential's scale is fitted to the larger
+half of the excursions (a generalised Pareto tail with shape 0; its maximum-likelihood scale is
+their mean excess over the tail's start, the median excursion). The fitted shape of a free
+generalised Pareto is reported beside it (diagnostic only: fitted, its noise makes the
+extrapolation worse, see ``TAIL_FRACTION``).
 
 Method cusum ORs k CUSUMs (``CUSUMS``); each threshold is set for its share, 1/k, of the target
 rate (``share_hours``), so their OR's rate is at most the target's (the union bound; equal but for
@@ -28,9 +28,15 @@ from scipy.stats import genpareto
 
 from ..core.pipeline import LATCH_INPUTS
 
-# the largest excursions the tail is fitted to: enough for a 15 % scale error (1/sqrt(n)),
-# few enough to stay in the tail
-TAIL_EXCURSIONS = 40
+# the share of the excursions (the largest) the tail is fitted to. Chosen by extrapolation on the
+# 7000 calibration runs alone (README, "Which tail"): fitted on 1/8 of the runs, predicting the
+# rate the other 7/8 count up to 6 e-folds beyond the tail's start, the exponential on the larger
+# half errs 0.10-0.17 in log rate per e-fold against 0.21-0.42 for the 40 largest, and a free
+# generalised Pareto's shape noise makes it 0.3-1.3; two halves of the runs disagree at the
+# thresholds by 2-2.6x (rms, scaled to the full hours) against 4-15x for the 40 largest
+TAIL_FRACTION = 0.5
+# fewer in the tail is no fit
+MIN_TAIL = 5
 
 # method cusum's CUSUMs: (batch-output field, its threshold's DetectionParams field)
 CUSUMS = LATCH_INPUTS["cusum"]
@@ -76,7 +82,7 @@ class TailFit:
     hours : float
         Nominal operation the maxima come from [h].
     start_n_s : float
-        Where the fitted tail starts [N*s]: the smallest of the ``TAIL_EXCURSIONS`` largest maxima.
+        Where the fitted tail starts [N*s]: the smallest of the largest ``TAIL_FRACTION`` of the maxima.
     start_rate_per_h : float
         Excursions per hour reaching ``start_n_s`` [1/h].
     scale_n_s : float
@@ -93,13 +99,16 @@ class TailFit:
     shape: float
 
     @classmethod
-    def fit(cls, maxima: np.ndarray, hours: float, tail: int = TAIL_EXCURSIONS, with_shape: bool = True) -> "TailFit":
-        """Fit the tail of ``maxima`` (every excursion of ``hours`` of nominal runs); without
-        ``with_shape`` the diagnostic shape (a slow numerical fit) is nan.
+    def fit(cls, maxima: np.ndarray, hours: float, fraction: float = TAIL_FRACTION,
+            with_shape: bool = True) -> "TailFit":
+        """Fit the tail of ``maxima`` (every excursion of ``hours`` of nominal runs) on their largest
+        ``fraction``; without ``with_shape`` the diagnostic shape (a slow numerical fit) is nan.
         """
-        top = np.sort(np.asarray(maxima, dtype=float))[::-1][:tail]
-        if len(top) < 5:
-            raise ValueError(f"{len(top)} CUSUM excursions: too few nominal data to fit a tail")
+        maxima = np.asarray(maxima, dtype=float)
+        top = np.sort(maxima)[::-1][:int(fraction * len(maxima))]
+        if len(top) < MIN_TAIL:
+            raise ValueError(f"{len(maxima)} CUSUM excursions: too few nominal data to fit a tail "
+                             f"(at least {math.ceil(MIN_TAIL / fraction)})")
         start = float(top[-1])
         excess = top[:-1] - start
         shape = float(genpareto.fit(excess, floc=0.0)[0]) if with_shape and np.ptp(excess) > 0 else math.nan
@@ -118,6 +127,32 @@ class TailFit:
         return asdict(self)
 
 
+def fit_cusums(maxima: dict[str, np.ndarray], hours: float) -> tuple[dict[str, TailFit], dict[str, str]]:
+    """Each CUSUM's tail from nominal excursions, by its threshold name (``CUSUMS``); its threshold
+    for the target is ``fit.threshold(share_hours(target_hours))``.
+
+    Parameters
+    ----------
+    maxima : dict
+        Threshold name -> every excursion maximum of that CUSUM in the nominal runs [N*s].
+    hours : float
+        The nominal operation they come from [h].
+
+    Returns
+    -------
+    fits, unfit : dict, dict
+        The tail fit of each CUSUM that has one, and why each other has none (too few excursions).
+
+    """
+    fits, unfit = {}, {}
+    for _, tau in CUSUMS:
+        try:
+            fits[tau] = TailFit.fit(maxima[tau], hours)
+        except ValueError as exc:
+            unfit[tau] = str(exc)
+    return fits, unfit
+
+
 def observed_rate_per_hour(maxima: np.ndarray, hours: float, h) -> np.ndarray:
     """Counted false alarms per hour at thresholds ``h``: excursions reaching each."""
     m = np.sort(np.asarray(maxima, dtype=float))
@@ -125,7 +160,7 @@ def observed_rate_per_hour(maxima: np.ndarray, hours: float, h) -> np.ndarray:
 
 
 def bootstrap_rates(maxima_by_run: list[np.ndarray], hours_by_run, h, draws: int = 400, seed: int = 0,
-                    tail: int = TAIL_EXCURSIONS) -> np.ndarray:
+                    fraction: float = TAIL_FRACTION) -> np.ndarray:
     """The tail fit's predicted rate at thresholds ``h`` over runs drawn with replacement.
 
     Runs, not excursions, are resampled: excursions within a run share its scenario and rig, so
@@ -144,8 +179,8 @@ def bootstrap_rates(maxima_by_run: list[np.ndarray], hours_by_run, h, draws: int
         Resamples.
     seed : int
         Of the resampling's generator (the band is reproducible).
-    tail : int
-        Largest excursions each fit takes (``TailFit.fit``).
+    fraction : float
+        Share of the excursions (the largest) each fit takes (``TailFit.fit``).
 
     Returns
     -------
@@ -160,7 +195,7 @@ def bootstrap_rates(maxima_by_run: list[np.ndarray], hours_by_run, h, draws: int
         pick = rng.integers(0, len(maxima_by_run), len(maxima_by_run))
         try:
             fit = TailFit.fit(np.concatenate([maxima_by_run[i] for i in pick]), float(hours_by_run[pick].sum()),
-                              tail, with_shape=False)
+                              fraction, with_shape=False)
         except ValueError:     # the excursions are in so few runs that this draw missed them
             out[b] = np.nan
             continue

@@ -28,7 +28,8 @@ from ..core.params import DetectorParams
 from ..core.pipeline import Detector, latch_ratio
 from ..io.progress import bar
 from .evaluation import DEMAND_HORIZON_S, first_demand
-from .false_alarms import CUSUMS, TailFit, bootstrap_rates, excursion_maxima, observed_rate_per_hour, share_hours
+from .false_alarms import (CUSUMS, TailFit, bootstrap_rates, excursion_maxima, fit_cusums, observed_rate_per_hour,
+                           share_hours)
 
 INPUTS = ("torque_n_m", "position_m", "speed_rad_per_s", "reference_m")
 # the demand comes within evaluation.DEMAND_HORIZON_S of the lock; delays beyond 1 s after it are misses here
@@ -205,8 +206,11 @@ def calibrate_cusum(results: list[dict], target_hours: float) -> dict[str, TailF
     threshold is its fit's for ``share_hours(target_hours)`` between false alarms.
     """
     hours = sum(r["methods"]["cusum"]["excursion_hours"] for r in results)
-    return {tau: TailFit.fit(np.concatenate([r["methods"]["cusum"]["excursions_n_s"][field] for r in results]), hours)
-            for field, tau in CUSUMS}
+    fits, unfit = fit_cusums({tau: np.concatenate([r["methods"]["cusum"]["excursions_n_s"][field] for r in results])
+                              for field, tau in CUSUMS}, hours)
+    if unfit:       # a stated rate needs every CUSUM's tail: no threshold is kept here
+        raise ValueError("calibration runs: " + "; ".join(f"{tau}: {why}" for tau, why in unfit.items()))
+    return fits
 
 
 def free_hours(results: list[dict]) -> float:
