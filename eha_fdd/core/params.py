@@ -223,10 +223,10 @@ class DetectionParams:
         "drift nu subtracted from the demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_threshold_n_s: float = spec(
-        308.8, "N*s", "eha-fdd calibrate's rule (studies.false_alarms: exponential tail of the CUSUM excursions) "
-        "on 7000 free randomized bench runs, seeds 10000-16999, cut to the held-out window 17-24 s (12.64 armed h; "
-        "5664 excursions, tail from 116.2 N*s, scale 21.0 N*s): one false alarm per 3000 h, a third of the 1000 h "
-        "target's rate, the long and the short CUSUM a third each (README, Detection methods)",
+        394.1, "N*s", "eha-fdd calibrate's rule (studies.false_alarms: exponential tail on the larger half of the "
+        "CUSUM excursions) on 7000 free randomized bench runs, seeds 10000-16999, cut to the held-out window 17-24 s "
+        "(12.64 armed h; 5664 excursions, tail from 10.3 N*s, scale 28.6 N*s): one false alarm per 3000 h, a third "
+        "of the 1000 h target's rate, the long and the short CUSUM a third each (README, Detection methods)",
         "threshold h on the CUSUM of the demand push (method cusum; jam when it, the long or the short CUSUM "
         "reaches its threshold); eha-fdd calibrate sets it from nominal recordings for three times a target mean "
         "time between false alarms", 0.0, low_open=True, mutable=("evaluator",))
@@ -242,8 +242,8 @@ class DetectionParams:
         "drift nu subtracted from the long demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_long_threshold_n_s: float = spec(
-        247.6, "N*s", "as cusum_threshold_n_s, on the long CUSUM's excursions of the same runs (1367 in all; "
-        "tail from 87.2 N*s, scale 17.5 N*s): one false alarm per 3000 h (README, Detection methods)",
+        344.9, "N*s", "as cusum_threshold_n_s, on the long CUSUM's excursions of the same runs (1367 in all; "
+        "tail from 11.9 N*s, scale 27.8 N*s): one false alarm per 3000 h (README, Detection methods)",
         "threshold on the CUSUM of the long demand push (method cusum; ORed with the others); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
     cusum_short_window_s: float = spec(
@@ -257,8 +257,8 @@ class DetectionParams:
         "drift nu subtracted from the short demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_short_threshold_n_s: float = spec(
-        153.8, "N*s", "as cusum_threshold_n_s, on the short CUSUM's excursions of the same runs (12321 in all; "
-        "tail from 61.8 N*s, scale 10.1 N*s): one false alarm per 3000 h (README, Detection methods)",
+        172.7, "N*s", "as cusum_threshold_n_s, on the short CUSUM's excursions of the same runs (12321 in all; "
+        "tail from 3.7 N*s, scale 11.9 N*s): one false alarm per 3000 h (README, Detection methods)",
         "threshold on the CUSUM of the short demand push (method cusum; ORed with the others); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
 
