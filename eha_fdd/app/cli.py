@@ -11,11 +11,11 @@ import sys
 from ..core.spec import ParameterError
 from ..io.recordings import RecordingError
 from . import (calibrate, demo, evaluate, operating, params, plot, record, reindex, replay, run, screen, simulate,
-               table, validate_observers, worst_case)
+               table, tail_study, validate_observers, worst_case)
 
 # in the order of ``eha-fdd --help``
 COMMANDS = (demo, params, simulate, replay, screen, record, reindex, table, plot, validate_observers, calibrate, run,
-            evaluate, worst_case, operating)
+            evaluate, worst_case, operating, tail_study)
 # commands that take no parameter file: they only move messages
 WITHOUT_PARAMS = (record, reindex)
 

@@ -268,7 +268,8 @@ def half_split_spread(maxima_by_run, hours_by_run, rule: Rule, mean_hours_betwee
     Returns
     -------
     float
-        exp(rms / sqrt(2)); nan where the rule cannot fit all the runs or some half.
+        exp(rms / sqrt(2)); nan where the rule cannot fit all the runs or some half, inf where
+        some half's tail ends below the threshold.
 
     """
     runs = Runs.of(maxima_by_run, hours_by_run)
@@ -284,8 +285,10 @@ def half_split_spread(maxima_by_run, hours_by_run, rule: Rule, mean_hours_betwee
         fits = (runs.fit(rule, half), runs.fit(rule, ~half))
         if None in fits:
             return math.nan
-        with np.errstate(divide="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):
             differences.append(float(np.log(fits[0].rate_per_hour(h)) - np.log(fits[1].rate_per_hour(h))))
+    if not np.all(np.isfinite(differences)):
+        return math.inf     # a half's tail ends below h (a Pareto shape < 0): it states no rate there
     return math.exp(math.sqrt(np.mean(np.square(differences))) / math.sqrt(2.0))
 
 
@@ -329,10 +332,13 @@ def study(maxima: dict[str, list[np.ndarray]], hours_by_run, mean_hours_between:
 
 def markdown(result: dict, labels: dict[str, str]) -> str:
     """The README's table of ``study``'s result; ``labels``: threshold name -> column label."""
-    def cells(rule: str, key: str, fmt: str, unit: str = "") -> str:
+    def cells(rule: str, key: str, show) -> str:
         values = [result["rules"][rule][tau][key] for tau in labels]
         values = [v["per_efold"] if isinstance(v, dict) else v for v in values]
-        return " / ".join("--" if math.isnan(v) else format(v, fmt) + unit for v in values)
+        return " / ".join("--" if math.isnan(v) else "∞" if math.isinf(v) else show(v) for v in values)
+
+    def factor(v: float) -> str:       # two digits
+        return f"{v:.1f}x" if v < 10.0 else f"{v:.0f}x"
 
     names = " / ".join(labels.values())
     f0, *more = result["fractions_f"]
@@ -341,6 +347,7 @@ def markdown(result: dict, labels: dict[str, str]) -> str:
             + f"two calibrations of {result['hours']:.1f} h at h (rms) |",
             "|---|---|" + "---|" * len(more) + "---|"]
     for rule in result["rules"]:
-        rows.append(f"| {rule} | " + "".join(cells(rule, f"F{f}", ".2f") + " | " for f in result["fractions_f"])
-                    + cells(rule, "half_split_factor", ".2g", "x") + " |")
+        rows.append(f"| {rule} | " + "".join(cells(rule, f"F{f}", "{:.2f}".format) + " | "
+                                             for f in result["fractions_f"])
+                    + cells(rule, "half_split_factor", factor) + " |")
     return "\n".join(rows) + "\n"
