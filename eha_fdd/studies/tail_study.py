@@ -307,6 +307,8 @@ def study(maxima: dict[str, list[np.ndarray]], hours_by_run, mean_hours_between:
         What each CUSUM's threshold is set for [h] (``false_alarms.share_hours`` of the target).
     repeats : int
         Random 1/F samples per F.
+    rules : sequence of Rule
+        The candidates (``RULES``: the README table's).
 
     Returns
     -------
