@@ -7,19 +7,25 @@ NAME = "operating"
 HELP = "operating characteristic: delay vs false-alarm rate per method, the physical floor, stated vs observed rate"
 
 
-def add_arguments(parser) -> None:
+def add_calibration_arguments(parser) -> None:
+    """The calibration runs' options, shared with eha-fdd tail-study (which reads the same cache)."""
     parser.add_argument("--calibration-runs", type=int, default=200,
                         help="free runs the CUSUM thresholds are calibrated on (default 200)")
     parser.add_argument("--calibration-seed", type=int, default=0,
                         help="first calibration seed (default 0); keep the calibration seeds apart from the "
                              "held-out ones, which are simulated from the same random scenarios")
+    parser.add_argument("--free-end-s", type=float, default=24.0,
+                        help="free runs are evaluated up to this stamp: 4 s of motion after the load (default 24)")
+    parser.add_argument("--target-hours", type=float, default=1000.0,
+                        help="target mean time between false alarms the CUSUM thresholds are set for (default "
+                             "1000 h; each of the k CUSUMs for 1/k of its rate)")
+
+
+def add_arguments(parser) -> None:
+    add_calibration_arguments(parser)
     parser.add_argument("--free-runs", type=int, default=1000, help="held-out free runs (default 1000)")
     parser.add_argument("--jammed-runs", type=int, default=200, help="held-out jammed runs (default 200)")
     parser.add_argument("--seed", type=int, default=1000, help="first held-out seed (default 1000)")
-    parser.add_argument("--free-end-s", type=float, default=24.0,
-                        help="held-out free runs end at this stamp: 4 s of motion after the load (default 24)")
-    parser.add_argument("--target-hours", type=float, default=1000.0,
-                        help="target mean time between false alarms the CUSUM threshold is set for (default 1000 h)")
     parser.add_argument("--method", action="append", choices=("thesis", "flow", "stall", "cusum"),
                         help="methods to compare (default thesis, stall, cusum)")
     parser.add_argument("--cache", default="out/operating/cache", metavar="DIR",

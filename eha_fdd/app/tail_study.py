@@ -11,13 +11,9 @@ HELP = ("the CUSUM tail rules' extrapolation error per e-fold and half-split spr
 def add_arguments(parser) -> None:
     parser.add_argument("--cache", default="out/operating/cache", metavar="DIR",
                         help="eha-fdd operating's cache: the runs are read from DIR/calibration, never simulated")
-    parser.add_argument("--calibration-runs", type=int, default=200, help="calibration runs (default 200)")
-    parser.add_argument("--calibration-seed", type=int, default=0, help="first calibration seed (default 0)")
-    parser.add_argument("--free-end-s", type=float, default=24.0,
-                        help="runs cut at this stamp, as eha-fdd operating evaluates them (default 24)")
-    parser.add_argument("--target-hours", type=float, default=1000.0,
-                        help="target mean time between false alarms the half splits are compared at (default "
-                             "1000 h: each CUSUM's threshold for its share)")
+    from .operating import add_calibration_arguments
+
+    add_calibration_arguments(parser)   # the half splits are compared at the thresholds for --target-hours
     parser.add_argument("--repeats", type=int, default=150, help="random 1/F samples per F (default 150)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", required=True, metavar="DIR")
