@@ -1,12 +1,13 @@
 """Bulk decoding of the contract's CDR messages: ``header.stamp`` and one float field of many at once.
 
 A recording holds millions of messages of a few fixed shapes (same ``frame_id``, same array
-lengths), so the messages of one shape are decoded as rows of one uint8 matrix, each field a
-strided column. The shape is worked out from the first row by the CDR rules (4-byte
-encapsulation header, alignment relative to the end of that header) and every other row is
-checked to have the same length fields; rows that differ, big-endian ones and anything the walk
-cannot follow are decoded one by one by ``rosbags`` (``deserialize_cdr``), which also raises for
-damaged bytes. Either way the values are those of ``rosbags``, bit for bit (tested).
+lengths), so the messages of one byte length are decoded as rows of one uint8 matrix (gathered
+from where they lie: a mapped file), each field a strided column. The shape is worked out from the first
+message by the CDR rules (4-byte encapsulation header, alignment relative to the end of that
+header) and every other one is checked to have the same length fields; messages that differ,
+big-endian ones and anything the walk cannot follow are decoded one by one by ``rosbags``
+(``deserialize_cdr``), which also raises for damaged bytes. Either way the values are those of
+``rosbags``, bit for bit (tested).
 """
 from __future__ import annotations
 
@@ -97,15 +98,29 @@ class _Irregular(Exception):
     """The first row of a group does not follow the layout: decode the group one by one."""
 
 
-def decode_rows(rows: np.ndarray, msgtype: str, field: str, store) -> tuple[np.ndarray, np.ndarray]:
+class Buffer:
+    """Bytes (``u8``, a uint8 array: a mapped file, joined messages) and views of them as
+    little-endian unsigned integers of 2, 4 and 8 bytes starting at every offset: one field of
+    many records (an MCAP index, SQLite cells) is then one gather at their offsets.
+    """
+
+    def __init__(self, u8: np.ndarray):
+        self.u8 = u8
+        self.views = {n: np.ndarray((max(len(u8) - n + 1, 0),), f"<u{n}", buffer=u8, strides=(1,))
+                      for n in (2, 4, 8)}
+
+
+def decode_at(buf: Buffer, starts: np.ndarray, size: int, msgtype: str, field: str,
+              store) -> tuple[np.ndarray, np.ndarray]:
     """``header.stamp`` in ns (int64) and the value of ``field`` (float64, NaN for an empty array)
-    of each row of ``rows`` (n messages of one byte length, uint8, shape (n, length)).
+    of the messages of ``size`` bytes at the offsets ``starts`` of ``buf``.
     """
     index = FIELDS[(msgtype, field)]
-    n = len(rows)
+    n = len(starts)
     stamps, values = np.empty(n, dtype=np.int64), np.empty(n, dtype=float)
     if n == 0:
         return stamps, values
+    rows = rows_at(buf.u8, starts, size)
     try:
         shape = _Shape(rows[0].tobytes(), msgtype, index)
     except _Irregular:
@@ -120,23 +135,51 @@ def decode_rows(rows: np.ndarray, msgtype: str, field: str, store) -> tuple[np.n
         stamps[ok] = (column(good, shape.stamp, "<i4").astype(np.int64) * 1_000_000_000
                       + column(good, shape.stamp + 4, "<u4"))
         values[ok] = math.nan if shape.value is None else column(good, shape.value, "<f8")
-    for k in np.flatnonzero(~ok):
+    for k in np.flatnonzero(~ok).tolist():
         stamps[k], values[k] = decode_one(rows[k].tobytes(), msgtype, field, store)
     return stamps, values
 
 
-def decode_many(raws, msgtype: str, field: str, store) -> tuple[np.ndarray, np.ndarray]:
-    """As ``decode_rows`` for a list of messages (bytes) of any lengths, in their order."""
-    lengths = np.fromiter(map(len, raws), dtype=np.int64, count=len(raws))
-    if len(raws) and lengths.min() == lengths.max():    # the usual case: one shape throughout
-        rows = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(len(raws), int(lengths[0]))
-        return decode_rows(rows, msgtype, field, store)
-    stamps, values = np.empty(len(raws), dtype=np.int64), np.empty(len(raws), dtype=float)
-    for length in np.unique(lengths):
-        pick = np.flatnonzero(lengths == length)
-        rows = np.frombuffer(b"".join([raws[k] for k in pick]), dtype=np.uint8).reshape(len(pick), int(length))
-        stamps[pick], values[pick] = decode_rows(rows, msgtype, field, store)
+def rows_at(u8: np.ndarray, starts: np.ndarray, size: int) -> np.ndarray:
+    """Bytes [start, start + size) of each message, as the rows of a matrix: a strided view of
+    ``u8`` when they are evenly spaced (a recorder writing fixed-size messages in turn), else one
+    copy (an item of ``size`` bytes taken at each start, from a view of one at every offset: a
+    copy per message, not per byte).
+    """
+    step = int(starts[1] - starts[0]) if len(starts) > 1 else size
+    if step > 0 and np.all(np.diff(starts) == step):
+        return np.lib.stride_tricks.as_strided(u8[int(starts[0]):], shape=(len(starts), size), strides=(step, 1),
+                                               writeable=False)
+    if size == 0:
+        return np.zeros((len(starts), 0), dtype=np.uint8)
+    items = np.ndarray((len(u8) - size + 1,), f"V{size}", buffer=u8, strides=(1,))
+    return items[starts].view(np.uint8).reshape(len(starts), size)
+
+
+def column(rows: np.ndarray, offset: int, dtype: str) -> np.ndarray:
+    """One little-endian field of every row, as a copy (read through a strided, unaligned view:
+    rows need only have contiguous bytes).
+    """
+    return rows[:, offset:offset + np.dtype(dtype).itemsize].view(dtype)[:, 0].copy()
+
+
+def decode_sized(buf: Buffer, starts: np.ndarray, sizes: np.ndarray, msgtype: str, field: str,
+                 store) -> tuple[np.ndarray, np.ndarray]:
+    """As ``decode_at`` for messages of any byte lengths ``sizes``, a length at a time."""
+    if len(sizes) and sizes[0] == sizes[-1] and (sizes == sizes[0]).all():   # the usual case: one shape
+        return decode_at(buf, starts, int(sizes[0]), msgtype, field, store)
+    stamps, values = np.empty(len(starts), dtype=np.int64), np.empty(len(starts), dtype=float)
+    for size in np.unique(sizes).tolist():
+        pick = sizes == size
+        stamps[pick], values[pick] = decode_at(buf, starts[pick], size, msgtype, field, store)
     return stamps, values
+
+
+def decode_many(raws, msgtype: str, field: str, store) -> tuple[np.ndarray, np.ndarray]:
+    """As ``decode_at`` for a list of messages (bytes) of any lengths, in their order."""
+    lengths = np.fromiter(map(len, raws), dtype=np.int64, count=len(raws))
+    buf = Buffer(np.frombuffer(b"".join(raws), dtype=np.uint8))
+    return decode_sized(buf, np.cumsum(lengths) - lengths, lengths, msgtype, field, store)
 
 
 def header_stamp_ns(header) -> int:
@@ -156,17 +199,10 @@ def decode_one(raw: bytes, msgtype: str, field: str, store) -> tuple[int, float]
     return stamp, float(values[0]) if len(values) else math.nan
 
 
-def column(rows: np.ndarray, offset: int, dtype: str) -> np.ndarray:
-    """One little-endian field of every row, as a copy (read through a strided, unaligned view:
-    rows need only have contiguous bytes).
-    """
-    return rows[:, offset:offset + np.dtype(dtype).itemsize].view(dtype)[:, 0].copy()
-
-
 class MessageDecoder:
     """``header.stamp`` [ns] and float fields of single serialized messages of one type, as the
     live nodes take them (rclpy ``raw=True``): the layout is worked out once per byte length by
-    the rules of ``decode_rows`` (``_Shape``) and then read with ``struct``; a message whose
+    the rules of ``decode_at`` (``_Shape``) and then read with ``struct``; a message whose
     length fields differ from its layout's, a big-endian one or one the walk cannot follow goes
     through ``deserialize(raw)`` (a message object: rclpy's ``deserialize_message`` live, raising
     for damaged bytes). Bytes after the last field are allowed (rclpy leaves up to 8 after an empty

@@ -108,6 +108,9 @@ class Samples:
 
 
 BATCH_MESSAGES = 40_000   # messages decoded and paired at a time (about 10 s of the inputs): bounded memory
+# MCAP chunk bytes (uncompressed) decoded at a time: the Python paid per run is small beside its
+# messages, and a run is still in the CPU's cache between its passes (indexes, headers, fields)
+MCAP_RUN_BYTES = 4 << 20
 
 
 def read_recording(path: str | Path, service: ServiceParams | None = None,
@@ -343,6 +346,14 @@ def _decode_batch(cids: np.ndarray, raws, fields, store):
     return cids, decoded
 
 
+def _to_reader(own) -> np.ndarray:
+    """Storage connection id -> the reader's connection id, from ``own`` ({storage id: reader connection})."""
+    to_reader = np.zeros(max(own) + 1, dtype=np.int64)
+    for x, c in own.items():
+        to_reader[x] = c.id
+    return to_reader
+
+
 def _sqlite_batches(storage, own, fields, store):
     """The rows rosbags' ``Sqlite3Reader.messages`` yields (by log time, ties in row order: the
     timestamp index's own order), about ``BATCH_MESSAGES`` at a time: read from the file's pages
@@ -350,9 +361,7 @@ def _sqlite_batches(storage, own, fields, store):
     index walk), and through SQLite (``_sqlite_queried``) from where the pages are not as rosbag2
     writes them, if anywhere.
     """
-    to_reader = np.zeros(max(own) + 1, dtype=np.int64)
-    for x, c in own.items():
-        to_reader[x] = c.id
+    to_reader = _to_reader(own)
     wanted = max(sum(c.msgcount for c in own.values()), 1)      # metadata.yaml's counts
     pages, after = storage.message_pages(), None
     if pages is not None:
@@ -362,7 +371,7 @@ def _sqlite_batches(storage, own, fields, store):
             for topics, starts, lengths in pages.batches(read, BATCH_MESSAGES * int(pages.item_cells.sum()) // wanted
                                                          + 1):
                 if len(topics):
-                    yield _decoded_at(pages.bytes.u8, to_reader[topics], starts, lengths, fields, store)
+                    yield _decoded_at(pages.bytes, to_reader[topics], starts, lengths, fields, store)
             return
         except sqlite_file.Unread as e:
             after = e.after
@@ -394,15 +403,17 @@ def _sqlite_queried(storage, own, to_reader, wanted, fields, store, after):
         starts = np.cumsum(lengths) - lengths
         if len(cids) != len(lengths) or starts[-1] + lengths[-1] != len(data):
             raise RecordingError(f"storage '{storage.path}': messages table not read whole")
-        yield _decoded_at(np.frombuffer(data, dtype=np.uint8), cids, starts, lengths, fields, store)
+        yield _decoded_at(cdr.Buffer(np.frombuffer(data, dtype=np.uint8)), cids, starts, lengths, fields, store)
 
 
 def _decoded_at(buf, cids, starts, sizes, fields, store):
-    """(``cids``, {id: (stamps, values)}) of the messages at ``buf[start:start + size]`` of the connections ``cids``."""
+    """(``cids``, {id: (stamps, values)}) of the messages at ``starts`` (``sizes`` bytes each) of
+    ``buf`` (a ``cdr.Buffer``) of the connections ``cids``.
+    """
     decoded = {}
     for cid in np.unique(cids).tolist():
         at = cids == cid
-        decoded[cid] = _decode_records(buf, starts[at], sizes[at], *fields[cid], store)
+        decoded[cid] = cdr.decode_sized(buf, starts[at], sizes[at], *fields[cid], store)
     return cids, decoded
 
 
@@ -416,21 +427,12 @@ def _topic_filter(ids: list[int]) -> str:
     return f"topic_id IN ({','.join(map(str, ids))})"
 
 
-def _decode_records(buf, starts, sizes, msgtype, field, store):
-    """(stamps, values) of the messages at ``buf[start:start + size]``, decoded a byte length at a time."""
-    if len(sizes) and sizes[0] == sizes[-1] and (sizes == sizes[0]).all():
-        return cdr.decode_rows(_records(buf, starts, int(sizes[0])), msgtype, field, store)
-    st, val = np.empty(len(starts), dtype=np.int64), np.empty(len(starts))
-    for size in np.unique(sizes).tolist():
-        at = sizes == size
-        st[at], val[at] = cdr.decode_rows(_records(buf, starts[at], size), msgtype, field, store)
-    return st, val
-
-
 def _mcap_batches(storage, own, fields, store):
-    """One batch per MCAP chunk, in rosbags' order: by log time, ties in file order."""
-    from rosbags.rosbag2.storage_mcap import decompress, msgsrc, read_exact
-
+    """Batches of the messages of ``own`` channels in rosbags' order (by log time, ties in file
+    order), each a run of MCAP chunks of about ``MCAP_RUN_BYTES``: what is paid per batch in
+    Python is then paid per few chunks, not per chunk (rosbag2's 768 KiB chunk of a seven-topic
+    rig recording holds ~1 000 input messages).
+    """
     chunks = sorted((c for c in storage.chunks if any(c.channel_count.get(cid, 0) for cid in own)),
                     key=lambda c: c.chunk_start_offset)
     if any(a.message_end_time > b.message_start_time for a, b in zip(chunks, chunks[1:])):
@@ -438,75 +440,90 @@ def _mcap_batches(storage, own, fields, store):
         yield from _list_batches(((own[c.id].id, raw) for c, _, raw in storage.messages(
             [x for x in storage.connections if x.id in own])), fields, store)
         return
-    bio = storage.bio
+    if not chunks:
+        return
+    with open(storage.path, "rb") as f:   # the map outlives the file object, and the arrays made of it
+        file = cdr.Buffer(np.frombuffer(mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ), dtype=np.uint8))
+    run, n = [], 0
     for chunk in chunks:
-        index = {cid: _message_index(bio, chunk, cid) for cid in own if chunk.channel_count.get(cid, 0)}
-        bio.seek(chunk.chunk_start_offset + 9 + 24)
-        crc = int.from_bytes(read_exact(bio, 4), "little")
-        bio.seek(chunk.chunk_start_offset + 9 + 40 + len(chunk.compression))
-        data = decompress(read_exact(bio, chunk.compressed_size), chunk.compression, chunk.uncompressed_size, crc)
-        batch = _chunk_batch(np.frombuffer(data, dtype=np.uint8), chunk, index, own, fields, store)
-        if batch is None:   # index and data disagree: rosbags' own reading of the chunk
-            msgs = msgsrc(chunk, own, chunk.message_start_time, chunk.message_end_time + 1, bio)
-            yield from _list_batches(((m.connection.id, m.data) for m in msgs if m.connection), fields, store)
-        else:
-            yield batch
+        run.append(chunk)
+        n += chunk.uncompressed_size
+        if n >= MCAP_RUN_BYTES or chunk is chunks[-1]:
+            yield from _chunks_read(storage, file, run, own, fields, store)
+            run, n = [], 0
 
 
-def _message_index(bio, chunk, cid):
-    """(log times, offsets in the uncompressed chunk) of one channel's messages, or None if the
-    record is not the channel's message index.
+def _chunks_read(storage, file, chunks, own, fields, store):
+    """A run of chunks as one batch (``_chunk_batch``) or, where an index does not describe its
+    chunk's data, chunk by chunk, rosbags scanning the chunk that disagrees.
     """
-    from rosbags.rosbag2.storage_mcap import read_exact
+    from rosbags.rosbag2.storage_mcap import msgsrc
 
-    offset = chunk.message_index_offsets.get(cid)
-    if offset is None:
-        return None
-    bio.seek(offset)
-    head = read_exact(bio, 15)
-    if head[0] != 0x07 or int.from_bytes(head[9:11], "little") != cid:
-        return None
-    size = int.from_bytes(head[11:15], "little")
-    pairs = np.frombuffer(read_exact(bio, size), dtype="<u8").reshape(-1, 2)
-    return pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+    batch = _chunk_batch(file, chunks, own, fields, store)
+    if batch is not None:
+        yield batch
+    elif len(chunks) > 1:
+        for chunk in chunks:
+            yield from _chunks_read(storage, file, [chunk], own, fields, store)
+    else:
+        (chunk,) = chunks
+        msgs = msgsrc(chunk, own, chunk.message_start_time, chunk.message_end_time + 1, storage.bio)
+        yield from _list_batches(((m.connection.id, m.data) for m in msgs if m.connection), fields, store)
 
 
-def _chunk_batch(buf, chunk, index, own, fields, store):
-    """A chunk's messages of ``own`` channels decoded from their index, or None where the index
-    does not describe the data (then rosbags scans the chunk).
+def _chunk_batch(file, chunks, own, fields, store):
+    """The messages of ``own`` channels in a run of ``chunks`` of the mapped MCAP ``file`` (a
+    ``cdr.Buffer``), found from the chunks' message indexes and decoded where they lie (in the
+    file itself when the chunks are stored uncompressed), or None where an index does not
+    describe its chunk's data (opcode, channel, log time, bounds).
     """
-    if any(v is None for v in index.values()):
+    from rosbags.rosbag2.storage_mcap import decompress
+
+    # each chunk record: opcode, length (9 bytes), start and end time, uncompressed size (24), crc (4),
+    # compression (4 + its length), compressed size (8), then the records
+    data_at = [c.chunk_start_offset + 9 + 40 + len(c.compression) for c in chunks]
+    crcs = [int.from_bytes(file.u8[c.chunk_start_offset + 9 + 24:c.chunk_start_offset + 9 + 28], "little")
+            for c in chunks]
+    data = [decompress(file.u8[at:at + c.compressed_size], c.compression, c.uncompressed_size, crc)
+            for c, at, crc in zip(chunks, data_at, crcs)]
+    if any(c.compression for c in chunks):
+        buf = cdr.Buffer(np.frombuffer(b"".join(data), dtype=np.uint8))
+        base = np.cumsum([c.uncompressed_size for c in chunks]) - np.array([c.uncompressed_size for c in chunks])
+    else:
+        buf, base = file, np.array(data_at)
+    # message indexes (opcode 7, length, channel id (2), bytes of (log time, offset) pairs (4), the pairs)
+    listed = [(j, cid, c.message_index_offsets.get(cid)) for j, c in enumerate(chunks) for cid in own
+              if c.channel_count.get(cid, 0)]
+    if any(at is None for _, _, at in listed):
         return None
-    per = []
-    for cid, (times, offsets) in index.items():
-        order = np.lexsort((offsets, times))
-        times, offsets = times[order], offsets[order]
-        if len(offsets) == 0 or offsets.min() < 0 or offsets.max() + 31 > len(buf):
-            return None
-        head = _records(buf, offsets, 31)
-        length = cdr.column(head, 1, "<u8").astype(np.int64)
-        if (np.any(head[:, 0] != 0x05) or np.any(length < 22) or np.any(offsets + 9 + length > len(buf))
-                or np.any(cdr.column(head, 9, "<u2") != cid)
-                or np.any(cdr.column(head, 15, "<u8").astype(np.int64) != times)
-                or times[0] < chunk.message_start_time or times[-1] > chunk.message_end_time):
-            return None
-        st, val = _decode_records(buf, offsets + 31, length - 22, *fields[own[cid].id], store)
-        per.append((times, offsets, np.full(len(times), own[cid].id), st, val))
-    times, offsets, cids = (np.concatenate([p[i] for p in per]) for i in range(3))
-    return cids[np.lexsort((offsets, times))], {p[2][0]: (p[3], p[4]) for p in per}
-
-
-def _records(buf, offsets, size):
-    """Bytes [offset, offset + size) of each record, as rows: a strided view when
-    the records are evenly spaced (a recorder writing fixed-size messages in turn), else a copy
-    (rows taken from the view of every size-byte window of ``buf``: one index per record, not
-    one per byte).
-    """
-    as_strided = np.lib.stride_tricks.as_strided
-    step = int(offsets[1] - offsets[0]) if len(offsets) > 1 else size
-    if step > 0 and np.all(np.diff(offsets) == step):
-        return as_strided(buf[int(offsets[0]):], shape=(len(offsets), size), strides=(step, 1), writeable=False)
-    return as_strided(buf, shape=(len(buf) - size + 1, size), strides=(1, 1), writeable=False)[offsets]
+    j, cid, at = (np.array(x, dtype=np.int64) for x in zip(*listed))
+    if at.max() + 15 > len(file.u8):
+        return None
+    size = file.views[4][at + 11].astype(np.int64)
+    if (np.any(file.u8[at] != 0x07) or np.any(file.views[2][at + 9] != cid) or np.any(size == 0)
+            or np.any(size % 16) or np.any(at + 15 + size > len(file.u8))):
+        return None
+    count = size // 16
+    pair = np.repeat(at + 15 - 16 * (np.cumsum(count) - count), count) + 16 * np.arange(int(count.sum()))
+    times, offsets = (file.views[8][pair + k].astype(np.int64) for k in (0, 8))
+    chunk, channel = np.repeat(j, count), np.repeat(cid, count)
+    # each message record: opcode 5, length (8), channel id (2), sequence (4), log and publish time (16), data
+    end = np.array([c.uncompressed_size for c in chunks])[chunk]
+    if offsets.min() < 0 or np.any(offsets + 31 > end):
+        return None
+    # by chunk, then log time, ties in file order; the headers gathered in that order, which is the
+    # file's in a recording written as messages arrive: memory read forwards, not channel by channel
+    order = np.lexsort((offsets, times, chunk))
+    at, times, chunk, channel, end = (x[order] for x in (base[chunk] + offsets, times, chunk, channel, end))
+    head = cdr.rows_at(buf.u8, at, 31)
+    length = cdr.column(head, 1, "<u8").astype(np.int64)
+    if (np.any(head[:, 0] != 0x05) or np.any(length < 22) or np.any(at - base[chunk] + 9 + length > end)
+            or np.any(cdr.column(head, 9, "<u2") != channel)
+            or np.any(cdr.column(head, 15, "<u8").astype(np.int64) != times)
+            or np.any(times < np.array([c.message_start_time for c in chunks])[chunk])
+            or np.any(times > np.array([c.message_end_time for c in chunks])[chunk])):
+        return None
+    return _decoded_at(buf, _to_reader(own)[channel], at + 31, length - 22, fields, store)
 
 
 def write_recording(path: str | Path, signals: dict[str, np.ndarray], storage: str = "mcap",

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .cdr import Buffer
+
 MESSAGE_COLUMNS = ["id", "topic_id", "timestamp", "data"]      # rosbag2's messages table, in its order
 _TABLE_LEAF, _TABLE_INTERIOR, _INDEX_LEAF, _INDEX_INTERIOR = 0x0D, 0x05, 0x0A, 0x02
 _WIDTHS = np.full(256, -1, dtype=np.int64)   # serial type -> bytes of its integer, -1 if not an integer
@@ -46,22 +48,16 @@ def roots(db) -> tuple[int, int] | None:
     return None
 
 
-class _Bytes:
-    """Big-endian integers at any offsets of a file's bytes ``buf`` (uint8), each gathered at once
-    through a view of every offset as the integer type (numpy's fancy indexing is fastest on 1-D).
-    """
-
-    def __init__(self, buf: np.ndarray):
-        self.u8 = buf
-        self._views = {n: np.ndarray((len(buf) - n + 1,), f"<u{n}", buffer=buf, strides=(1,)) for n in (2, 4, 8)}
+class _Bytes(Buffer):
+    """Big-endian integers at any offsets of a file's bytes (uint8), each gathered at once."""
 
     def uint(self, pos, n: int) -> np.ndarray:
         """Unsigned ``n``-byte (1, 2, 4) integers at ``pos`` (int64)."""
-        return (self.u8[pos] if n == 1 else self._views[n][pos].byteswap()).astype(np.int64)
+        return (self.u8[pos] if n == 1 else self.views[n][pos].byteswap()).astype(np.int64)
 
     def little32(self, pos) -> np.ndarray:
         """The four bytes at ``pos``, the first lowest (uint32)."""
-        return self._views[4][pos]
+        return self.views[4][pos]
 
     def integers(self, pos, types, widths) -> np.ndarray:
         """Two's-complement integers of serial ``types`` (``widths``: their bytes) at ``pos``: the
@@ -77,7 +73,7 @@ class _Bytes:
         elif top == 1:
             value = self.u8[pos].view(np.int8).astype(np.int64)
         else:
-            value = self._views[top][pos].byteswap().view(f"<i{top}").astype(np.int64)
+            value = self.views[top][pos].byteswap().view(f"<i{top}").astype(np.int64)
         if widths.min() == top:
             return value
         return np.where(widths == 0, types == 9, value >> (8 * (top - widths)))
