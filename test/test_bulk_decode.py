@@ -346,3 +346,35 @@ def test_sqlite_pages_are_sqlites_rows(tmp_path, monkeypatch, big_on):
         assert big_on != 2 and got == want
     monkeypatch.setattr(recordings, "BATCH_MESSAGES", 700)
     assert_bulk_reading_is_rosbags(path)
+
+
+def test_sqlite_integers_and_varints_to_the_last_byte():
+    """Big-endian integers and SQLite varints read at once (8 bytes from each offset) are the bytes'
+    own, at every offset of a buffer up to its last bytes (past which nothing is read).
+    """
+    from eha_fdd.io import sqlite_file
+
+    raw = np.random.default_rng(7).integers(0, 256, 64, dtype=np.uint8)
+    raw[40:49] = 0xFF                    # a 9-byte varint
+    b = sqlite_file._Bytes(raw)
+    data = raw.tobytes()
+    types = np.array([1, 2, 3, 4, 5, 6, 8, 9])
+    widths = sqlite_file._WIDTHS[types]
+    for pos in range(len(raw)):
+        fits = pos + widths <= len(raw)
+        got = b.integers(np.full(fits.sum(), pos), types[fits], widths[fits])
+        want = [int.from_bytes(data[pos:pos + w], "big", signed=True) if w else int(t == 9)
+                for t, w in zip(types[fits], widths[fits])]
+        assert got.tolist() == want
+        value, n = 0, 0
+        while n < 9 and pos + n < len(raw):
+            byte = data[pos + n]
+            n += 1
+            value = (value << 8 | byte) if n == 9 else (value << 7 | byte & 0x7F)
+            if n < 9 and byte < 0x80:
+                break
+        else:
+            if n < 9:
+                continue                  # runs past the end: not a varint
+        got, end = b.varint(np.array([pos]))
+        assert (int(got[0]) & (2**64 - 1), int(end[0])) == (value & (2**64 - 1), pos + n)

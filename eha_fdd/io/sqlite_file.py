@@ -59,33 +59,38 @@ class _Bytes(Buffer):
         """The four bytes at ``pos``, the first lowest (uint32)."""
         return self.views[4][pos]
 
+    def word(self, pos) -> np.ndarray:
+        """The 8 bytes from each ``pos``, the first highest (uint64; bytes past the file's end read as 0):
+        one gather for every field (at most 8 bytes) or varint byte that starts at ``pos``.
+        """
+        last = len(self.u8) - 8
+        if not len(pos) or pos.max() <= last:
+            return self.views[8][pos].byteswap()
+        safe = np.minimum(pos, last)
+        return self.views[8][safe].byteswap() << (8 * (pos - safe)).astype(np.uint64)
+
     def integers(self, pos, types, widths) -> np.ndarray:
-        """Two's-complement integers of serial ``types`` (``widths``: their bytes) at ``pos``: the
-        widest read from every row, the narrower ones its first bytes (what follows a field in a
-        cell is more of the cell).
+        """Two's-complement integers of serial ``types`` (``widths``: their bytes) at ``pos``: each
+        field's bytes at the top of its word, shifted down with their sign.
         """
         top = int(widths.max(initial=0))
         if top == 0:
             return (types == 9).astype(np.int64)
-        if top in (3, 6):   # a 2- or 4-byte part and the rest, not reading past the field
-            high = self.integers(pos, types, np.full(len(pos), top - 2 if top == 6 else 2))
-            value = (high << (8 * (top - 4 if top == 6 else 1))) | self.uint(pos + (4 if top == 6 else 2), top // 3)
-        elif top == 1:
-            value = self.u8[pos].view(np.int8).astype(np.int64)
-        else:
-            value = self.views[top][pos].byteswap().view(f"<i{top}").astype(np.int64)
+        word = self.word(pos).view(np.int64)
         if widths.min() == top:
-            return value
-        return np.where(widths == 0, types == 9, value >> (8 * (top - widths)))
+            return word >> (8 * (8 - top))
+        return np.where(widths == 0, types == 9, word >> (8 * (8 - np.maximum(widths, 1))))
 
     def varint(self, pos) -> tuple[np.ndarray, np.ndarray]:
         """Varints (1-9 bytes, big-endian, 7 bits a byte but the ninth's 8) at ``pos``, and the offsets after them."""
-        b = self.u8[pos].astype(np.int64)
+        word = self.word(pos)
+        b = (word >> np.uint64(56)).astype(np.int64)
         value, more, end = b & 0x7F, b >= 0x80, pos + 1
         for k in range(1, 9):
             if not more.any():
                 break
-            b = self.u8[np.where(more, pos + k, pos)].astype(np.int64)
+            b = (((word >> np.uint64(56 - 8 * k)) & np.uint64(0xFF)).astype(np.int64) if k < 8
+                 else self.u8[np.where(more, pos + k, pos)].astype(np.int64))
             value = np.where(more, (value << 8) | b if k == 8 else (value << 7) | (b & 0x7F), value)
             end += more
             more &= (b >= 0x80) & (k < 8)
@@ -218,9 +223,17 @@ class MessagePages:
         """(topic ids, data offsets, data lengths) of the rows ``rowids`` (logged at ``times``) of ``topics``."""
         b = self.bytes
         lo, hi = np.searchsorted(self.leaf_first, [rowids.min(), rowids.max()], side="right") - 1
-        leaf = lo + np.searchsorted(self.leaf_first[lo:hi + 1], rowids, side="right") - 1
+        if lo < 0:
+            raise Unread(None, "timestamp index: a row id the table does not hold")
+        first = self.leaf_first[lo:hi + 1]
+        if rowids[-1] - rowids[0] == len(rowids) - 1 and np.all(np.diff(rowids) == 1):
+            # the index in row order (rows inserted as they were logged): the leaves' runs of rows
+            runs = np.diff(np.clip(np.append(first, rowids[-1] + 1), rowids[0], None))
+            leaf = np.repeat(np.arange(lo, hi + 1), runs)
+        else:
+            leaf = lo + np.searchsorted(first, rowids, side="right") - 1
         k = rowids - self.leaf_first[leaf]
-        if lo < 0 or np.any(k >= self.leaf_cells[leaf]):
+        if np.any(k >= self.leaf_cells[leaf]):
             raise Unread(None, "timestamp index: a row id the table does not hold")
         cells = self.leaf_base[leaf] + b.uint(self.leaf_pointers[leaf] + 2 * k, 2)
         size, record = b.varint(cells)
