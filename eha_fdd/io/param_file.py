@@ -9,10 +9,9 @@ of ``core.params`` and ``bench.params``, with one-line errors naming the file or
 from __future__ import annotations
 
 import dataclasses
+import functools
 import re
 from pathlib import Path
-
-import yaml
 
 from .. import contract
 from ..bench.params import BenchParams, LiveBenchParams, ScenarioParams
@@ -22,14 +21,21 @@ from ..core.spec import ParameterError, iter_fields, split_sections
 SECTIONS = {"bench": BenchParams, "scenario": ScenarioParams, "live": LiveBenchParams}
 
 
-class _RosYamlLoader(yaml.SafeLoader):
-    """YAML 1.1 reads 2e5 (no decimal point) as a string; ROS 2's parser (strtod) reads a double."""
+@functools.cache
+def _ros_yaml_loader():
+    """A PyYAML safe loader reading 2e5 (no decimal point) as ROS 2's parser (strtod) does, a
+    double, not as YAML 1.1's string; PyYAML imported only to read a file (~30 ms of start-up).
+    """
+    import yaml
 
+    class RosYamlLoader(yaml.SafeLoader):
+        pass
 
-_RosYamlLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"))
+    RosYamlLoader.add_implicit_resolver(
+        "tag:yaml.org,2002:float",
+        re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+        list("-+0123456789"))
+    return RosYamlLoader
 
 
 def section_matches(key: str, fqn: str) -> bool:
@@ -63,9 +69,11 @@ def read_parameter_file(path: str | Path, node_names: tuple[str, ...], namespace
     Sections for other nodes are ignored, as ROS 2 does. Raises ParameterError with
     the file name on anything malformed.
     """
+    import yaml
+
     path = Path(path)
     try:
-        doc = yaml.load(path.read_text(), Loader=_RosYamlLoader)
+        doc = yaml.load(path.read_text(), Loader=_ros_yaml_loader())
     except FileNotFoundError:
         raise ParameterError(f"parameter file '{path}': not found") from None
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
@@ -168,6 +176,8 @@ def _doc(obj) -> str:
 
 
 def _value_text(value) -> str:
+    import yaml
+
     text = yaml.safe_dump(value, default_flow_style=True, width=1000).strip()
     return text[:-3].strip() if text.endswith("...") else text
 
