@@ -282,11 +282,8 @@ def assert_bulk_reading_is_rosbags(path):
         wanted = [c for c in reader.connections if c.topic in REQUIRED]
         fields = {c.id: REQUIRED[c.topic] for c in wanted}
         got = []
-        for cids, decoded in recordings._decoded_batches(reader, wanted, fields, STORE):
-            seen = dict.fromkeys(decoded, 0)
-            for cid in cids.tolist():
-                got.append((cid, int(decoded[cid][0][seen[cid]]), float(decoded[cid][1][seen[cid]])))
-                seen[cid] += 1
+        for cids, stamps, values in recordings._decoded_batches(reader, wanted, fields, STORE):
+            got += zip(cids.tolist(), stamps.tolist(), values.tolist())
     assert [(c, s) for c, s, _ in got] == [(c, s) for c, s, _ in want]
     np.testing.assert_array_equal([v for *_, v in got], [v for *_, v in want])
 

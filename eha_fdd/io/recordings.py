@@ -11,7 +11,6 @@ import itertools
 import json
 import math
 import mmap
-import operator
 import sqlite3
 import urllib.parse
 from collections.abc import Iterator
@@ -249,19 +248,14 @@ def _paired(path, service, plausibility, with_force):
             if with_force and fconn is not None and fconn.msgtype == contract.LOAD_FORCE.msgtype:
                 fields[fconn.id] = (fconn.msgtype, contract.LOAD_FORCE.field)
             wanted = [c for c in reader.connections if c.id in fields]
-            counts = dict.fromkeys(fields, 0)
+            counts = np.zeros(max(fields) + 1, dtype=np.int64)   # messages read, by connection id
             part = np.full(max(fields) + 1, -1)        # connection id -> index of the input it carries
             for i, t in enumerate(REQUIRED):
                 part[by_topic[t].id] = i
             shown = bar(total=sum(c.msgcount for c in wanted), desc=f"read {path.name}", unit="msg")
-            for cids, decoded in _coalesced(_decoded_batches(reader, wanted, fields, store)):
-                n = len(cids)
-                shown.update(n)
-                stamps, values = np.empty(n, dtype=np.int64), np.empty(n)
-                for cid, (st, val) in decoded.items():
-                    at = cids == cid
-                    stamps[at], values[at] = st, val
-                    counts[cid] += len(st)
+            for cids, stamps, values in _coalesced(_decoded_batches(reader, wanted, fields, store)):
+                shown.update(len(cids))
+                counts += np.bincount(cids, minlength=len(counts))
                 index = part[cids]
                 is_part = index >= 0
                 released = pairer.add_many(stamps[is_part], index[is_part], values[is_part])
@@ -297,17 +291,12 @@ def _coalesced(batches):
 
 
 def _joined(batches):
-    if len(batches) == 1:
-        return batches[0]
-    cids = np.concatenate([b[0] for b in batches])
-    decoded = {cid: tuple(np.concatenate([b[1][cid][k] for b in batches if cid in b[1]]) for k in range(2))
-               for cid in {c for b in batches for c in b[1]}}
-    return cids, decoded
+    return batches[0] if len(batches) == 1 else tuple(np.concatenate([b[k] for b in batches]) for k in range(3))
 
 
 def _decoded_batches(reader, wanted, fields, store):
-    """(connection ids in log order, {id: (stamps, values) in that order}) per batch, in the
-    order ``reader.messages`` yields them. MCAP chunks are read straight from their message
+    """(connection ids, stamps, values) of the messages in log order, per batch, in the order
+    ``reader.messages`` yields them. MCAP chunks are read straight from their message
     indexes, SQLite3 rows in bulk through the standard library's sqlite3; message-compressed
     bags, and any chunk whose index does not match its data, through ``rosbags``.
     """
@@ -338,12 +327,9 @@ def _list_batches(messages, fields, store):
 
 def _decode_batch(cids: np.ndarray, raws, fields, store):
     """Messages (raw bytes, in log order) of the connections ``cids``, decoded per connection."""
-    decoded = {}
-    for cid in np.unique(cids).tolist():
-        at = np.flatnonzero(cids == cid)
-        mine = (raws[at[0]],) if len(at) == 1 else operator.itemgetter(*at)(raws)
-        decoded[cid] = cdr.decode_many(mine, *fields[cid], store)
-    return cids, decoded
+    lengths = np.fromiter(map(len, raws), dtype=np.int64, count=len(raws))
+    buf = cdr.Buffer(np.frombuffer(b"".join(raws), dtype=np.uint8))
+    return _decoded_at(buf, cids, np.cumsum(lengths) - lengths, lengths, fields, store)
 
 
 def _to_reader(own) -> np.ndarray:
@@ -407,14 +393,15 @@ def _sqlite_queried(storage, own, to_reader, wanted, fields, store, after):
 
 
 def _decoded_at(buf, cids, starts, sizes, fields, store):
-    """(``cids``, {id: (stamps, values)}) of the messages at ``starts`` (``sizes`` bytes each) of
-    ``buf`` (a ``cdr.Buffer``) of the connections ``cids``.
+    """(``cids``, stamps, values) of the messages at ``starts`` (``sizes`` bytes each) of ``buf``
+    (a ``cdr.Buffer``), in their order, of the connections ``cids`` (all of ``fields``).
     """
-    decoded = {}
-    for cid in np.unique(cids).tolist():
+    stamps, values = np.empty(len(cids), dtype=np.int64), np.empty(len(cids))
+    for cid, (msgtype, field) in fields.items():
         at = cids == cid
-        decoded[cid] = cdr.decode_sized(buf, starts[at], sizes[at], *fields[cid], store)
-    return cids, decoded
+        if at.any():
+            stamps[at], values[at] = cdr.decode_sized(buf, starts[at], sizes[at], msgtype, field, store)
+    return cids, stamps, values
 
 
 def _topic_filter(ids: list[int]) -> str:
