@@ -129,8 +129,8 @@ def decode_at(buf: Buffer, starts: np.ndarray, size: int, msgtype: str, field: s
         ok = (rows[:, 0] == _LE[0]) & (rows[:, 1] == _LE[1])
         for offset, length in shape.lengths:
             ok &= column(rows, offset, "<u4") == length
-        if shape.text:
-            ok &= rows[:, shape.text].max(axis=1) < 0x80
+        for offset, high_bits in _text_words(shape.text, size):   # ASCII: no high bit set
+            ok &= (column(rows, offset, "<u8") & high_bits) == 0
         good = rows if ok.all() else rows[ok]
         stamps[ok] = (column(good, shape.stamp, "<i4").astype(np.int64) * 1_000_000_000
                       + column(good, shape.stamp + 4, "<u4"))
@@ -138,6 +138,19 @@ def decode_at(buf: Buffer, starts: np.ndarray, size: int, msgtype: str, field: s
     for k in np.flatnonzero(~ok).tolist():
         stamps[k], values[k] = decode_one(rows[k].tobytes(), msgtype, field, store)
     return stamps, values
+
+
+def _text_words(text: list[int], size: int) -> list[tuple[int, np.uint64]]:
+    """(offset, the high bits of the ``text`` bytes in it) of 8-byte words of a ``size``-byte
+    message covering its ``text`` offsets: a field a word, not a byte, checked per message.
+    """
+    words: list[tuple[int, int]] = []
+    for p in sorted(text):
+        if not words or p >= words[-1][0] + 8:
+            words.append((max(min(p, size - 8), 0), 0))
+        offset, mask = words[-1]
+        words[-1] = offset, mask | 0x80 << 8 * (p - offset)
+    return [(offset, np.uint64(mask)) for offset, mask in words]
 
 
 def rows_at(u8: np.ndarray, starts: np.ndarray, size: int) -> np.ndarray:
