@@ -118,7 +118,7 @@ DISTURBANCE_LAYOUTS = {
         ("wrench.torque.y", "demand_push_long_n", "N",
          "long demand push: disturbance change over cusum_long_window_s along the demand's change (method cusum)"),
         ("wrench.torque.z", "demand_push_n", "N",
-         "demand push: disturbance change over the force window along the demand's change (method cusum)")),
+         "demand push: disturbance change over cusum_window_s along the demand's change (method cusum)")),
 }
 
 

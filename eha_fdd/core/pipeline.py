@@ -53,11 +53,11 @@ class CusumSpec(NamedTuple):
 
 
 # Method cusum's CUSUMs of the demand push over three spans, ORed by the latch, each threshold for
-# its share of the target false-alarm rate (studies.false_alarms.share_hours): the force window for
-# rigid locks, a long span for those that build force slower (compliant, slipping), a short one for
-# the first tens of ms (the spans and drifts: DetectionParams).
+# its share of the target false-alarm rate (studies.false_alarms.share_hours): a span of its own
+# (not method stall's force window) for rigid locks, a long span for those that build force slower
+# (compliant, slipping), a short one for the first tens of ms (the spans and drifts: DetectionParams).
 CUSUMS = (
-    CusumSpec("demand_push_n", "stall_force_window_s", "cusum_drift_n", "cusum_n_s", "cusum_threshold_n_s"),
+    CusumSpec("demand_push_n", "cusum_window_s", "cusum_drift_n", "cusum_n_s", "cusum_threshold_n_s"),
     CusumSpec("demand_push_long_n", "cusum_long_window_s", "cusum_long_drift_n", "cusum_long_n_s",
               "cusum_long_threshold_n_s"),
     CusumSpec("demand_push_short_n", "cusum_short_window_s", "cusum_short_drift_n", "cusum_short_n_s",
