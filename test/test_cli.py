@@ -324,8 +324,9 @@ def test_calibrate_thresholds_are_factor_times_max_indicator(bags, replays, work
 def test_calibrate_sets_every_cusum_threshold_for_its_share_of_the_target(bags, work, capsys):
     """--target-hours: each of method cusum's k CUSUMs gets the threshold its own excursions' tail
     gives for one false alarm in k x the target hours (their OR: one in the target). Drifts of
-    100 N (50 N for the 40 ms one, whose push stays under 94 N there) give each CUSUM some 40
-    excursions on the free case 2 (none at the default drifts). In
+    100 N (30 N for the 20 ms one, whose push stays under 52 N there) give each CUSUM some 40
+    excursions on the free case 2 (none at the default drifts); the long span is 0.4 s here, as a
+    0.5 s one spans whole periods of case 2's 2 Hz sine and its push is hardly ever signed. In
     this process: the console script runs the installed package, not this checkout.
     """
     from eha_fdd.app.cli import main as cli
@@ -333,7 +334,8 @@ def test_calibrate_sets_every_cusum_threshold_for_its_share_of_the_target(bags, 
     from eha_fdd.studies.false_alarms import CUSUMS, TailFit, excursion_maxima
 
     paths, _ = bags
-    drifts = {"detection": {"cusum_drift_n": 100.0, "cusum_long_drift_n": 100.0, "cusum_short_drift_n": 50.0}}
+    drifts = {"detection": {"cusum_drift_n": 100.0, "cusum_long_drift_n": 100.0, "cusum_short_drift_n": 30.0,
+                            "cusum_long_window_s": 0.4}}
     params = write_params(work / "low-drifts.yaml", drifts)
     out = work / "cusum.yaml"
     assert cli(["calibrate", str(paths["c2"]), "--out", str(out), "--params-file", str(params),
