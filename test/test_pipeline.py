@@ -243,12 +243,13 @@ def test_cusum_method_flags_on_each_of_its_cusums_alone():
     d = DetectionParams(method="cusum", warmup_s=0.0)
     assert [c.threshold for c in CUSUMS] == ["cusum_threshold_n_s", "cusum_long_threshold_n_s",
                                              "cusum_short_threshold_n_s"]
+    samples = math.ceil(max(getattr(d, c.threshold) for c in CUSUMS)) + 100    # past the highest threshold
     for k, c in enumerate(CUSUMS):
         for over, flags in ((1000.0, True), (0.0, False)):
             ev = Evaluator(d)
             pushes = [0.0] * len(CUSUMS)
             pushes[k] = getattr(d, c.drift) + over
-            out = [ev.step(0.0, 0.0, 0.0, 0.0, 0.0, *pushes) for _ in range(400)]
+            out = [ev.step(0.0, 0.0, 0.0, 0.0, 0.0, *pushes) for _ in range(samples)]
             first = next((i for i, o in enumerate(out) if o.decision.jam), None)
             if not flags:
                 assert first is None and getattr(out[-1], c.g) == 0.0, c.g
