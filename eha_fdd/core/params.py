@@ -217,52 +217,54 @@ class DetectionParams:
         "least move of the lagged reference over a demand push's span that gives it a sign (method cusum)",
         0.0)
     cusum_window_s: float = spec(
-        0.3, "s", "chosen on the development split (jammed seeds 2000-2999, 879 detectable) with every threshold "
-        "from the 7000-run calibration below: windows 20 ms-0.5 s, drifts 0.5-10 kN, 2-4 CUSUMs, the best whose every "
-        "tail two halves of the calibration agree on within 2.5x; p95 after the demand 0.259 s against 0.340 s for "
-        "0.1 / 0.4 s / 40 ms (README, Detection methods)",
+        0.1, "s", "chosen on the development split (jammed seeds 2000-2299) as method stall's force window; a free "
+        "span since session 7: on jammed seeds 2000-2999 (879 detectable) no window 20 ms-0.5 s with a credible tail "
+        "beat it beyond the bootstrap noise (README, Detection methods)",
         "horizon of the demand push: the force change along the demand's change over this span (method cusum)",
         0.001, 10.0)
     cusum_drift_n: float = spec(
-        4750.0, "N", "chosen on the development split with cusum_window_s (README, Detection methods)",
+        2000.0, "N", "chosen on the development split (jammed seeds 2000-2299) with every threshold from the 7000-run "
+        "calibration below: 0.5-3.25 kN detect the same, 2 kN two fewer late than 2.5 kN (README, Detection "
+        "methods); below the 2.35 kN a 2 kN 2 Hz load sine changes by in 0.1 s, so free excursions are many",
         "drift nu subtracted from the demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_threshold_n_s: float = spec(
-        262.8, "N*s", "eha-fdd calibrate's rule (studies.false_alarms: exponential tail on the larger half of the "
+        394.1, "N*s", "eha-fdd calibrate's rule (studies.false_alarms: exponential tail on the larger half of the "
         "CUSUM excursions) on 7000 free randomized bench runs, seeds 10000-16999, cut to the held-out window 17-24 s "
-        "(12.64 armed h; 1844 excursions, tail from 10.7 N*s, scale 20.5 N*s): one false alarm per 3000 h, a third "
+        "(12.64 armed h; 5664 excursions, tail from 10.3 N*s, scale 28.6 N*s): one false alarm per 3000 h, a third "
         "of the 1000 h target's rate, the long and the short CUSUM a third each (README, Detection methods)",
         "threshold h on the CUSUM of the demand push (method cusum; jam when it, the long or the short CUSUM "
         "reaches its threshold); eha-fdd calibrate sets it from nominal recordings for three times a target mean "
         "time between false alarms", 0.0, low_open=True, mutable=("evaluator",))
     cusum_long_window_s: float = spec(
-        0.5, "s", "chosen with cusum_window_s: compliant locks (3e7-1e8 N/m) and friction locks slipping past "
-        "breakaway build force several times slower than a rigid one (README, Detection methods)",
+        0.4, "s", "chosen on the development split (windows 20 ms-0.5 s, drifts 0.5-10 kN): compliant locks "
+        "(5e7-1e8 N/m) and friction locks slipping past breakaway build force several times slower than a rigid "
+        "one; 0.3 s detects 2 fewer (README, Detection methods)",
         "horizon of the long demand push: the force change along the demand's change over this span (method cusum)",
         0.001, 10.0)
     cusum_long_drift_n: float = spec(
-        4500.0, "N", "chosen with cusum_window_s: 4.75 kN detects the same, one fewer late, its tail less certain "
-        "(halves 2.7x against 2.2x; README, Detection methods)",
+        4750.0, "N", "chosen on the development split: 3.5-5 kN detect the same, 4.75 kN the fewest late; "
+        "below 3.5 kN free excursions raise h faster than the locks' evidence (README, Detection methods)",
         "drift nu subtracted from the long demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_long_threshold_n_s: float = spec(
-        506.0, "N*s", "as cusum_threshold_n_s, on the long CUSUM's excursions of the same runs (1489 in all; "
-        "tail from 20.2 N*s, scale 40.2 N*s): one false alarm per 3000 h (README, Detection methods)",
+        344.9, "N*s", "as cusum_threshold_n_s, on the long CUSUM's excursions of the same runs (1367 in all; "
+        "tail from 11.9 N*s, scale 27.8 N*s): one false alarm per 3000 h (README, Detection methods)",
         "threshold on the CUSUM of the long demand push (method cusum; ORed with the others); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
     cusum_short_window_s: float = spec(
-        0.02, "s", "chosen with cusum_window_s: a rigid lock builds kN within tens of ms (README, Detection "
-        "methods)",
+        0.04, "s", "chosen on the development split: a rigid lock builds kN within tens of ms (README, "
+        "Detection methods)",
         "horizon of the short demand push: the force change along the demand's change over this span (method cusum)",
         0.001, 10.0)
     cusum_short_drift_n: float = spec(
-        500.0, "N", "chosen with cusum_window_s: 30 ms / 0.75 kN detects the same, p95 5 ms later (README, "
-        "Detection methods); a low drift with many free excursions and a fitted tail",
+        750.0, "N", "chosen on the development split: the only drift over 40 ms that detects all 266 (0.5 and 1 kN: "
+        "265; README, Detection methods); a low drift with a high h, many free excursions and a fitted tail",
         "drift nu subtracted from the short demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_short_threshold_n_s: float = spec(
-        49.3, "N*s", "as cusum_threshold_n_s, on the short CUSUM's excursions of the same runs (8866 in all; "
-        "tail from 1.34 N*s, scale 3.46 N*s): one false alarm per 3000 h (README, Detection methods)",
+        172.7, "N*s", "as cusum_threshold_n_s, on the short CUSUM's excursions of the same runs (12321 in all; "
+        "tail from 3.7 N*s, scale 11.9 N*s): one false alarm per 3000 h (README, Detection methods)",
         "threshold on the CUSUM of the short demand push (method cusum; ORed with the others); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
 
