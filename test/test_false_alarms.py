@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from eha_fdd.core.residuals import Cusum
-from eha_fdd.studies.false_alarms import (CUSUMS, TailFit, bootstrap_rates, excursion_maxima, fit_cusums,
-                                          observed_rate_per_hour, share_hours)
+from eha_fdd.studies.false_alarms import (CHECK_RANKS, CUSUMS, UNDERSTATES, TailFit, bootstrap_rates, excursion_maxima,
+                                          fit_cusums, observed_rate_per_hour, share_hours)
 from eha_fdd.studies.operating import calibrate_cusum, separation_z
 
 
@@ -134,3 +134,18 @@ def test_the_tail_is_the_larger_half_fitted_once_for_every_cusum():
 def test_separation_z_is_the_per_sample_quantile_of_the_target():
     # one sample in 1000 h at 1 kHz: p = 2.8e-10, z = 6.20
     assert separation_z(1000.0, 1e-3) == pytest.approx(6.2025, abs=1e-3)
+
+
+def test_a_tail_heavier_than_exponential_is_flagged_by_its_own_counts():
+    """The check that sent session 7's 20 ms / 0.5 kN CUSUM back: an exponential over the larger half
+    of Pareto-tailed maxima under-states the counts at their largest excursions; on an exponential
+    sample it does not.
+    """
+    rng = np.random.default_rng(3)
+    hours = 10.0
+    exponential = rng.exponential(5.0, 10000)
+    heavy = rng.pareto(2.5, 10000) * 5.0               # shape +0.4: a power-law tail
+    assert TailFit.fit(exponential, hours).stated_over_counted(exponential) > UNDERSTATES
+    assert TailFit.fit(heavy, hours).stated_over_counted(heavy) < UNDERSTATES
+    few = exponential[:max(CHECK_RANKS) - 1]
+    assert math.isnan(TailFit.fit(few, hours).stated_over_counted(few))

@@ -31,7 +31,7 @@ def main(args) -> int:
     import numpy as np
 
     from ..io import param_file
-    from ..studies.false_alarms import CUSUMS, excursion_maxima, fit_cusums, share_hours
+    from ..studies.false_alarms import CHECK_RANKS, CUSUMS, UNDERSTATES, excursion_maxima, fit_cusums, share_hours
     from ..studies.table import calibrate
     from ..io.progress import bar
     from ..io.replay import replay_whole
@@ -62,9 +62,13 @@ def main(args) -> int:
         if tau_name in fits:
             fit = fits[tau_name]
             taus[tau_name] = fit.threshold(each)
+            ratio = fit.stated_over_counted(maxima[tau_name])
+            warn = (f" WARNING: the tail states only {ratio:.2f} of the rate counted at its {CHECK_RANKS[0]}th/"
+                    f"{CHECK_RANKS[1]}th largest excursion (heavier than exponential): this threshold is likely "
+                    f"too low" if ratio < UNDERSTATES else "")
             notes.append(f"{field}: {len(maxima[tau_name])} excursions in {hours:.3g} h, tail from "
                          f"{fit.start_n_s:.4g} N*s at {fit.start_rate_per_h:.4g}/h, scale {fit.scale_n_s:.4g} N*s "
-                         f"-> {tau_name} {taus[tau_name]:.4g} N*s")
+                         f"-> {tau_name} {taus[tau_name]:.4g} N*s{warn}")
         else:
             taus[tau_name] = getattr(d, tau_name)
             notes.append(f"{field}: {unfit[tau_name]}: {tau_name} kept ({taus[tau_name]:g} N*s)")

@@ -38,6 +38,10 @@ TAIL_FRACTION = 0.5
 # fewer in the tail is no fit
 MIN_TAIL = 5
 
+# the calibration's own counts a tail fit must not under-state by more than 2x (TailFit.stated_over_counted)
+CHECK_RANKS = (10, 30)
+UNDERSTATES = 0.5
+
 # method cusum's CUSUMs: (batch-output field, its threshold's DetectionParams field)
 CUSUMS = LATCH_INPUTS["cusum"]
 
@@ -122,6 +126,18 @@ class TailFit:
     def threshold(self, mean_hours_between: float) -> float:
         """The threshold [N*s] for one false alarm per ``mean_hours_between`` hours."""
         return self.start_n_s + self.scale_n_s * math.log(self.start_rate_per_h * mean_hours_between)
+
+    def stated_over_counted(self, maxima: np.ndarray) -> float:
+        """The smallest ratio of stated to counted rate at the ``CHECK_RANKS`` largest of the
+        ``maxima`` it was fitted to (nan with fewer): below ``UNDERSTATES`` the tail is heavier than
+        the exponential and the threshold too low. The halves of a calibration share such a bias,
+        so only their own counts show it (session 7: a 20 ms CUSUM stating 0.39 of its 10th largest
+        count, held out counted 2-9x above its stated rate).
+        """
+        m = np.sort(np.asarray(maxima, dtype=float))[::-1]
+        if len(m) < max(CHECK_RANKS):
+            return math.nan
+        return float(min(self.rate_per_hour(m[j - 1]) / (j / self.hours) for j in CHECK_RANKS))
 
     def as_dict(self) -> dict:
         return asdict(self)

@@ -28,8 +28,8 @@ from ..core.params import DetectorParams
 from ..core.pipeline import Detector, latch_ratio
 from ..io.progress import bar
 from .evaluation import DEMAND_HORIZON_S, first_demand
-from .false_alarms import (CUSUMS, TailFit, bootstrap_rates, excursion_maxima, fit_cusums, observed_rate_per_hour,
-                           share_hours)
+from .false_alarms import (CHECK_RANKS, CUSUMS, UNDERSTATES, TailFit, bootstrap_rates, excursion_maxima, fit_cusums,
+                           observed_rate_per_hour, share_hours)
 
 INPUTS = ("torque_n_m", "position_m", "speed_rad_per_s", "reference_m")
 # the demand comes within evaluation.DEMAND_HORIZON_S of the lock; delays beyond 1 s after it are misses here
@@ -302,14 +302,18 @@ def cusum_rates(calibration: dict[str, TailFit], calibration_results: list[dict]
     def total(rate) -> np.ndarray:
         return sum(rate(tau, scales * h) for tau, h in thresholds.items())
 
+    self_check = {}
     for field, tau in CUSUMS:
-        band_parts.append(bootstrap_rates(*_excursions(calibration_results, field), scales * thresholds[tau]))
+        cal_by_run, cal_hours = _excursions(calibration_results, field)
+        band_parts.append(bootstrap_rates(cal_by_run, cal_hours, scales * thresholds[tau]))
+        self_check[tau] = calibration[tau].stated_over_counted(np.concatenate(cal_by_run))
     band = np.percentile(sum(band_parts), [5, 95], axis=0)
     stated = total(lambda tau, h: calibration[tau].rate_per_hour(h))
     observed = total(lambda tau, h: observed_rate_per_hour(maxima_by_cusum[tau], hours, h))
     held_fit = total(lambda tau, h: held[tau].rate_per_hour(h)) if len(held) == len(CUSUMS) else scales * math.nan
     checked = float(np.sort(scaled)[-VERIFY_COUNT]) if len(scaled) >= VERIFY_COUNT else math.nan
     return dict(thresholds_n_s=thresholds, calibration={tau: fit.as_dict() for tau, fit in calibration.items()},
+                calibration_stated_over_counted=self_check,
                 held_out={tau: fit.as_dict() for tau, fit in held.items()},
                 stated_per_h=float(stated[-1]), stated_band_per_h=band[:, -1].tolist(),
                 observed_extrapolated_per_h=float(held_fit[-1]),
@@ -341,6 +345,11 @@ def markdown(summaries: dict[str, dict], rates: dict | None, target_hours: float
         rows.append(f"\ncusum checked by counting at {c['scale']:.3g}x its thresholds ({h}; the held-out runs' "
                     f"{VERIFY_COUNT}th largest excursion of any): stated {c['stated_per_h']:.3g}/h, counted "
                     f"{c['counted_per_h']:.3g}/h")
+    if rates is not None:
+        own = ", ".join(f"{tau} {v:.2f}" for tau, v in rates["calibration_stated_over_counted"].items())
+        rows.append(f"\ncalibration tails against their own counts (stated / counted, the smallest at the "
+                    f"{'th and '.join(map(str, CHECK_RANKS))}th largest excursion; below {UNDERSTATES:g}: "
+                    f"heavier than exponential, the threshold too low): {own}")
     return "\n".join(rows) + "\n"
 
 
