@@ -188,11 +188,15 @@ def decode_sized(buf: Buffer, starts: np.ndarray, sizes: np.ndarray, msgtype: st
     return stamps, values
 
 
+def joined(raws) -> tuple[Buffer, np.ndarray, np.ndarray]:
+    """A list of messages (bytes) as one ``Buffer``, with each message's offset and length in it."""
+    lengths = np.fromiter(map(len, raws), dtype=np.int64, count=len(raws))
+    return Buffer(np.frombuffer(b"".join(raws), dtype=np.uint8)), np.cumsum(lengths) - lengths, lengths
+
+
 def decode_many(raws, msgtype: str, field: str, store) -> tuple[np.ndarray, np.ndarray]:
     """As ``decode_at`` for a list of messages (bytes) of any lengths, in their order."""
-    lengths = np.fromiter(map(len, raws), dtype=np.int64, count=len(raws))
-    buf = Buffer(np.frombuffer(b"".join(raws), dtype=np.uint8))
-    return decode_sized(buf, np.cumsum(lengths) - lengths, lengths, msgtype, field, store)
+    return decode_sized(*joined(raws), msgtype, field, store)
 
 
 def header_stamp_ns(header) -> int:

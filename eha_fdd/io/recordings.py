@@ -327,9 +327,8 @@ def _list_batches(messages, fields, store):
 
 def _decode_batch(cids: np.ndarray, raws, fields, store):
     """Messages (raw bytes, in log order) of the connections ``cids``, decoded per connection."""
-    lengths = np.fromiter(map(len, raws), dtype=np.int64, count=len(raws))
-    buf = cdr.Buffer(np.frombuffer(b"".join(raws), dtype=np.uint8))
-    return _decoded_at(buf, cids, np.cumsum(lengths) - lengths, lengths, fields, store)
+    buf, starts, lengths = cdr.joined(raws)
+    return _decoded_at(buf, cids, starts, lengths, fields, store)
 
 
 def _to_reader(own) -> np.ndarray:
@@ -474,8 +473,7 @@ def _chunk_batch(file, chunks, own, fields, store):
     data = [decompress(file.u8[at:at + c.compressed_size], c.compression, c.uncompressed_size, crc)
             for c, at, crc in zip(chunks, data_at, crcs)]
     if any(c.compression for c in chunks):
-        buf = cdr.Buffer(np.frombuffer(b"".join(data), dtype=np.uint8))
-        base = np.cumsum([c.uncompressed_size for c in chunks]) - np.array([c.uncompressed_size for c in chunks])
+        buf, base, _ = cdr.joined(data)
     else:
         buf, base = file, np.array(data_at)
     # message indexes (opcode 7, length, channel id (2), bytes of (log time, offset) pairs (4), the pairs)
