@@ -30,17 +30,18 @@ def calibration_runs(det_params, cache: Path, seeds: range, free_end_s: float,
 
     if not seeds:
         raise ParameterError("--calibration-runs: at least one run")
-    paths = [cache / "calibration" / f"free-{seed}.npz" for seed in seeds]
+    where = cache / operating.CALIBRATION
+    paths = [operating.cache_path(where, seed, False) for seed in seeds]
     missing = [p for p in paths if not p.exists()]
     if missing:
-        raise ParameterError(f"cache '{cache / 'calibration'}': {len(missing)} of the {len(paths)} calibration runs "
+        raise ParameterError(f"cache '{where}': {len(missing)} of the {len(paths)} calibration runs "
                              f"are not cached (first {missing[0].name}); simulate them with eha-fdd operating "
                              f"--cache {cache} --calibration-runs {len(seeds)} --calibration-seed {seeds.start}")
     results = operating.evaluate_cache(paths, {"cusum": operating.with_method(det_params, "cusum")},
                                        operating.SCALES, free_end_s, workers)
     maxima, hours = {}, None
     for field, tau in CUSUMS:
-        maxima[tau], hours = operating._excursions(results, field)
+        maxima[tau], hours = operating.excursions(results, field)
     return maxima, hours
 
 

@@ -31,6 +31,8 @@ from .evaluation import DEMAND_HORIZON_S, first_demand
 from .false_alarms import (CHECK_RANKS, CUSUMS, UNDERSTATES, TailFit, bootstrap_rates, excursion_maxima, fit_cusums,
                            observed_rate_per_hour, share_hours)
 
+# the cache's two sets of runs (eha-fdd tail-study reads the first)
+CALIBRATION, HELD_OUT = "calibration", "held-out"
 INPUTS = ("torque_n_m", "position_m", "speed_rad_per_s", "reference_m")
 # the demand comes within evaluation.DEMAND_HORIZON_S of the lock; delays beyond 1 s after it are misses here
 JAMMED_AFTER_LOCK_S = DEMAND_HORIZON_S + 1.0
@@ -80,7 +82,8 @@ def separation_z(target_hours: float, sample_time_s: float) -> float:
     return float(norm.isf(sample_time_s / (target_hours * 3600.0)))
 
 
-def _cache_path(out_dir: Path, seed: int, jammed: bool) -> Path:
+def cache_path(out_dir: Path, seed: int, jammed: bool) -> Path:
+    """Where a run of ``seed`` is cached in ``out_dir`` (the cache's ``CALIBRATION`` or ``HELD_OUT``)."""
     return Path(out_dir) / f"{'jammed' if jammed else 'free'}-{seed}.npz"
 
 
@@ -110,7 +113,7 @@ def _simulate_batch(job) -> list[str]:
         if jammed:
             facts["demand_s"] = first_demand(t, sig["reference_m"], scenario.jam_s)
             facts["floor_s"] = floor_delay(t, sig["reference_m"], bench, scenario.jam_s, z)
-        path = _cache_path(out_dir, seed, jammed)
+        path = cache_path(out_dir, seed, jammed)
         partial = path.with_name(path.stem + ".partial.npz")   # a run cut off mid-write is never taken as cached
         np.savez(partial, **{k: sig[k] for k in INPUTS}, facts=json.dumps(facts))
         partial.replace(path)
@@ -129,7 +132,7 @@ def simulate_runs(seeds, jammed: bool, out_dir: Path, target_hours: float, free_
     out_dir.mkdir(parents=True, exist_ok=True)
     z = separation_z(target_hours, DetectorParams().detection.sample_time_s)
     seeds = list(seeds)
-    missing = [s for s in seeds if not _cache_path(out_dir, s, jammed).exists()]
+    missing = [s for s in seeds if not cache_path(out_dir, s, jammed).exists()]
     missing.sort(key=lambda s: _scenario(s, jammed, free_end_s)[0].end_s)
     jobs = [(part, jammed, str(out_dir), z, free_end_s) for part in lockstep_batches(missing, workers)]
     if jobs:
@@ -137,7 +140,7 @@ def simulate_runs(seeds, jammed: bool, out_dir: Path, target_hours: float, free_
         with process_pool(workers) as pool, bar(total=len(missing), desc=desc, unit="run") as progress:
             for done in pool.map(_simulate_batch, jobs):
                 progress.update(len(done))
-    return [_cache_path(out_dir, s, jammed) for s in seeds]
+    return [cache_path(out_dir, s, jammed) for s in seeds]
 
 
 def load_run(path: Path) -> tuple[dict, list[np.ndarray]]:
@@ -268,7 +271,7 @@ def _pct(x: np.ndarray, q: float) -> float:
 VERIFY_COUNT = 10
 
 
-def _excursions(results: list[dict], field: str) -> tuple[list[np.ndarray], np.ndarray]:
+def excursions(results: list[dict], field: str) -> tuple[list[np.ndarray], np.ndarray]:
     """Each free run's excursion maxima of one CUSUM [N*s] and the hours they come from [h]."""
     free = [r["methods"]["cusum"] for r in results if not r["facts"]["jammed"]]
     return [np.array(r["excursions_n_s"][field]) for r in free], np.array([r["excursion_hours"] for r in free])
@@ -286,7 +289,7 @@ def cusum_rates(calibration: dict[str, TailFit], calibration_results: list[dict]
     """
     held, counted, maxima_by_cusum, band_parts = {}, [], {}, []
     for field, tau in CUSUMS:
-        by_run, hours_by_run = _excursions(results, field)
+        by_run, hours_by_run = excursions(results, field)
         maxima, hours = np.concatenate(by_run), float(hours_by_run.sum())
         maxima_by_cusum[tau] = maxima
         counted.append(maxima / thresholds[tau])
@@ -304,7 +307,7 @@ def cusum_rates(calibration: dict[str, TailFit], calibration_results: list[dict]
 
     self_check = {}
     for field, tau in CUSUMS:
-        cal_by_run, cal_hours = _excursions(calibration_results, field)
+        cal_by_run, cal_hours = excursions(calibration_results, field)
         band_parts.append(bootstrap_rates(cal_by_run, cal_hours, scales * thresholds[tau]))
         self_check[tau] = calibration[tau].stated_over_counted(np.concatenate(cal_by_run))
     band = np.percentile(sum(band_parts), [5, 95], axis=0)
@@ -410,9 +413,9 @@ def study(det_params: DetectorParams, cache: Path, out_dir: Path, names: list[st
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     # calibration runs only as long as they are evaluated (a longer cached run is cut alike)
-    cal = simulate_runs(calibration_seeds, False, cache / "calibration", target_hours, free_end_s, workers=workers)
-    jammed = simulate_runs(jammed_seeds, True, cache / "held-out", target_hours, workers=workers)
-    free = simulate_runs(free_seeds, False, cache / "held-out", target_hours, free_end_s, workers=workers)
+    cal = simulate_runs(calibration_seeds, False, cache / CALIBRATION, target_hours, free_end_s, workers=workers)
+    jammed = simulate_runs(jammed_seeds, True, cache / HELD_OUT, target_hours, workers=workers)
+    free = simulate_runs(free_seeds, False, cache / HELD_OUT, target_hours, free_end_s, workers=workers)
     methods = {m: with_method(det_params, m) for m in names}
     rates = None
     if "cusum" in methods:
