@@ -14,7 +14,9 @@ observer design from its disk cache (``observers.cache_dir``, filled by the firs
 also run once more with an empty cache (design computed, scipy imported). ``--before TREE`` also
 runs the end-to-end replay of another checkout (e.g. a worktree of the base commit), alternating with this
 one so both see the same load. CPU time of the process is the figure; wall time is printed (the
-machine is shared: it mostly measures the neighbours).
+machine is shared: it mostly measures the neighbours). Every measured checkout's package is
+byte-compiled first, as an install leaves it: with PYTHONDONTWRITEBYTECODE set (this machine's
+environment) each fresh process would otherwise compile every module it imports again (~0.1 s).
 """
 import argparse
 import json
@@ -116,6 +118,8 @@ def recordings(minutes: float) -> dict[str, Path]:
 def main(minutes: float, before: Path | None, repeat: int, save: bool, only: list[str] | None = None) -> None:
     span = minutes * 60.0
     trees = [HERE_TREE] + ([before] if before else [])
+    for tree in trees:
+        subprocess.run([sys.executable, "-m", "compileall", "-q", str(tree / "eha_fdd")], check=True)
     for name, bag in recordings(minutes).items():
         if only and name not in only:
             continue
