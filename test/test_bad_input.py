@@ -13,6 +13,7 @@ import io
 import math
 import shutil
 import subprocess
+import tempfile
 import time
 from pathlib import Path
 
@@ -97,7 +98,8 @@ def cases(tmp_path_factory):
     sig = _signals()
     good = write_recording(work / "good", sig, with_optional=False)
     sql = write_recording(work / "good-sqlite", sig, storage="sqlite3", with_optional=False)
-    bags = {"good": good, "missing-dir": work / "no-such-bag"}
+    zst = write_recording(work / "good-sqlite-zstd", sig, storage="sqlite3", with_optional=False, compress=True)
+    bags = {"good": good, "good-sqlite-zstd": zst, "missing-dir": work / "no-such-bag"}
 
     bags["no-metadata"] = work / "no-metadata"
     shutil.copytree(good, bags["no-metadata"])
@@ -122,6 +124,13 @@ def cases(tmp_path_factory):
     (f,) = bags["corrupt-sqlite3"].glob("*.db3")
     data = f.read_bytes()
     f.write_bytes(_garble(data, len(data) // 3, len(data) // 3))
+
+    for name, cut in (("truncated-sqlite3-zstd", lambda d: d[:len(d) // 2]),      # within its frame
+                      ("not-zstd-sqlite3-zstd", lambda d: b"not zstd" + d[8:])):   # its magic number
+        bags[name] = work / name
+        shutil.copytree(zst, bags[name])
+        (f,) = bags[name].glob("*.db3.zstd")
+        f.write_bytes(cut(f.read_bytes()))
 
     bags["empty"] = _rewrite(good, work / "empty", lambda t, mt, m: [],
                              extra={t: mt for t, (mt, _) in REQUIRED.items()})
@@ -168,6 +177,8 @@ def _replay(path: Path) -> subprocess.CompletedProcess:
     ("wrong-type", "'/eha/torque_command' has type std_msgs/msg/Float64"),
     ("truncated-mcap", "cannot be read"),
     ("corrupt-sqlite3", "cannot be read"),
+    ("truncated-sqlite3-zstd", "cannot be read (EOFError"),
+    ("not-zstd-sqlite3-zstd", "cannot be read (ZstdError"),
     ("empty", "no complete input sample"),
     ("500hz", "sampled at 500 Hz"),
     ("2khz", "sampled at 2000 Hz"),
@@ -182,6 +193,17 @@ def test_bad_recording_is_a_one_line_error_naming_it(cases, name, needle):
 def test_reference_slice_is_free_and_complete(cases):
     v = verdict(cases["good"][1])
     assert v == {"jam": False, "jam_stamp": None, "samples": 3000, "dropped": 0, "duration_s": 3.0}
+
+
+def test_file_compressed_sqlite3_is_read_and_leaves_no_temporary_file(cases, tmp_path, monkeypatch):
+    """The whole-file zstd SQLite3 copy gives the MCAP original's verdict; decompressed under the
+    temporary directory, nothing of it stays there, read or refused.
+    """
+    assert verdict(cases["good-sqlite-zstd"][1]) == verdict(cases["good"][1])
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    for name in ("good-sqlite-zstd", "truncated-sqlite3-zstd", "not-zstd-sqlite3-zstd"):
+        assert (_replay(cases[name][0]).returncode == 0) == (name == "good-sqlite-zstd")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_extra_unrelated_topics_are_ignored(cases):

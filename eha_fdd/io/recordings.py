@@ -11,11 +11,12 @@ import itertools
 import json
 import math
 import mmap
+import os
 import sqlite3
 import urllib.parse
 from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePath
 
 import numpy as np
 
@@ -159,6 +160,7 @@ class _Sqlite3Storage:
 
     def __init__(self, path):
         self.path, self.connections, self.db = path, [], None
+        self.fd = None   # a descriptor of the file SQLite reads where ``path`` is not it (``_decompressed``)
 
     def open(self) -> None:  # noqa: A003 (the name rosbags' storage interface calls)
         from rosbags.interfaces import Connection, MessageDefinition, MessageDefinitionFormat
@@ -175,14 +177,23 @@ class _Sqlite3Storage:
 
     def close(self) -> None:
         self.db.close()
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
 
     def message_pages(self) -> sqlite_file.MessagePages | None:
         """The messages read from the file's pages (``sqlite_file``), or None where SQLite must read them."""
         roots = sqlite_file.roots(self.db)
-        if roots is None or not self.path.stat().st_size:
+        if roots is None:
             return None
-        with open(self.path, "rb") as f:   # the map outlives the file object, and the arrays made of it
-            mapped = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        fd = self.fd if self.fd is not None else os.open(self.path, os.O_RDONLY)
+        try:
+            if not os.fstat(fd).st_size:
+                return None
+            mapped = mmap.mmap(fd, 0, access=mmap.ACCESS_READ)   # outlives the descriptor, and the arrays made of it
+        finally:
+            if fd != self.fd:
+                os.close(fd)
         try:
             return sqlite_file.MessagePages(np.frombuffer(mapped, dtype=np.uint8), *roots)
         except sqlite_file.Unread:
@@ -201,6 +212,61 @@ class _Sqlite3Storage:
                 yield by_id[cid], log_ns, data
 
 
+ZSTD_READ_BYTES, ZSTD_OUT_BYTES = 1 << 16, 1 << 17   # per step: blocks the allocator reuses, not maps anew
+
+
+def _file_compressed_sqlite3(path: Path) -> tuple[dict, list[Path]] | None:
+    """(metadata, storage files) of a recording of SQLite3 files zstd-compressed whole (rosbag2's
+    'file' mode), or None for any other -- and for metadata rosbags must judge (it says what is wrong).
+    """
+    from ruamel.yaml import YAML
+
+    try:
+        meta = YAML(typ="safe").load((path / "metadata.yaml").read_text())
+        info = meta["rosbag2_bagfile_information"]
+        files = [path / PurePath(x).name for x in info["relative_file_paths"]]
+        if (info["storage_identifier"] == "sqlite3" and str(info.get("compression_mode") or "").lower() == "file"
+                and info.get("compression_format") == "zstd" and all(f.is_file() for f in files)):
+            return meta, files
+    except Exception:  # noqa: BLE001 (any fault in the metadata: rosbags' open reports it)
+        pass
+    return None
+
+
+def _decompressed(src: Path, dst: Path) -> int:
+    """A read-write descriptor of ``dst``, created to hold the zstd file ``src`` decompressed, its
+    frames one after another as rosbags reads them. A truncated file raises EOFError, a corrupt
+    one ZstdError (``backports.zstd``, rosbags' own).
+    """
+    try:
+        from compression import zstd   # Python 3.14
+    except ImportError:
+        from backports import zstd
+
+    fd = os.open(dst, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
+    try:
+        with open(src, "rb") as f:
+            d = zstd.ZstdDecompressor()
+            while True:
+                if d.eof:
+                    data = d.unused_data or f.read(ZSTD_READ_BYTES)
+                    if not data:
+                        return fd
+                    d = zstd.ZstdDecompressor()
+                elif d.needs_input:
+                    data = f.read(ZSTD_READ_BYTES)
+                    if not data:
+                        raise EOFError(f"'{src.name}' ends within a zstd frame (truncated)")
+                else:
+                    data = b""
+                out = memoryview(d.decompress(data, ZSTD_OUT_BYTES))
+                while out:
+                    out = out[os.write(fd, out):]
+    except BaseException:
+        os.close(fd)
+        raise
+
+
 def _light_reader(path):
     """The rosbags ``Reader`` of a recording, its SQLite3 files opened by ``_Sqlite3Storage``."""
     from rosbags.rosbag2 import Reader
@@ -210,11 +276,45 @@ def _light_reader(path):
         STORAGE_PLUGINS = {**DirectoryReader.STORAGE_PLUGINS, "sqlite3": _Sqlite3Storage}
 
         def open(self) -> None:  # noqa: A003 (rosbags' Reader interface)
-            super().open()
+            compressed = _file_compressed_sqlite3(self.path)
+            if compressed is None:
+                super().open()
+            else:
+                self._open_decompressed(*compressed)
             ext = {(c.topic, c.msgtype): c.ext for c in self.connections}
             for storage in self.storages:
                 if isinstance(storage, _Sqlite3Storage):
                     storage.connections = [x._replace(ext=ext.get((x.topic, x.msgtype))) for x in storage.connections]
+
+        def _open_decompressed(self, meta: dict, files: list[Path]) -> None:
+            """rosbags' ``open`` of a view of the recording: its metadata saying uncompressed, its
+            storage files decompressed (``_decompressed``) -- where rosbags would decompress them
+            itself, ~0.2 s of CPU more per 10 minutes of a seven-topic 1 kHz recording (reads and
+            writes of 64 KiB through Python file objects). The view is removed once SQLite holds its
+            files open; the reader and its storages name the recording's own files.
+            """
+            import tempfile
+
+            fds: list[int] = []
+            try:
+                with tempfile.TemporaryDirectory(prefix="eha_fdd-") as view:
+                    for f in files:
+                        fds.append(_decompressed(f, Path(view, f.stem)))
+                    info = meta["rosbag2_bagfile_information"]
+                    info.update(compression_mode="", compression_format="", relative_file_paths=[f.stem for f in files])
+                    Path(view, "metadata.yaml").write_text(json.dumps(meta))   # (JSON is YAML)
+                    real, self.path = self.path, Path(view)
+                    try:
+                        super().open()
+                    finally:
+                        self.path = real
+            except BaseException:
+                for fd in fds:
+                    os.close(fd)
+                raise
+            self.metadata = self.metadata._replace(compression_mode="file", compression_format="zstd")
+            for storage, f, fd in zip(self.storages, files, fds):
+                storage.path, storage.fd = f, fd
 
     class LightReader(Reader):
         STORAGE_PLUGINS = {**Reader.STORAGE_PLUGINS, "dir": Directory}
