@@ -289,7 +289,7 @@ def _light_reader(path):
         def _open_decompressed(self, meta: dict, files: list[Path]) -> None:
             """rosbags' ``open`` of a view of the recording: its metadata saying uncompressed, its
             storage files decompressed (``_decompressed``) -- where rosbags would decompress them
-            itself, ~0.2 s of CPU more per 10 minutes of a seven-topic 1 kHz recording (reads and
+            itself, ~0.1 s of CPU more per 10 minutes of a seven-topic 1 kHz recording (reads and
             writes of 64 KiB through Python file objects). The view is removed once SQLite holds its
             files open; the reader and its storages name the recording's own files.
             """
