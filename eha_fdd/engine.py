@@ -83,9 +83,15 @@ class Engine:
             else:
                 import dask
 
-                # the workers' statistical profiler samples the running task's stack every 10 ms,
-                # in a thread that takes the GIL from it: a cost to every job, for a dashboard not shown
-                with dask.config.set({"distributed.worker.profile.enabled": False}):
+                # The workers' statistical profiler samples the running task's stack every 10 ms,
+                # in a thread that takes the GIL from it: a cost to every job, for a dashboard not shown.
+                # The nanny spawns each worker with MALLOC_TRIM_THRESHOLD_=65536 (freed memory back to
+                # the OS at once, for its memory accounting); setting it also fixes glibc's mmap threshold
+                # at 128 KiB, so every larger array is mmap'ed and unmapped afresh, a page fault per 4 KiB:
+                # 0.2-0.7 M faults and 0.6-2 s of system CPU per 10-min recording (issue 16). Unset, the
+                # workers have glibc's defaults, as the local engine's; dask's other variables stay.
+                with dask.config.set({"distributed.worker.profile.enabled": False,
+                                      "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
                     self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                                  host="127.0.0.1", dashboard_address=None)
                 self._client = Client(self._cluster)

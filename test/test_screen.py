@@ -119,6 +119,35 @@ def test_engine_orders_and_indexes_results():
             assert sorted(engine.as_completed(abs, jobs)) == [(i, abs(j)) for i, j in enumerate(jobs)]
 
 
+def _malloc_probe(_) -> tuple[str | None, str | None, int]:
+    """This worker's MALLOC_TRIM_THRESHOLD_ and OMP_NUM_THREADS, and the minor page faults of 200
+    1-MiB arrays made, written and freed: with glibc's dynamic mmap threshold the memory of the first
+    is reused (a few hundred faults in all); with the threshold fixed at 128 KiB, as setting
+    MALLOC_TRIM_THRESHOLD_ does, each one is mmap'ed afresh (256 faults each, 51200 in all).
+    """
+    import resource
+
+    import numpy as np
+
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(200):
+        np.ones(1 << 17)
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+    return os.environ.get("MALLOC_TRIM_THRESHOLD_"), os.environ.get("OMP_NUM_THREADS"), faults
+
+
+def test_dask_workers_keep_glibc_malloc_defaults(monkeypatch):
+    """The LocalCluster's workers run without dask's MALLOC_TRIM_THRESHOLD_ (which made each
+    recording's arrays page-fault afresh: issue 16) and keep its other variables (OMP_NUM_THREADS=1).
+    """
+    pytest.importorskip("distributed")
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)   # a shell's own setting would be inherited
+    with Engine("dask", 2) as engine:
+        probes = list(engine.map(_malloc_probe, range(4)))
+    for trim, omp, faults in probes:
+        assert (trim, omp) == (None, "1") and faults < 200 * 256 // 8, probes
+
+
 @pytest.mark.parametrize("kw, word", [(dict(workers=0), "--workers"),
                                       (dict(scheduler="tcp://127.0.0.1:1"), "--scheduler"),
                                       (dict(kind="spark"), "--engine")])
