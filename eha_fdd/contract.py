@@ -112,7 +112,9 @@ DISTURBANCE_FIELDS = (
 # quantity. frame_id -> the message's fields, as DISTURBANCE_FIELDS.
 DISTURBANCE_LAYOUTS = {
     FRAME_ID: DISTURBANCE_FIELDS,
-    FRAME_ID + "/demand_push": DISTURBANCE_FIELDS[:-3] + (
+    FRAME_ID + "/demand_push": DISTURBANCE_FIELDS[:-4] + (
+        ("wrench.force.z", "demand_push_scaled", "1", "scaled demand push: demand push over cusum_scaled_window_s "
+         "in units of its recent scale (core.residuals.PushScale; method cusum)"),
         ("wrench.torque.x", "demand_push_short_n", "N",
          "short demand push: disturbance change over cusum_short_window_s along the demand's change (method cusum)"),
         ("wrench.torque.y", "demand_push_long_n", "N",

@@ -242,7 +242,7 @@ def test_cusum_method_flags_on_each_of_its_cusums_alone():
     """
     d = DetectionParams(method="cusum", warmup_s=0.0)
     assert [c.threshold for c in CUSUMS] == ["cusum_threshold_n_s", "cusum_long_threshold_n_s",
-                                             "cusum_short_threshold_n_s"]
+                                             "cusum_short_threshold_n_s", "cusum_scaled_threshold_s"]
     samples = math.ceil(max(getattr(d, c.threshold) for c in CUSUMS)) + 100    # past the highest threshold
     for k, c in enumerate(CUSUMS):
         for over, flags in ((1000.0, True), (0.0, False)):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numpy.lib.stride_tricks import sliding_window_view
 
-from eha_fdd.core.residuals import Cusum, MovingAverage, RateFilter, StallMonitor, WindowedVariance, run
+from eha_fdd.core.residuals import Cusum, MovingAverage, PushScale, RateFilter, StallMonitor, WindowedVariance, run
 
 N = 20_000
 
@@ -268,6 +268,42 @@ def test_stall_run_equals_step_bit_for_bit_in_chunks():
     chunks = [m.run(ref[a:b], pos[a:b], force[a:b]) for a, b in ((0, 1), (1, 170), (170, 1500))]
     ran = np.column_stack([np.concatenate([c[i] for c in chunks]) for i in range(5)])
     assert np.array_equal(stepped, ran)
+
+
+def test_push_scale_is_the_delayed_rms_of_the_span_change_with_a_floor():
+    """The scale at sample k is the RMS of d_j - d_{j-w} over the W samples j up to k - w, the
+    history at rest (d_0) before the first sample, and at least the floor; a step in d enters it
+    only w samples later (a lock's own build-up over the span does not inflate it).
+    """
+    rng = np.random.default_rng(5)
+    w, window, floor = 40, 300, 50.0
+    free = 3000.0 + np.cumsum(rng.normal(0.0, 30.0, 3000))
+    d = free + 5000.0 * (np.arange(3000) >= 2000)                       # a step, as a lock's build-up
+    s = PushScale(w, window, floor)
+    got = np.array([s.step(v) for v in d])
+    hist = np.concatenate([np.full(w, d[0]), d])
+    change = hist[w:] - hist[:-w]                                       # d_k - d_{k-w}, at rest before d_0
+    padded = np.concatenate([np.zeros(w + window), change])
+    expect = np.array([math.sqrt(np.mean(padded[k + 1:k + window + 1] ** 2)) for k in range(len(d))])
+    np.testing.assert_allclose(got, np.maximum(expect, floor), rtol=1e-9)
+    assert got[:5].tolist() == [floor] * 5 and got[1000] > 2 * floor     # not trivial: the floor, then above
+    ref = PushScale(w, window, floor)
+    before = np.array([ref.step(v) for v in free])
+    assert np.array_equal(got[:2000 + w], before[:2000 + w])             # the step is not in it for w samples ...
+    assert got[2000 + w] > 2 * before[2000 + w]                          # ... then it is
+
+
+def test_push_scale_run_equals_step_in_chunks_and_continues():
+    rng = np.random.default_rng(6)
+    d = np.cumsum(rng.normal(0.0, 80.0, 4000))
+    s = PushScale(40, 1000, 200.0)
+    stepped = np.array([s.step(v) for v in d])
+    fast = PushScale(40, 1000, 200.0)
+    ran = np.concatenate([fast.run(d[a:b]) for a, b in ((0, 1), (1, 30), (30, 2500), (2500, 2500), (2500, 4000))])
+    np.testing.assert_allclose(ran, stepped, rtol=1e-12)
+    assert fast.step(1.0) == pytest.approx(s.step(1.0), rel=1e-12)      # the same state left
+    s.reset()
+    assert s.step(5.0) == 200.0 and s.step(1e6) == 200.0                 # reset: at rest again, delayed
 
 
 def test_cusum_is_pages_recursion_and_run_continues_it():

@@ -189,7 +189,7 @@ def _block(det, cols: list[np.ndarray], out: dict, sl: slice) -> None:
     rate = est.rate.run(d)
     abs_error = np.abs(reference - position, out=out["abs_error_m"][sl])    # |e|, Eq. 5.24
     flow = est.flow.run(speed, position, pressure)
-    travel, push, *demand_pushes = est.stall.run(reference, position, d)
+    travel, push, *demand_pushes = est.stall_run(reference, position, d)
     for name, values in (("disturbance_n", d), ("rate_n_per_s", rate),
                          ("velocity_m_per_s", velocity), ("load_pressure_pa", pressure),
                          ("flow_mismatch_m_per_s", flow), ("stall_travel_m", travel), ("stall_push_n", push),

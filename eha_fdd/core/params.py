@@ -267,6 +267,31 @@ class DetectionParams:
         "tail from 3.7 N*s, scale 11.9 N*s): one false alarm per 3000 h (README, Detection methods)",
         "threshold on the CUSUM of the short demand push (method cusum; ORed with the others); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
+    cusum_scaled_window_s: float = spec(
+        0.04, "s", "chosen on the development split (jammed seeds 2000-2999, 879 detectable; spans 30-60 ms, "
+        "scale windows 1-2 s, floors 0.1-1.6 kN, drifts 0.5-4; README, Detection methods): the short span, over which "
+        "a lock slipping under a quiet load steps kN within tens of ms",
+        "horizon of the scaled demand push: the force change along the demand's change over this span, in units of "
+        "its recent scale (method cusum)", 0.001, 10.0)
+    cusum_scale_window_s: float = spec(
+        1.0, "s", "chosen on the development split: 1 s and 2 s detect the same, 1 s the fewest late; long enough "
+        "to hold a load sine's period (0.5-2 Hz)",
+        "window of the RMS force change over the scaled push's span, delayed by that span, that scales it "
+        "(method cusum)", 0.001, 60.0)
+    cusum_scale_floor_n: float = spec(
+        600.0, "N", "chosen on the development split: below 600 N a quiet stretch's small scale lets model errors "
+        "at reversals make free excursions heavier than the exponential tail (self-check < 0.5, or a calibration "
+        "run of its own reaching its threshold); 800 N and more detect later",
+        "least scale of the scaled demand push (method cusum)", 0.0, low_open=True)
+    cusum_scaled_drift: float = spec(
+        1.5, "1", "chosen on the development split: 1.25-1.75 detect the same, 1.5 the fewest late",
+        "drift nu subtracted from the scaled demand push before it is accumulated, in scales (method cusum)",
+        0.0, mutable=("evaluator",))
+    cusum_scaled_threshold_s: float = spec(
+        0.0646, "s", "as cusum_threshold_n_s, on the scaled CUSUM's excursions of the same runs: one false alarm "
+        "per 4000 h (README, Detection methods)",
+        "threshold on the CUSUM of the scaled demand push (method cusum; ORed with the others); eha-fdd calibrate "
+        "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
 
 
 @dataclass

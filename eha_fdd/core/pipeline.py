@@ -23,7 +23,7 @@ from .observers import (FeedbackDesign, ObserverDesign, design_load_sim_observer
                         design_pressure_observer)
 from .pairing import GapWatch
 from .params import DetectionParams, DetectorParams, EhaParams, LoadSimObserverParams, LoadSimParams, ObserverParams
-from .residuals import Cusum, FlowMismatch, MovingAverage, RateFilter, StallMonitor, WindowedVariance
+from .residuals import Cusum, FlowMismatch, MovingAverage, PushScale, RateFilter, StallMonitor, WindowedVariance
 
 
 class Estimate(NamedTuple):
@@ -40,28 +40,33 @@ class Estimate(NamedTuple):
     demand_push_n: float
     demand_push_long_n: float
     demand_push_short_n: float
+    demand_push_scaled: float   # the scaled demand push, in units of PushScale (1)
 
 
 class CusumSpec(NamedTuple):
     """One of method cusum's CUSUMs: where its evidence, its parameters and its output are named."""
 
-    push: str        # Estimate field of its demand push [N]
+    push: str        # Estimate field of its demand push [N; the scaled one: 1]
     window: str      # DetectionParams field of the push's span [s]
-    drift: str       # ... of its drift nu [N]
-    g: str           # Evaluation and batch-output field of the CUSUM [N*s]
-    threshold: str   # DetectionParams field of its threshold h [N*s]
+    drift: str       # ... of its drift nu [N; 1]
+    g: str           # Evaluation and batch-output field of the CUSUM [N*s; s]
+    threshold: str   # DetectionParams field of its threshold h [N*s; s]
 
 
 # Method cusum's CUSUMs of the demand push over three spans, ORed by the latch, each threshold for
 # its share of the target false-alarm rate (studies.false_alarms.share_hours): a span of its own
 # (not method stall's force window) for rigid locks, a long span for those that build force slower
-# (compliant, slipping), a short one for the first tens of ms (the spans and drifts: DetectionParams).
+# (compliant, slipping), a short one for the first tens of ms, and the short span's push in units of the
+# recent force variation (``PushScale``: a lock slipping under a quiet load; the spans and drifts:
+# DetectionParams). The last one's push is the scaled one (``Estimator.stall_step``).
 CUSUMS = (
     CusumSpec("demand_push_n", "cusum_window_s", "cusum_drift_n", "cusum_n_s", "cusum_threshold_n_s"),
     CusumSpec("demand_push_long_n", "cusum_long_window_s", "cusum_long_drift_n", "cusum_long_n_s",
               "cusum_long_threshold_n_s"),
     CusumSpec("demand_push_short_n", "cusum_short_window_s", "cusum_short_drift_n", "cusum_short_n_s",
               "cusum_short_threshold_n_s"),
+    CusumSpec("demand_push_scaled", "cusum_scaled_window_s", "cusum_scaled_drift", "cusum_scaled_s",
+              "cusum_scaled_threshold_s"),
 )
 
 
@@ -121,6 +126,8 @@ class Estimator:
                                   detection.stall_band_m, detection.stall_follow_ratio,
                                   _samples(detection.stall_force_window_s, detection), detection.cusum_demand_m,
                                   tuple(_samples(getattr(detection, c.window), detection) for c in CUSUMS))
+        self.scale = PushScale(_samples(detection.cusum_scaled_window_s, detection),
+                               _samples(detection.cusum_scale_window_s, detection), detection.cusum_scale_floor_n)
         self._area = eha.piston_area_m2
         self.reset()
 
@@ -134,6 +141,19 @@ class Estimator:
         self.rate.reset()
         self.flow.reset()
         self.stall.reset()
+        self.scale.reset()
+
+    def stall_step(self, reference_m: float, position_m: float, disturbance_n: float) -> tuple[float, ...]:
+        """``StallMonitor.step``'s travel, push and demand pushes, the last (``CUSUMS``' scaled one) in units
+        of ``PushScale`` [m, N, N..., 1].
+        """
+        *out, last = self.stall.step(reference_m, position_m, disturbance_n)
+        return (*out, last / self.scale.step(disturbance_n))
+
+    def stall_run(self, reference: np.ndarray, position: np.ndarray, disturbance: np.ndarray) -> list[np.ndarray]:
+        """``stall_step`` over consecutive samples (``StallMonitor.run``, ``PushScale.run``)."""
+        *out, last = self.stall.run(reference, position, disturbance)
+        return [*out, last / self.scale.run(disturbance)]
 
     def step(self, torque_n_m: float, position_m: float, speed_rad_per_s: float,
              reference_m: float, pressure_a_pa: float | None = None, pressure_b_pa: float | None = None) -> Estimate:
@@ -169,7 +189,7 @@ class Estimator:
         # z[2] follows the pump's torque balance, i.e. p_a - p_b: its sign says which chamber is loaded
         out = Estimate(d, self.rate.step(d), abs(reference_m - position_m), z[1], z[2],   # |e|, Eq. 5.24
                        self.flow.step(speed_rad_per_s, position_m, z[2]),
-                       *self.stall.step(reference_m, position_m, d))
+                       *self.stall_step(reference_m, position_m, d))
         # ... then the exact-ZOH update with this sample's inputs held over the step:
         # z[k+1] = phi z[k] + gamma w[k], the Sec. 5.1.2 observer with Eq. 5.19 (or the augmented one)
         self.sensorless_advance(z, [p0 * z[0] + p1 * z[1] + p2 * z[2] + p3 * z[3] + p4 * z[4]
@@ -238,7 +258,7 @@ class Estimator:
         d = zp[2]
         dp = pressure_a_pa - pressure_b_pa
         out = Estimate(d, self.rate.step(d), abs(reference_m - position_m), zp[1], dp,
-                       self.flow.step(speed_rad_per_s, position_m, dp), *self.stall.step(reference_m, position_m, d))
+                       self.flow.step(speed_rad_per_s, position_m, dp), *self.stall_step(reference_m, position_m, d))
         self._zp = [p0 * zp[0] + p1 * zp[1] + p2 * zp[2] + p3 * zp[3] + g0 * p_l + g1 * position_m
                     for (p0, p1, p2, p3), (g0, g1) in zip(self._pphi, self._pgamma)]
         return out
@@ -336,6 +356,7 @@ class Evaluation(NamedTuple):
     cusum_n_s: float     # CUSUM of the demand push (0 until the warm-up is over)
     cusum_long_n_s: float   # CUSUM of the long demand push (likewise)
     cusum_short_n_s: float  # CUSUM of the short demand push (likewise)
+    cusum_scaled_s: float   # CUSUM of the scaled demand push [s] (likewise)
     armed: bool          # warm-up passed and windows full: the decision may raise the flag
     decision: Decision
 

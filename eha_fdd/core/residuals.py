@@ -419,6 +419,103 @@ class StallMonitor:
         return np.where(np.abs(moved) <= self.demand, 0.0, np.where(moved > 0.0, change, -change))
 
 
+class PushScale:
+    """The scale of a span's force changes in the recent past: the RMS of d_j - d_{j-w} over the
+    ``window_samples`` samples j before the last ``span_samples`` (delayed by the span, so a
+    lock's own build-up over the span does not inflate it), at least ``floor_n``.
+
+    Method cusum divides a demand push over the same span by it: a free rod's pushes are a few
+    times its own recent force variation, however large the load's variation (a 2 kN load sine,
+    model errors at reversals) or small (no load sine: ~10x smaller pushes); a lock's build-up is
+    many times it. The floor keeps a quiet stretch's quantization-sized variation from making any
+    small change look large. Before the first sample: at rest (changes 0), as ``StallMonitor``.
+
+    Parameters
+    ----------
+    span_samples : int
+        w, the span of the force change [samples], >= 1.
+    window_samples : int
+        The RMS window [samples], >= 1.
+    floor_n : float
+        Least scale [N], > 0.
+
+    """
+
+    def __init__(self, span_samples: int, window_samples: int, floor_n: float):
+        self.w = span_samples
+        self.floor = floor_n
+        self.mean = MovingAverage(window_samples)
+        # the disturbance now and w before, and the w latest squared changes (the delay)
+        self._forces = [0.0] * (span_samples + 1)
+        self._delay = [0.0] * span_samples
+        self.reset()
+
+    def reset(self) -> None:
+        self._k = -1
+
+    def _start(self, disturbance_n: float) -> None:
+        self._forces[:] = [disturbance_n] * len(self._forces)
+        self._delay[:] = [0.0] * self.w
+        self.mean.load([0.0] * self.mean.n)
+
+    def step(self, disturbance_n: float) -> float:
+        """One sample.
+
+        Parameters
+        ----------
+        disturbance_n : float
+            Disturbance estimate [N].
+
+        Returns
+        -------
+        float
+            The scale [N].
+
+        """
+        self._k += 1
+        if self._k == 0:
+            self._start(disturbance_n)
+        forces, m = self._forces, len(self._forces)
+        j = self._k % m
+        forces[j] = disturbance_n
+        change = disturbance_n - forces[(j - self.w) % m]
+        i = self._k % self.w
+        delayed, self._delay[i] = self._delay[i], change * change   # the squared change of w samples ago
+        return max(self.floor, math.sqrt(self.mean.step(delayed)))
+
+    def run(self, disturbance: np.ndarray) -> np.ndarray:
+        """``step`` over consecutive samples, vectorised (equal within rounding), leaving the same state.
+
+        Parameters
+        ----------
+        disturbance : ndarray, shape (N,)
+            [N].
+
+        Returns
+        -------
+        ndarray, shape (N,)
+            [N].
+
+        """
+        n, w = len(disturbance), self.w
+        if not n:
+            return np.empty(0)
+        if self._k < 0:
+            self._start(float(disturbance[0]))
+        forces = np.concatenate([_ring_history(self._forces, self._k, w), disturbance])
+        change = disturbance - forces[:n]
+        squares = np.concatenate([_ring_history(self._delay, self._k, w), change * change])
+        delayed = squares[:n]
+        window = self.mean.n
+        sums = np.cumsum(np.concatenate([[0.0], self.mean.history(), delayed]))
+        rms = np.sqrt(np.maximum((sums[window + 1:] - sums[1:n + 1]) / window, 0.0))   # each mean of the last W
+        self._k += n
+        _ring_store(self._forces, self._k, forces)
+        _ring_store(self._delay, self._k, squares)
+        self.mean.load(np.concatenate([self.mean.history(), delayed])[-window:])
+        return np.maximum(self.floor, rms)
+
+
 class Cusum:
     """Page's CUSUM of a per-sample evidence x against a drift nu (Basseville & Nikiforov, Sec. 2.2):
     g_k = max(0, g_{k-1} + (x_k - nu) T), in x's unit times seconds.
