@@ -351,8 +351,8 @@ def _feed(node, stamps, out, frame_id: str) -> None:
 
 def test_evaluator_runs_cusum_from_the_layout_the_detector_states(live_node, cusum_jam):
     """Method cusum live: the demand push comes in torque.z of layout 'eha/demand_push', the long
-    demand push in its torque.y and the short one in its torque.x, and the node raises the flag at
-    the offline run's sample with the same three CUSUMs. A layout without the method's input
+    demand push in its torque.y, the short one in its torque.x and the scaled one in its force.z, and
+    the node raises the flag at the offline run's sample with the same four CUSUMs. A layout without the method's input
     (the stall push in torque.z, 'eha') or one it does not know is refused: ERROR naming what is missing,
     no flag, every message counted, never a decision from the wrong quantity.
     """
@@ -363,23 +363,25 @@ def test_evaluator_runs_cusum_from_the_layout_the_detector_states(live_node, cus
     stamps, out = cusum_jam
     node = live_node(EvaluatorNode)
     assert node.set_parameters([Parameter("detection.method", value="cusum")])[0].successful
-    frame = contract.disturbance_layout(("demand_push_n", "demand_push_long_n", "demand_push_short_n"))
+    frame = contract.disturbance_layout(("demand_push_n", "demand_push_long_n", "demand_push_short_n",
+                                         "demand_push_scaled"))
     assert frame == "eha/demand_push"
     _feed(node, stamps, out, frame)
     assert node.jam_stamp == stamps[out["jam_index"]] and node.problem == "" and node.refused == 0
-    for g in ("cusum_n_s", "cusum_long_n_s", "cusum_short_n_s"):
+    for g in ("cusum_n_s", "cusum_long_n_s", "cusum_short_n_s", "cusum_scaled_s"):
         assert getattr(node.last, g) == pytest.approx(out[g][-1], rel=1e-12), g
         assert out[g].max() > 0.0, g                  # not trivial: each CUSUM has evidence to carry
     # not the same quantity in two fields: the pushes differ
     assert np.abs(out["demand_push_short_n"] - out["demand_push_n"]).max() > 100.0
     assert _status_of(node)[0] == "ERROR JAM"
-    if node.pub_jam_status is not None:   # JamStatus: all three CUSUMs, thresholds, the largest g/h
+    if node.pub_jam_status is not None:   # JamStatus: all four CUSUMs, thresholds, the largest g/h
         sent = []
         node.pub_jam_status.publish = sent.append
         node._publish_jam_status(stale=False, suspect=False)
         d = node.params.values["detection"]
-        names = ["cusum_n_s", "cusum_long_n_s", "cusum_short_n_s"]
-        taus = [d.cusum_threshold_n_s, d.cusum_long_threshold_n_s, d.cusum_short_threshold_n_s]
+        names = ["cusum_n_s", "cusum_long_n_s", "cusum_short_n_s", "cusum_scaled_s"]
+        taus = [d.cusum_threshold_n_s, d.cusum_long_threshold_n_s, d.cusum_short_threshold_n_s,
+                d.cusum_scaled_threshold_s]
         assert list(sent[-1].indicator_names) == names and list(sent[-1].thresholds) == taus
         assert list(sent[-1].indicators) == [getattr(node.last, g) for g in names]
         assert sent[-1].margin == max(getattr(node.last, g) / h for g, h in zip(names, taus)) >= 1.0
@@ -387,7 +389,8 @@ def test_evaluator_runs_cusum_from_the_layout_the_detector_states(live_node, cus
     node.evaluator.latch.reset()
     node.jam_stamp = None
     for wrong, needle in ((contract.FRAME_ID, "method 'cusum' needs demand_push_n, demand_push_long_n, "
-                                              "demand_push_short_n; the detector sends layout 'eha'"),
+                                              "demand_push_short_n, demand_push_scaled; the detector sends "
+                                              "layout 'eha'"),
                           ("base_link", "no disturbance layout of that name")):
         before = node.refused
         _feed(node, stamps + 10**10 * (1 + before), out, wrong)   # later stamps: none is late
@@ -395,9 +398,9 @@ def test_evaluator_runs_cusum_from_the_layout_the_detector_states(live_node, cus
         status = _status_of(node)
         assert status[0].startswith("ERROR no decision: ") and needle in status[0] and "\n" not in status[0]
         assert status[1]["refused (layout)"] == str(node.refused) and status[1]["jam"] == "False"
-    # a method whose inputs the layout carries decides on it: thesis needs rate and |e| only
-    assert node.set_parameters([Parameter("detection.method", value="thesis")])[0].successful
-    _feed(node, stamps + 10**11, out, frame)
+    # a method whose inputs the layout carries decides on it: stall on 'eha', the stall travel and push
+    assert node.set_parameters([Parameter("detection.method", value="stall")])[0].successful
+    _feed(node, stamps + 10**11, out, contract.FRAME_ID)
     assert node.problem == "" and node.samples > len(stamps)
 
 

@@ -57,16 +57,16 @@ def test_cusum_of_iid_gaussian_increments_matches_the_counted_rate():
 
 
 def test_cusums_each_for_their_share_together_give_the_target_rate():
-    """Method cusum ORs its three CUSUMs, each set for share_hours(target), a third of the rate: on
+    """Method cusum ORs its four CUSUMs, each set for share_hours(target), a quarter of the rate: on
     held-out stretches the alarms of any, counted, come at the target rate (union bound:
     coincidences are rare).
     """
-    assert len(CUSUMS) == 3 and share_hours(1000.0) == 3000.0
+    assert len(CUSUMS) == 4 and share_hours(1000.0) == 4000.0
     rng = np.random.default_rng(5)
     n, target = 2_000_000, 9.0                          # 556 h: ~60 alarms expected
     hours = n / 3600.0
     alarms = 0
-    for drift, sigma in ((1.0, 1.0), (2.0, 1.5), (1.5, 1.2)):   # three evidences, as the three pushes
+    for drift, sigma in ((1.0, 1.0), (2.0, 1.5), (1.5, 1.2), (1.25, 1.1)):   # four evidences, as the four pushes
         c = Cusum(drift, 1.0)
         cal = excursion_maxima(c.run(rng.normal(0.0, sigma, n)))
         fit = TailFit.fit(cal, hours, fraction=200 / len(cal))     # top 200, as above

@@ -26,7 +26,7 @@ def add_arguments(parser) -> None:
 
 def main(args) -> int:
     """Choose the thresholds from nominal (unjammed) recordings only; write a parameter file."""
-    from dataclasses import replace
+    from dataclasses import fields, replace
 
     import numpy as np
 
@@ -58,7 +58,9 @@ def main(args) -> int:
     maxima = {tau: np.concatenate([excursion_maxima(o[field]) for o in outputs]) for field, tau in CUSUMS}
     fits, unfit = fit_cusums(maxima, hours)
     taus, notes = {}, []
+    units = {f.name: f.metadata["unit"] for f in fields(d)}   # N*s, or s for the scaled CUSUM
     for field, tau_name in CUSUMS:
+        unit = units[tau_name]
         if tau_name in fits:
             fit = fits[tau_name]
             taus[tau_name] = fit.threshold(each)
@@ -67,11 +69,11 @@ def main(args) -> int:
                     f"{CHECK_RANKS[1]}th largest excursion (heavier than exponential): this threshold is likely "
                     f"too low" if ratio < UNDERSTATES else "")
             notes.append(f"{field}: {len(maxima[tau_name])} excursions in {hours:.3g} h, tail from "
-                         f"{fit.start_n_s:.4g} N*s at {fit.start_rate_per_h:.4g}/h, scale {fit.scale_n_s:.4g} N*s "
-                         f"-> {tau_name} {taus[tau_name]:.4g} N*s{warn}")
+                         f"{fit.start_n_s:.4g} {unit} at {fit.start_rate_per_h:.4g}/h, scale {fit.scale_n_s:.4g} "
+                         f"{unit} -> {tau_name} {taus[tau_name]:.4g} {unit}{warn}")
         else:
             taus[tau_name] = getattr(d, tau_name)
-            notes.append(f"{field}: {unfit[tau_name]}: {tau_name} kept ({taus[tau_name]:g} N*s)")
+            notes.append(f"{field}: {unfit[tau_name]}: {tau_name} kept ({taus[tau_name]:g} {unit})")
     cusum = "; ".join(notes) + (f" (each for one false alarm in {each:g} h: together one in "
                                 f"{args.target_hours:g} h)")
     det_params = replace(det_params, detection=replace(

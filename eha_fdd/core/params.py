@@ -229,12 +229,13 @@ class DetectionParams:
         "drift nu subtracted from the demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_threshold_n_s: float = spec(
-        394.1, "N*s", "eha-fdd calibrate's rule (studies.false_alarms: exponential tail on the larger half of the "
+        402.3, "N*s", "eha-fdd calibrate's rule (studies.false_alarms: exponential tail on the larger half of the "
         "CUSUM excursions) on 7000 free randomized bench runs, seeds 10000-16999, cut to the held-out window 17-24 s "
-        "(12.64 armed h; 5664 excursions, tail from 10.3 N*s, scale 28.6 N*s): one false alarm per 3000 h, a third "
-        "of the 1000 h target's rate, the long and the short CUSUM a third each (README, Detection methods)",
+        "(12.64 armed h; 5664 excursions, tail from 10.3 N*s, scale 28.6 N*s): one false alarm per 4000 h, a quarter "
+        "of the 1000 h target's rate, the long, the short and the scaled CUSUM a quarter each (README, Detection "
+        "methods)",
         "threshold h on the CUSUM of the demand push (method cusum; jam when it, the long or the short CUSUM "
-        "reaches its threshold); eha-fdd calibrate sets it from nominal recordings for three times a target mean "
+        "reaches its threshold); eha-fdd calibrate sets it from nominal recordings for four times a target mean "
         "time between false alarms", 0.0, low_open=True, mutable=("evaluator",))
     cusum_long_window_s: float = spec(
         0.4, "s", "chosen on the development split (windows 20 ms-0.5 s, drifts 0.5-10 kN): compliant locks "
@@ -248,8 +249,8 @@ class DetectionParams:
         "drift nu subtracted from the long demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_long_threshold_n_s: float = spec(
-        344.9, "N*s", "as cusum_threshold_n_s, on the long CUSUM's excursions of the same runs (1367 in all; "
-        "tail from 11.9 N*s, scale 27.8 N*s): one false alarm per 3000 h (README, Detection methods)",
+        352.9, "N*s", "as cusum_threshold_n_s, on the long CUSUM's excursions of the same runs (1367 in all; "
+        "tail from 11.9 N*s, scale 27.8 N*s): one false alarm per 4000 h (README, Detection methods)",
         "threshold on the CUSUM of the long demand push (method cusum; ORed with the others); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
     cusum_short_window_s: float = spec(
@@ -263,8 +264,8 @@ class DetectionParams:
         "drift nu subtracted from the short demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_short_threshold_n_s: float = spec(
-        172.7, "N*s", "as cusum_threshold_n_s, on the short CUSUM's excursions of the same runs (12321 in all; "
-        "tail from 3.7 N*s, scale 11.9 N*s): one false alarm per 3000 h (README, Detection methods)",
+        176.1, "N*s", "as cusum_threshold_n_s, on the short CUSUM's excursions of the same runs (12321 in all; "
+        "tail from 3.7 N*s, scale 11.9 N*s): one false alarm per 4000 h (README, Detection methods)",
         "threshold on the CUSUM of the short demand push (method cusum; ORed with the others); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
     cusum_scaled_window_s: float = spec(
@@ -288,8 +289,9 @@ class DetectionParams:
         "drift nu subtracted from the scaled demand push before it is accumulated, in scales (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_scaled_threshold_s: float = spec(
-        0.0646, "s", "as cusum_threshold_n_s, on the scaled CUSUM's excursions of the same runs: one false alarm "
-        "per 4000 h (README, Detection methods)",
+        0.0646, "s", "as cusum_threshold_n_s, on the scaled CUSUM's excursions of the same runs (4485 in all; tail "
+        "from 0.0016 s, scale 0.0047 s; the self-check 0.76, the largest at 0.69 of h): one false alarm per 4000 h "
+        "(README, Detection methods)",
         "threshold on the CUSUM of the scaled demand push (method cusum; ORed with the others); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
 

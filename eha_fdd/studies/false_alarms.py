@@ -16,7 +16,8 @@ extrapolation worse, see ``TAIL_FRACTION``).
 
 Method cusum ORs k CUSUMs (``CUSUMS``); each threshold is set for its share, 1/k, of the target
 rate (``share_hours``), so their OR's rate is at most the target's (the union bound; equal but for
-alarms two raise at once).
+alarms two raise at once). The scaled CUSUM's push is in units of its scale (``residuals.PushScale``),
+so its g, and its fit's ``*_n_s``, are in s rather than N*s.
 """
 from __future__ import annotations
 
