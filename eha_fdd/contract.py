@@ -109,10 +109,11 @@ DISTURBANCE_FIELDS = (
 # detector's method, and header.frame_id names the layout a message carries: the evaluator maps the fields by
 # it and refuses (ERROR, no decision) a layout that lacks its method's inputs or that it does not
 # know, so a detector and an evaluator set for different methods never give a flag from the wrong
-# quantity. frame_id -> the message's fields, as DISTURBANCE_FIELDS.
+# quantity. frame_id -> the message's fields, as DISTURBANCE_FIELDS. (Up to session 7 'eha/demand_push'
+# carried |e| where the scaled push is now: the new name makes an old detector's layout refused, not misread.)
 DISTURBANCE_LAYOUTS = {
     FRAME_ID: DISTURBANCE_FIELDS,
-    FRAME_ID + "/demand_push": DISTURBANCE_FIELDS[:-4] + (
+    FRAME_ID + "/demand_push_scaled": DISTURBANCE_FIELDS[:-4] + (
         ("wrench.force.z", "demand_push_scaled", "1", "scaled demand push: demand push over cusum_scaled_window_s "
          "in units of its recent scale (core.residuals.PushScale; method cusum)"),
         ("wrench.torque.x", "demand_push_short_n", "N",

@@ -350,7 +350,7 @@ def _feed(node, stamps, out, frame_id: str) -> None:
 
 
 def test_evaluator_runs_cusum_from_the_layout_the_detector_states(live_node, cusum_jam):
-    """Method cusum live: the demand push comes in torque.z of layout 'eha/demand_push', the long
+    """Method cusum live: the demand push comes in torque.z of layout 'eha/demand_push_scaled', the long
     demand push in its torque.y, the short one in its torque.x and the scaled one in its force.z, and
     the node raises the flag at the offline run's sample with the same four CUSUMs. A layout without the method's input
     (the stall push in torque.z, 'eha') or one it does not know is refused: ERROR naming what is missing,
@@ -365,7 +365,7 @@ def test_evaluator_runs_cusum_from_the_layout_the_detector_states(live_node, cus
     assert node.set_parameters([Parameter("detection.method", value="cusum")])[0].successful
     frame = contract.disturbance_layout(("demand_push_n", "demand_push_long_n", "demand_push_short_n",
                                          "demand_push_scaled"))
-    assert frame == "eha/demand_push"
+    assert frame == "eha/demand_push_scaled"
     _feed(node, stamps, out, frame)
     assert node.jam_stamp == stamps[out["jam_index"]] and node.problem == "" and node.refused == 0
     for g in ("cusum_n_s", "cusum_long_n_s", "cusum_short_n_s", "cusum_scaled_s"):
@@ -391,7 +391,8 @@ def test_evaluator_runs_cusum_from_the_layout_the_detector_states(live_node, cus
     for wrong, needle in ((contract.FRAME_ID, "method 'cusum' needs demand_push_n, demand_push_long_n, "
                                               "demand_push_short_n, demand_push_scaled; the detector sends "
                                               "layout 'eha'"),
-                          ("base_link", "no disturbance layout of that name")):
+                          ("base_link", "no disturbance layout of that name"),
+                          ("eha/demand_push", "no disturbance layout of that name")):   # session 7's, |e| in force.z
         before = node.refused
         _feed(node, stamps + 10**10 * (1 + before), out, wrong)   # later stamps: none is late
         assert node.refused - before == len(stamps) and not node.evaluator.latch.jam and node.jam_stamp is None
@@ -406,7 +407,7 @@ def test_evaluator_runs_cusum_from_the_layout_the_detector_states(live_node, cus
 
 def test_detector_sends_the_layout_of_its_method(live_node, cusum_jam):
     """Set to cusum (at run time), the detector sends the short demand push, the long one and the
-    demand push in torque.x, torque.y and torque.z under frame_id 'eha/demand_push', the values of
+    demand push in torque.x, torque.y and torque.z under frame_id 'eha/demand_push_scaled', the values of
     the offline run bit for bit; back to stall, the flow mismatch, the stall travel and push under 'eha'.
     """
     import rclpy
@@ -434,7 +435,7 @@ def test_detector_sends_the_layout_of_its_method(live_node, cusum_jam):
         while node.pub_dist.get_subscription_count() == 0 and time.monotonic() < deadline:
             rclpy.spin_once(listener, timeout_sec=0.05)
         for method, frame, names, offset in (
-                ("cusum", "eha/demand_push", ("demand_push_short_n", "demand_push_long_n", "demand_push_n"), 0),
+                ("cusum", "eha/demand_push_scaled", ("demand_push_short_n", "demand_push_long_n", "demand_push_n"), 0),
                 ("stall", "eha", ("flow_mismatch_m_per_s", "stall_travel_m", "stall_push_n"), 10**10)):
             assert node.set_parameters([Parameter("detection.method", value=method)])[0].successful
             for k, stamp in enumerate(stamps.tolist()):

@@ -324,8 +324,8 @@ def test_calibrate_thresholds_are_factor_times_max_indicator(bags, replays, work
 def test_calibrate_sets_every_cusum_threshold_for_its_share_of_the_target(bags, work, capsys):
     """--target-hours: each of method cusum's k CUSUMs gets the threshold its own excursions' tail
     gives for one false alarm in k x the target hours (their OR: one in the target). Drifts of
-    100 N (30 N for the 20 ms one, whose push stays under 52 N there) give each CUSUM some 40
-    excursions on the free case 2 (none at the default drifts); the long span is 0.4 s here, as a
+    100 N (30 N for the 20 ms one, whose push stays under 52 N there; 0.03 scales of 600 N for the scaled one)
+    give each CUSUM some 40 excursions on the free case 2 (none at the default drifts); the long span is 0.4 s here, as a
     0.5 s one spans whole periods of case 2's 2 Hz sine and its push is hardly ever signed. In
     this process: the console script runs the installed package, not this checkout.
     """
@@ -335,7 +335,7 @@ def test_calibrate_sets_every_cusum_threshold_for_its_share_of_the_target(bags, 
 
     paths, _ = bags
     drifts = {"detection": {"cusum_drift_n": 100.0, "cusum_long_drift_n": 100.0, "cusum_short_drift_n": 30.0,
-                            "cusum_long_window_s": 0.4}}
+                            "cusum_scaled_drift": 0.03, "cusum_long_window_s": 0.4}}
     params = write_params(work / "low-drifts.yaml", drifts)
     out = work / "cusum.yaml"
     assert cli(["calibrate", str(paths["c2"]), "--out", str(out), "--params-file", str(params),
@@ -345,14 +345,14 @@ def test_calibrate_sets_every_cusum_threshold_for_its_share_of_the_target(bags, 
     written, _ = config_file.load(out)
     _, o = replay_whole(paths["c2"], given)
     hours = float(o["armed"].sum()) * given.detection.sample_time_s / 3600.0
-    assert len(CUSUMS) == 3
+    assert len(CUSUMS) == 4
     for field, tau in CUSUMS:
         maxima = excursion_maxima(o[field])
         assert len(maxima) >= 20, field
         h = getattr(written.detection, tau)
-        assert h == pytest.approx(TailFit.fit(maxima, hours).threshold(30.0), rel=1e-12), tau
+        assert h == pytest.approx(TailFit.fit(maxima, hours).threshold(40.0), rel=1e-12), tau
         assert h != getattr(given.detection, tau) and f"-> {tau}" in printed
-    assert "each for one false alarm in 30 h: together one in 10 h" in printed
+    assert "each for one false alarm in 40 h: together one in 10 h" in printed
 
 
 def test_calibrate_refuses_existing_out(replays, work):
