@@ -324,10 +324,11 @@ def test_calibrate_thresholds_are_factor_times_max_indicator(bags, replays, work
 def test_calibrate_sets_every_cusum_threshold_for_its_share_of_the_target(bags, work, capsys):
     """--target-hours: each of method cusum's k CUSUMs gets the threshold its own excursions' tail
     gives for one false alarm in k x the target hours (their OR: one in the target). Drifts of
-    100 N (30 N for the 20 ms one, whose push stays under 52 N there; 0.03 scales of 600 N for the scaled one)
-    give each CUSUM some 40 excursions on the free case 2 (none at the default drifts); the long span is 0.4 s here, as a
-    0.5 s one spans whole periods of case 2's 2 Hz sine and its push is hardly ever signed. In
-    this process: the console script runs the installed package, not this checkout.
+    100 N (30 N for the 40 ms one, whose push stays under 52 N there; 0.03 scales of 600 N for the
+    scaled one) give each CUSUM some 40 excursions on the free case 2 (none at the default drifts);
+    the long span is 0.4 s here, as a 0.5 s one spans whole periods of case 2's 2 Hz sine and its
+    push is hardly ever signed. In this process: the console script runs the installed package, not
+    this checkout.
     """
     from eha_fdd.app.cli import main as cli
     from eha_fdd.io.replay import replay_whole

@@ -443,11 +443,12 @@ class PushScale:
 
     def __init__(self, span_samples: int, window_samples: int, floor_n: float):
         self.w = span_samples
+        self.n = window_samples
         self.floor = floor_n
-        self.mean = MovingAverage(window_samples)
-        # the disturbance now and w before, and the w latest squared changes (the delay)
+        # the disturbance now and w before; the latest n + w squared changes, of which the oldest n
+        # are the window (the last w are the delay), and their running sum
         self._forces = [0.0] * (span_samples + 1)
-        self._delay = [0.0] * span_samples
+        self._squares = [0.0] * (window_samples + span_samples)
         self.reset()
 
     def reset(self) -> None:
@@ -455,8 +456,8 @@ class PushScale:
 
     def _start(self, disturbance_n: float) -> None:
         self._forces[:] = [disturbance_n] * len(self._forces)
-        self._delay[:] = [0.0] * self.w
-        self.mean.load([0.0] * self.mean.n)
+        self._squares[:] = [0.0] * len(self._squares)
+        self._sum = 0.0
 
     def step(self, disturbance_n: float) -> float:
         """One sample.
@@ -473,15 +474,20 @@ class PushScale:
 
         """
         self._k += 1
-        if self._k == 0:
+        k = self._k
+        if k == 0:
             self._start(disturbance_n)
-        forces, m = self._forces, len(self._forces)
-        j = self._k % m
+        forces, squares = self._forces, self._squares
+        m, r = len(forces), len(squares)
+        j, i = k % m, k % r
         forces[j] = disturbance_n
         change = disturbance_n - forces[(j - self.w) % m]
-        i = self._k % self.w
-        delayed, self._delay[i] = self._delay[i], change * change   # the squared change of w samples ago
-        return max(self.floor, math.sqrt(self.mean.step(delayed)))
+        # the square of w samples ago enters the window, the one of n + w ago (overwritten now) leaves it
+        self._sum += squares[(i - self.w) % r] - squares[i]
+        squares[i] = change * change
+        if i == 0:   # re-summed exactly once per wrap: the add-then-subtract rounding cannot accumulate
+            self._sum = math.fsum(squares[1:self.n + 1])
+        return max(self.floor, math.sqrt(max(self._sum, 0.0) / self.n))
 
     def run(self, disturbance: np.ndarray) -> np.ndarray:
         """``step`` over consecutive samples, vectorised (equal within rounding), leaving the same state.
@@ -497,22 +503,21 @@ class PushScale:
             [N].
 
         """
-        n, w = len(disturbance), self.w
-        if not n:
+        count, w, n = len(disturbance), self.w, self.n
+        if not count:
             return np.empty(0)
         if self._k < 0:
             self._start(float(disturbance[0]))
         forces = np.concatenate([_ring_history(self._forces, self._k, w), disturbance])
-        change = disturbance - forces[:n]
-        squares = np.concatenate([_ring_history(self._delay, self._k, w), change * change])
-        delayed = squares[:n]
-        window = self.mean.n
-        sums = np.cumsum(np.concatenate([[0.0], self.mean.history(), delayed]))
-        rms = np.sqrt(np.maximum((sums[window + 1:] - sums[1:n + 1]) / window, 0.0))   # each mean of the last W
-        self._k += n
+        change = disturbance - forces[:count]
+        squares = np.concatenate([_ring_history(self._squares, self._k, n + w), change * change])
+        # the window at new sample t: squares[t + 1:t + n + 1], the n ending w before it
+        sums = np.cumsum(np.concatenate([[0.0], squares[1:n + count]]))
+        rms = np.sqrt(np.maximum((sums[n:] - sums[:count]) / n, 0.0))
+        self._k += count
         _ring_store(self._forces, self._k, forces)
-        _ring_store(self._delay, self._k, squares)
-        self.mean.load(np.concatenate([self.mean.history(), delayed])[-window:])
+        _ring_store(self._squares, self._k, squares)
+        self._sum = math.fsum(squares[count:count + n].tolist())
         return np.maximum(self.floor, rms)
 
 
