@@ -53,7 +53,7 @@ class CusumSpec(NamedTuple):
     threshold: str   # DetectionParams field of its threshold h [N*s; s]
 
 
-# Method cusum's CUSUMs of the demand push over three spans, ORed by the latch, each threshold for
+# Method cusum's CUSUMs of the demand push over its spans, ORed by the latch, each threshold for
 # its share of the target false-alarm rate (studies.false_alarms.share_hours): a span of its own
 # (not method stall's force window) for rigid locks, a long span for those that build force slower
 # (compliant, slipping), a short one for the first tens of ms, and the short span's push in units of the
@@ -177,7 +177,7 @@ class Estimator:
         Estimate
             Disturbance [N] (positive opposing extension), its rate [N/s], |e| [m], velocity [m/s],
             load pressure [Pa], flow mismatch [m/s], stall travel [m], push [N], the demand pushes of
-            ``CUSUMS`` [N].
+            ``CUSUMS`` [N; the last, scaled: 1].
 
         """
         if (self.pressure is not None and pressure_a_pa is not None and pressure_b_pa is not None
