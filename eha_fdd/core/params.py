@@ -269,9 +269,10 @@ class DetectionParams:
         "threshold on the CUSUM of the short demand push (method cusum; ORed with the others); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
     cusum_scaled_window_s: float = spec(
-        0.04, "s", "chosen on the development split (jammed seeds 2000-2999, 879 detectable; spans 30-60 ms, "
-        "scale windows 1-2 s, floors 0.1-1.6 kN, drifts 0.5-4; README, Detection methods): the short span, over which "
-        "a lock slipping under a quiet load steps kN within tens of ms",
+        0.06, "s", "chosen on the development split (jammed seeds 2000-2999, 879 detectable; spans 30-100 ms, "
+        "scale windows 1-2 s, floors 0.1-1.6 kN, drifts 0.5-4) among those whose nearest free run in the worst-case "
+        "search stays below h: a lock slipping under a quiet load steps kN within tens of ms (README, Detection "
+        "methods)",
         "horizon of the scaled demand push: the force change along the demand's change over this span, in units of "
         "its recent scale (method cusum)", 0.001, 10.0)
     cusum_scale_window_s: float = spec(
@@ -285,12 +286,13 @@ class DetectionParams:
         "run of its own reaching its threshold); 800 N and more detect later",
         "least scale of the scaled demand push (method cusum)", 0.0, low_open=True)
     cusum_scaled_drift: float = spec(
-        1.5, "1", "chosen on the development split: 1.25-1.75 detect the same, 1.5 the fewest late",
+        1.25, "1", "chosen on the development split: 1.25-1.5 detect the same; at 1.5 over 40-60 ms the worst-case "
+        "search finds free runs beyond h (a first step after a quiet hold, at the rig spread's corners)",
         "drift nu subtracted from the scaled demand push before it is accumulated, in scales (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_scaled_threshold_s: float = spec(
-        0.0646, "s", "as cusum_threshold_n_s, on the scaled CUSUM's excursions of the same runs (4485 in all; tail "
-        "from 0.0016 s, scale 0.0047 s; the self-check 0.76, the largest at 0.69 of h): one false alarm per 4000 h "
+        0.1479, "s", "as cusum_threshold_n_s, on the scaled CUSUM's excursions of the same runs (17150 in all; tail "
+        "from 0.0063 s, scale 0.0096 s; the self-check 1.30, the largest at 0.78 of h): one false alarm per 4000 h "
         "(README, Detection methods)",
         "threshold on the CUSUM of the scaled demand push (method cusum; ORed with the others); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
