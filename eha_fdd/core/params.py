@@ -229,12 +229,13 @@ class DetectionParams:
         "drift nu subtracted from the demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_threshold_n_s: float = spec(
-        394.1, "N*s", "eha-fdd calibrate's rule (studies.false_alarms: exponential tail on the larger half of the "
+        402.3, "N*s", "eha-fdd calibrate's rule (studies.false_alarms: exponential tail on the larger half of the "
         "CUSUM excursions) on 7000 free randomized bench runs, seeds 10000-16999, cut to the held-out window 17-24 s "
-        "(12.64 armed h; 5664 excursions, tail from 10.3 N*s, scale 28.6 N*s): one false alarm per 3000 h, a third "
-        "of the 1000 h target's rate, the long and the short CUSUM a third each (README, Detection methods)",
+        "(12.64 armed h; 5664 excursions, tail from 10.3 N*s, scale 28.6 N*s): one false alarm per 4000 h, a quarter "
+        "of the 1000 h target's rate, the long, the short and the scaled CUSUM a quarter each (README, Detection "
+        "methods)",
         "threshold h on the CUSUM of the demand push (method cusum; jam when it, the long or the short CUSUM "
-        "reaches its threshold); eha-fdd calibrate sets it from nominal recordings for three times a target mean "
+        "reaches its threshold); eha-fdd calibrate sets it from nominal recordings for four times a target mean "
         "time between false alarms", 0.0, low_open=True, mutable=("evaluator",))
     cusum_long_window_s: float = spec(
         0.4, "s", "chosen on the development split (windows 20 ms-0.5 s, drifts 0.5-10 kN): compliant locks "
@@ -248,8 +249,8 @@ class DetectionParams:
         "drift nu subtracted from the long demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_long_threshold_n_s: float = spec(
-        344.9, "N*s", "as cusum_threshold_n_s, on the long CUSUM's excursions of the same runs (1367 in all; "
-        "tail from 11.9 N*s, scale 27.8 N*s): one false alarm per 3000 h (README, Detection methods)",
+        352.9, "N*s", "as cusum_threshold_n_s, on the long CUSUM's excursions of the same runs (1367 in all; "
+        "tail from 11.9 N*s, scale 27.8 N*s): one false alarm per 4000 h (README, Detection methods)",
         "threshold on the CUSUM of the long demand push (method cusum; ORed with the others); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
     cusum_short_window_s: float = spec(
@@ -263,9 +264,37 @@ class DetectionParams:
         "drift nu subtracted from the short demand push before it is accumulated (method cusum)",
         0.0, mutable=("evaluator",))
     cusum_short_threshold_n_s: float = spec(
-        172.7, "N*s", "as cusum_threshold_n_s, on the short CUSUM's excursions of the same runs (12321 in all; "
-        "tail from 3.7 N*s, scale 11.9 N*s): one false alarm per 3000 h (README, Detection methods)",
+        176.1, "N*s", "as cusum_threshold_n_s, on the short CUSUM's excursions of the same runs (12321 in all; "
+        "tail from 3.7 N*s, scale 11.9 N*s): one false alarm per 4000 h (README, Detection methods)",
         "threshold on the CUSUM of the short demand push (method cusum; ORed with the others); eha-fdd calibrate "
+        "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
+    cusum_scaled_window_s: float = spec(
+        0.06, "s", "chosen on the development split (jammed seeds 2000-2999, 879 detectable; spans 30-100 ms, "
+        "scale windows 1-2 s, floors 0.1-1.6 kN, drifts 0.5-4) among those whose nearest free run in the worst-case "
+        "search stays below h: a lock slipping under a quiet load steps kN within tens of ms (README, Detection "
+        "methods)",
+        "horizon of the scaled demand push: the force change along the demand's change over this span, in units of "
+        "its recent scale (method cusum)", 0.001, 10.0)
+    cusum_scale_window_s: float = spec(
+        1.0, "s", "chosen on the development split: 1 s and 2 s detect the same, 1 s the fewest late; long enough "
+        "to hold a load sine's period (0.5-2 Hz)",
+        "window of the RMS force change over the scaled push's span, delayed by that span, that scales it "
+        "(method cusum)", 0.001, 60.0)
+    cusum_scale_floor_n: float = spec(
+        600.0, "N", "chosen on the development split: below 600 N a quiet stretch's small scale lets model errors "
+        "at reversals make free excursions heavier than the exponential tail (self-check < 0.5, or a calibration "
+        "run of its own reaching its threshold); 800 N and more detect later",
+        "least scale of the scaled demand push (method cusum)", 0.0, low_open=True)
+    cusum_scaled_drift: float = spec(
+        1.25, "1", "chosen on the development split: 1.25-1.5 detect the same; at 1.5 over 40-60 ms the worst-case "
+        "search finds free runs beyond h (a first step after a quiet hold, at the rig spread's corners)",
+        "drift nu subtracted from the scaled demand push before it is accumulated, in scales (method cusum)",
+        0.0, mutable=("evaluator",))
+    cusum_scaled_threshold_s: float = spec(
+        0.1479, "s", "as cusum_threshold_n_s, on the scaled CUSUM's excursions of the same runs (17150 in all; tail "
+        "from 0.0063 s, scale 0.0096 s; the self-check 1.30, the largest at 0.78 of h): one false alarm per 4000 h "
+        "(README, Detection methods)",
+        "threshold on the CUSUM of the scaled demand push (method cusum; ORed with the others); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
 
 

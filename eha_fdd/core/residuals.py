@@ -419,6 +419,108 @@ class StallMonitor:
         return np.where(np.abs(moved) <= self.demand, 0.0, np.where(moved > 0.0, change, -change))
 
 
+class PushScale:
+    """The scale of a span's force changes in the recent past: the RMS of d_j - d_{j-w} over the
+    ``window_samples`` samples j before the last ``span_samples`` (delayed by the span, so a
+    lock's own build-up over the span does not inflate it), at least ``floor_n``.
+
+    Method cusum divides a demand push over the same span by it: a free rod's pushes are a few
+    times its own recent force variation, however large the load's variation (a 2 kN load sine,
+    model errors at reversals) or small (no load sine: ~10x smaller pushes); a lock's build-up is
+    many times it. The floor keeps a quiet stretch's quantization-sized variation from making any
+    small change look large. Before the first sample: at rest (changes 0), as ``StallMonitor``.
+
+    Parameters
+    ----------
+    span_samples : int
+        w, the span of the force change [samples], >= 1.
+    window_samples : int
+        The RMS window [samples], >= 1.
+    floor_n : float
+        Least scale [N], > 0.
+
+    """
+
+    def __init__(self, span_samples: int, window_samples: int, floor_n: float):
+        self.w = span_samples
+        self.n = window_samples
+        self.floor = floor_n
+        # the disturbance now and w before; the latest n + w squared changes, of which the oldest n
+        # are the window (the last w are the delay), and their running sum
+        self._forces = [0.0] * (span_samples + 1)
+        self._squares = [0.0] * (window_samples + span_samples)
+        self.reset()
+
+    def reset(self) -> None:
+        self._k = -1
+
+    def _start(self, disturbance_n: float) -> None:
+        self._forces[:] = [disturbance_n] * len(self._forces)
+        self._squares[:] = [0.0] * len(self._squares)
+        self._sum = 0.0
+
+    def step(self, disturbance_n: float) -> float:
+        """One sample.
+
+        Parameters
+        ----------
+        disturbance_n : float
+            Disturbance estimate [N].
+
+        Returns
+        -------
+        float
+            The scale [N].
+
+        """
+        self._k += 1
+        k = self._k
+        if k == 0:
+            self._start(disturbance_n)
+        forces, squares = self._forces, self._squares
+        m, r = len(forces), len(squares)
+        j, i = k % m, k % r
+        forces[j] = disturbance_n
+        change = disturbance_n - forces[(j - self.w) % m]
+        # the square of w samples ago enters the window, the one of n + w ago (overwritten now) leaves it
+        self._sum += squares[(i - self.w) % r] - squares[i]
+        squares[i] = change * change
+        if i == 0:   # re-summed exactly once per wrap: the add-then-subtract rounding cannot accumulate
+            self._sum = math.fsum(squares[1:self.n + 1])
+        return max(self.floor, math.sqrt(max(self._sum, 0.0) / self.n))
+
+    def run(self, disturbance: np.ndarray) -> np.ndarray:
+        """``step`` over consecutive samples, vectorised (equal within rounding), leaving the same state.
+
+        Parameters
+        ----------
+        disturbance : ndarray, shape (N,)
+            [N].
+
+        Returns
+        -------
+        ndarray, shape (N,)
+            [N].
+
+        """
+        count, w, n = len(disturbance), self.w, self.n
+        if not count:
+            return np.empty(0)
+        if self._k < 0:
+            self._start(float(disturbance[0]))
+        forces = np.concatenate([_ring_history(self._forces, self._k, w), disturbance])
+        change = disturbance - forces[:count]
+        squares = np.concatenate([_ring_history(self._squares, self._k, n + w), change * change])
+        # the window at new sample t: squares[t + 1:t + n + 1], the n ending w before it
+        sums = np.cumsum(np.concatenate([[0.0], squares[1:n + count]]))
+        rms = np.sqrt(np.maximum((sums[n:] - sums[:count]) / n, 0.0))
+        self._k += count
+        _ring_store(self._forces, self._k, forces)
+        _ring_store(self._squares, self._k, squares)
+        self._sum = math.fsum(squares[count:count + n].tolist())
+        return np.maximum(self.floor, rms)
+
+
 class Cusum:
     """Page's CUSUM of a per-sample evidence x against a drift nu (Basseville & Nikiforov, Sec. 2.2):
     g_k = max(0, g_{k-1} + (x_k - nu) T), in x's unit times seconds.
