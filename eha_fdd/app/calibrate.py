@@ -26,12 +26,13 @@ def add_arguments(parser) -> None:
 
 def main(args) -> int:
     """Choose the thresholds from nominal (unjammed) recordings only; write a parameter file."""
-    from dataclasses import fields, replace
+    from dataclasses import replace
 
     import numpy as np
 
     from ..io import param_file
-    from ..studies.false_alarms import CHECK_RANKS, CUSUMS, UNDERSTATES, excursion_maxima, fit_cusums, share_hours
+    from ..studies.false_alarms import (CHECK_RANKS, CUSUMS, UNDERSTATES, excursion_maxima, fit_cusums, share_hours,
+                                        threshold_units)
     from ..studies.table import calibrate
     from ..io.progress import bar
     from ..io.replay import replay_whole
@@ -58,7 +59,7 @@ def main(args) -> int:
     maxima = {tau: np.concatenate([excursion_maxima(o[field]) for o in outputs]) for field, tau in CUSUMS}
     fits, unfit = fit_cusums(maxima, hours)
     taus, notes = {}, []
-    units = {f.name: f.metadata["unit"] for f in fields(d)}   # N*s, or s for the scaled CUSUM
+    units = threshold_units()
     for field, tau_name in CUSUMS:
         unit = units[tau_name]
         if tau_name in fits:

@@ -22,11 +22,12 @@ so its g, and its fit's ``*_n_s``, are in s rather than N*s.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 from scipy.stats import genpareto
 
+from ..core.params import DetectionParams
 from ..core.pipeline import LATCH_INPUTS
 
 # the share of the excursions (the largest) the tail is fitted to. Chosen by extrapolation on the
@@ -45,6 +46,12 @@ UNDERSTATES = 0.5
 
 # method cusum's CUSUMs: (batch-output field, its threshold's DetectionParams field)
 CUSUMS = LATCH_INPUTS["cusum"]
+
+
+def threshold_units() -> dict[str, str]:
+    """Each CUSUM threshold's unit by its name (``CUSUMS``): N*s, or s for the scaled CUSUM."""
+    units = {f.name: f.metadata["unit"] for f in fields(DetectionParams)}
+    return {tau: units[tau] for _, tau in CUSUMS}
 
 
 def share_hours(target_hours: float) -> float:

@@ -29,7 +29,7 @@ from ..core.pipeline import Detector, latch_ratio
 from ..io.progress import bar
 from .evaluation import DEMAND_HORIZON_S, first_demand
 from .false_alarms import (CHECK_RANKS, CUSUMS, UNDERSTATES, TailFit, bootstrap_rates, excursion_maxima, fit_cusums,
-                           observed_rate_per_hour, share_hours)
+                           observed_rate_per_hour, share_hours, threshold_units)
 
 # the cache's two sets of runs (eha-fdd tail-study reads the first)
 CALIBRATION, HELD_OUT = "calibration", "held-out"
@@ -344,7 +344,8 @@ def markdown(summaries: dict[str, dict], rates: dict | None, target_hours: float
                     f"| {rate} |")
     if rates is not None and math.isfinite(rates["counted_check"]["scale"]):
         c = rates["counted_check"]
-        h = ", ".join(f"{tau} {c['scale'] * v:.3g} N*s" for tau, v in rates["thresholds_n_s"].items())
+        units = threshold_units()
+        h = ", ".join(f"{tau} {c['scale'] * v:.3g} {units[tau]}" for tau, v in rates["thresholds_n_s"].items())
         rows.append(f"\ncusum checked by counting at {c['scale']:.3g}x its thresholds ({h}; the held-out runs' "
                     f"{VERIFY_COUNT}th largest excursion of any): stated {c['stated_per_h']:.3g}/h, counted "
                     f"{c['counted_per_h']:.3g}/h")
@@ -396,8 +397,9 @@ def plot(summaries: dict[str, dict], rates: dict | None, out_dir: Path) -> None:
         obs = np.array(rates["observed_per_h"])
         ax[1].semilogy(g[obs > 0], obs[obs > 0], "r.", label="held-out: counted")
         ax[1].axvline(1.0, color="k", ls=":", label="thresholds for the target")
+        units = threshold_units()
         ax[1].set_xlabel("every CUSUM threshold x c (1: " + ", ".join(
-            f"{v:.0f}" for v in rates["thresholds_n_s"].values()) + " N*s)")
+            f"{v:.3g} {units[tau]}" for tau, v in rates["thresholds_n_s"].items()) + ")")
         ax[1].set_ylabel("false alarms per hour")
         ax[1].set_title("cusum (any CUSUM): stated against observed false-alarm rate")
         ax[1].legend(fontsize=7)
