@@ -219,10 +219,10 @@ def _file_compressed_sqlite3(path: Path) -> tuple[dict, list[Path]] | None:
     """(metadata, storage files) of a recording of SQLite3 files zstd-compressed whole (rosbag2's
     'file' mode), or None for any other -- and for metadata rosbags must judge (it says what is wrong).
     """
-    from ruamel.yaml import YAML
+    import yaml
 
     try:
-        meta = YAML(typ="safe").load((path / "metadata.yaml").read_text())
+        meta = yaml.safe_load((path / "metadata.yaml").read_text())
         info = meta["rosbag2_bagfile_information"]
         files = [path / PurePath(x).name for x in info["relative_file_paths"]]
         if (info["storage_identifier"] == "sqlite3" and str(info.get("compression_mode") or "").lower() == "file"
@@ -238,10 +238,7 @@ def _decompressed(src: Path, dst: Path) -> int:
     frames one after another as rosbags reads them. A truncated file raises EOFError, a corrupt
     one ZstdError (``backports.zstd``, rosbags' own).
     """
-    try:
-        from compression import zstd   # Python 3.14
-    except ImportError:
-        from backports import zstd
+    from rosbags.rosbag2.reader import zstd   # rosbags' own binding: compression.zstd or backports.zstd
 
     fd = os.open(dst, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
     try:
@@ -287,7 +284,7 @@ def _light_reader(path):
                     storage.connections = [x._replace(ext=ext.get((x.topic, x.msgtype))) for x in storage.connections]
 
         def _open_decompressed(self, meta: dict, files: list[Path]) -> None:
-            """rosbags' ``open`` of a view of the recording: its metadata saying uncompressed, its
+            """Open a view of the recording as rosbags does: its metadata saying uncompressed, its
             storage files decompressed (``_decompressed``) -- where rosbags would decompress them
             itself, ~0.1 s of CPU more per 10 minutes of a seven-topic 1 kHz recording (reads and
             writes of 64 KiB through Python file objects). The view is removed once SQLite holds its
