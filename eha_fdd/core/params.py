@@ -234,8 +234,8 @@ class DetectionParams:
         "(12.64 armed h; 5664 excursions, tail from 10.3 N*s, scale 28.6 N*s): one false alarm per 4000 h, a quarter "
         "of the 1000 h target's rate, the long, the short and the scaled CUSUM a quarter each (README, Detection "
         "methods)",
-        "threshold h on the CUSUM of the demand push (method cusum; jam when it, the long or the short CUSUM "
-        "reaches its threshold); eha-fdd calibrate sets it from nominal recordings for four times a target mean "
+        "threshold h on the CUSUM of the demand push (method cusum; jam when it, the long, the short or the scaled "
+        "CUSUM reaches its threshold); eha-fdd calibrate sets it from nominal recordings for four times a target mean "
         "time between false alarms", 0.0, low_open=True, mutable=("evaluator",))
     cusum_long_window_s: float = spec(
         0.4, "s", "chosen on the development split (windows 20 ms-0.5 s, drifts 0.5-10 kN): compliant locks "

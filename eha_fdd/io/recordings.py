@@ -236,7 +236,7 @@ def _file_compressed_sqlite3(path: Path) -> tuple[dict, list[Path]] | None:
 def _decompressed(src: Path, dst: Path) -> int:
     """A read-write descriptor of ``dst``, created to hold the zstd file ``src`` decompressed, its
     frames one after another as rosbags reads them. A truncated file raises EOFError, a corrupt
-    one ZstdError (``backports.zstd``, rosbags' own).
+    one ZstdError (rosbags' zstd binding).
     """
     from rosbags.rosbag2.reader import zstd   # rosbags' own binding: compression.zstd or backports.zstd
 
