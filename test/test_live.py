@@ -69,8 +69,8 @@ def test_no_flag_in_twenty_free_seconds(load_n):
 
 @pytest.mark.parametrize("method", [None, "cusum"])
 def test_readme_demo_live_agrees_with_offline(method, tmp_path):
-    """The default method, and cusum (its three demand pushes in the disturbance message's
-    'eha/demand_push_scaled' layout, torque.x-z).
+    """The default method, and cusum (its four demand pushes in the disturbance message's
+    'eha/demand_push_scaled' layout, torque.x-z and force.z).
     """
     import subprocess
     import sys
