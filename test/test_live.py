@@ -64,7 +64,9 @@ def test_no_flag_in_twenty_free_seconds(load_n):
     assert level in ("OK", "WARN"), (level, message)
     assert float(values["last stamp [s]"]) >= 39.5 and int(values["samples"]) >= 22_000  # all evaluated
     det = next(v for k, v in result["diagnostics"].items() if k.endswith("detector: inputs"))
-    assert int(det[2]["dropped"]) == 0, det
+    # the inputs are best effort (contract.INPUT_QOS): on a loaded machine DDS may lose a message
+    # now and then (CI once lost 1 of 23 000), which the detector counts; more than 1 in 1000 is a fault
+    assert int(det[2]["dropped"]) <= int(det[2]["samples"]) // 1000, det
 
 
 @pytest.mark.parametrize("method", [None, "cusum"])
