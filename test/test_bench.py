@@ -407,6 +407,61 @@ def test_random_scenario_draws_are_pinned():
     assert rig.rig.lock_stiffness_n_per_m == 42100114.45233508
 
 
+def test_stress_rigs_change_what_they_name_and_leave_the_draws():
+    """Each rig of STRESS_RIGS on top of a run's own spread rig: the one quantity it names scaled,
+    everything else (the scenario's draws, the rest of the rig) as random_scenario drew it.
+    """
+    from eha_fdd.bench.params import STRESS_RIGS
+    from eha_fdd.bench.scenarios import STRESS_LOAD_SINE_HZ, STRESS_LOAD_SINE_N, stress_rig
+
+    sc, rig = random_scenario(3, jammed=True)
+    changed = {"mass-3x": ("plant", "mass_kg", 3.0), "mass-10x": ("plant", "mass_kg", 10.0),
+               "speed-noise-3x": ("sensors", "speed_noise_rad_per_s", 3.0),
+               "seal-friction-3x": ("plant", "coulomb_friction_n", 3.0),
+               "position-loop-2x": ("controller", "position_gain_rad_per_s_per_m", 2.0)}
+    for name in STRESS_RIGS:
+        sc2, rig2 = random_scenario(3, jammed=True, stress=name)
+        assert (sc2, rig2) == stress_rig(name, sc, rig)
+        if name in changed:
+            part, field, factor = changed[name]
+            assert getattr(getattr(rig2, part), field) == pytest.approx(factor * getattr(getattr(rig, part), field))
+            undone = replace(getattr(rig2, part), **{field: getattr(getattr(rig, part), field)})
+            assert replace(rig2, **{part: undone}) == rig
+            assert sc2 == sc
+        elif name == "speed-loop-2x":
+            c, c2 = rig.controller, rig2.controller
+            assert (c2.speed_gain_n_m_s_per_rad, c2.speed_integral_n_m_per_rad) == pytest.approx(
+                (2 * c.speed_gain_n_m_s_per_rad, 2 * c.speed_integral_n_m_per_rad))
+        else:
+            assert rig2 == rig and replace(sc2, load_sine_n=sc.load_sine_n, load_sine_hz=sc.load_sine_hz) == sc
+            assert STRESS_LOAD_SINE_N[0] <= sc2.load_sine_n <= STRESS_LOAD_SINE_N[1]
+            assert STRESS_LOAD_SINE_HZ[0] <= sc2.load_sine_hz <= STRESS_LOAD_SINE_HZ[1]
+    with pytest.raises(ValueError, match="stress rig 'oil-0.5x'"):
+        stress_rig("oil-0.5x", sc, rig)
+
+
+def test_calibration_on_bench_runs_is_that_of_their_whole_outputs():
+    """calibrate_on_bench keeps only the armed indicators and the CUSUM excursions of each run (so
+    that hundreds of runs fit in memory): the thresholds are those of the runs' whole outputs.
+    """
+    from eha_fdd.engine import Engine
+    from eha_fdd.studies.evaluation import SIMULATED, calibrate_on_bench
+    from eha_fdd.studies.false_alarms import CUSUMS, calibrated, excursion_maxima
+    from eha_fdd.studies.table import detect
+    from eha_fdd.bench.simulate import simulate_many
+
+    params = DetectorParams()
+    got, report = calibrate_on_bench(params, 2, 40, engine=Engine("local", 1), stress="load-sines-3-6kn")
+    thesis = replace(params, detection=replace(params.detection, method="thesis"))
+    outs = [detect(sig, thesis) for sig in simulate_many(
+        [random_scenario(s, False, stress="load-sines-3-6kn") for s in (40, 41)], signals=SIMULATED)]
+    hours = sum(int(o["armed"].sum()) for o in outs) * params.detection.sample_time_s / 3600
+    excursions = {tau: np.concatenate([excursion_maxima(o[f]) for o in outs]) for f, tau in CUSUMS}
+    want, want_report = calibrated(params, outs, excursions, hours)
+    assert got == want and report == want_report
+    assert got.detection.cusum_threshold_n_s != params.detection.cusum_threshold_n_s   # chosen, not kept
+
+
 def test_sawtooth_is_a_symmetric_triangle():
     sc = table_case(9)          # 0.5 mm, 0.5 Hz
     t = 20.0 + 1e-3 * np.arange(2001)

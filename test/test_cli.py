@@ -414,6 +414,15 @@ def test_evaluate_tiny_harness_is_reproducible(tmp_path):
             assert (tmp_path / "e0" / m / f).is_file()
 
 
+def test_evaluate_refuses_calibration_seeds_among_the_evaluated_ones(tmp_path):
+    proc = run("evaluate", "--runs", 10, "--seed", 100, "--calibrate-runs", 50, "--calibration-seed", 60,
+               "--stress", "mass-3x", "--out", tmp_path / "out")
+    assert_one_line_error(proc, "--calibration-seed 60", "60-109", "100-109")
+    assert not (tmp_path / "out").exists()
+    proc = run("evaluate", "--runs", 10, "--stress", "oil-0.5x", "--out", tmp_path / "out")
+    assert proc.returncode == 2 and "oil-0.5x" in proc.stderr and "Traceback" not in proc.stderr
+
+
 def test_operating_refuses_calibration_seeds_among_the_held_out_ones(tmp_path):
     # same seed, same random scenario: a threshold calibrated on held-out runs would be verified on itself
     proc = run("operating", "--calibration-runs", 1200, "--seed", 1000, "--free-runs", 10, "--jammed-runs", 10,

@@ -166,3 +166,19 @@ class LiveBenchParams:
         "node: an idle evaluator +1.3 % of a core at 40 Hz, +3.7 % at 100 Hz, +14.5 % at 1 kHz "
         "(benchmarks/sim_clock_cost.py)",
         "rate of /clock with publish_clock (the nodes' time moves in steps of 1/rate)", 0.0, 1000.0, low_open=True)
+
+
+# Rigs beyond the bench's spread (scenarios.RIG_SPREAD), for ``eha-fdd evaluate --stress``
+# (``scenarios.stress_rig``), each applied on top of a run's own spread rig: what another rig than
+# this bench may be. Chosen: 3x and 10x the moving mass (a heavier
+# surface), 3x the speed noise (0.5-3x already, so up to 9x), 3x the seal friction, 2x the speed-loop
+# and 2x the position-loop gains, and load sines of 3-6 kN at 0.5-4 Hz on every run (the bench's are
+# 1-2 kN at 0.5-2 Hz, on half; a load at the demand's own frequency is what a free rod against a
+# spring-like, e.g. aerodynamic, load feels). Softer oil is not among them: at half the bulk modulus
+# some spread rigs' loops go unstable and the simulated rod leaves its stroke.
+STRESS_RIGS = {
+    "mass-3x": "3x the moving mass", "mass-10x": "10x the moving mass",
+    "speed-noise-3x": "3x the motor-speed noise", "seal-friction-3x": "3x the seal (Coulomb) friction",
+    "speed-loop-2x": "2x the speed-loop gains", "position-loop-2x": "2x the position-loop gain",
+    "load-sines-3-6kn": "load sines of 3-6 kN at 0.5-4 Hz on every run",
+}

@@ -6,7 +6,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import signal
 
-from .params import BenchParams
+from .params import STRESS_RIGS, BenchParams
 
 # Section 5.3: counter load applied at t = 19 s, reference motion from t = 20 s, around 50 mm.
 LOAD_START_S = 19.0
@@ -148,6 +148,34 @@ RIG_SPREAD = {
 }
 
 
+STRESS_LOAD_SINE_N, STRESS_LOAD_SINE_HZ = (3e3, 6e3), (0.5, 4.0)   # STRESS_RIGS "load-sines-3-6kn"
+
+
+def stress_rig(name: str, scenario: Scenario, bench: BenchParams) -> tuple[Scenario, BenchParams]:
+    """``scenario`` on ``bench`` made the rig ``name`` of ``STRESS_RIGS``; its own draws come from
+    the scenario's seed, apart from ``random_scenario``'s.
+    """
+    p, c, sn = bench.plant, bench.controller, bench.sensors
+    if name not in STRESS_RIGS:
+        raise ValueError(f"stress rig '{name}': not one of {', '.join(STRESS_RIGS)}")
+    if name.startswith("mass-"):
+        p = replace(p, mass_kg=p.mass_kg * float(name[5:-1]))
+    elif name == "speed-noise-3x":
+        sn = replace(sn, speed_noise_rad_per_s=sn.speed_noise_rad_per_s * 3.0)
+    elif name == "seal-friction-3x":
+        p = replace(p, coulomb_friction_n=p.coulomb_friction_n * 3.0)
+    elif name == "speed-loop-2x":
+        c = replace(c, speed_gain_n_m_s_per_rad=c.speed_gain_n_m_s_per_rad * 2.0,
+                    speed_integral_n_m_per_rad=c.speed_integral_n_m_per_rad * 2.0)
+    elif name == "position-loop-2x":
+        c = replace(c, position_gain_rad_per_s_per_m=c.position_gain_rad_per_s_per_m * 2.0)
+    else:
+        rng = np.random.default_rng([scenario.seed, 1])
+        scenario = replace(scenario, load_sine_n=float(rng.uniform(*STRESS_LOAD_SINE_N)),
+                           load_sine_hz=float(rng.uniform(*STRESS_LOAD_SINE_HZ)))
+    return scenario, replace(bench, plant=p, controller=c, sensors=sn)
+
+
 # Locks: a third rigid, a third compliant (a stiff spring to the frame), a third friction locks
 # (chosen: they hold more than a free rod's load ever changes, +-2 kN sines, then slip at 50-90 % of it)
 COMPLIANT_LOG10_N_PER_M = (7.5, 8.5)
@@ -180,7 +208,8 @@ def spread_rig(base: BenchParams, spread: dict[str, float]) -> BenchParams:
     return replace(base, plant=plant, controller=controller, sensors=sensors)
 
 
-def random_scenario(seed: int, jammed: bool, base: BenchParams | None = None) -> tuple[Scenario, BenchParams]:
+def random_scenario(seed: int, jammed: bool, base: BenchParams | None = None,
+                    stress: str | None = None) -> tuple[Scenario, BenchParams]:
     """A seeded random bench run and the rig it runs on.
 
     References sine/sawtooth/smoothed steps/band-limited random (0.1-2 mm at 0.2-3 Hz),
@@ -190,7 +219,8 @@ def random_scenario(seed: int, jammed: bool, base: BenchParams | None = None) ->
     (breakaway 5-20 kN, slipping at 50-90 % of it). Rig spread, so that
     no quirk of one bench is learned: friction +-30 %, bulk modulus +-20 %, leakage 0-2x,
     mass +-10 %; position gain 0.5-1.5x, speed-loop gains 0.6-1.4x, feed-forward 0.6-1;
-    encoder resolution 1-10 um, speed noise 0.5-3x (``RIG_SPREAD``).
+    encoder resolution 1-10 um, speed noise 0.5-3x (``RIG_SPREAD``). ``stress``: then made the rig
+    of that name in ``STRESS_RIGS`` (the draws above unchanged).
     """
     rng = np.random.default_rng(seed)
     base = base or BenchParams()
@@ -215,7 +245,8 @@ def random_scenario(seed: int, jammed: bool, base: BenchParams | None = None) ->
         rig = replace(rig, lock_stiffness_n_per_m=FRICTION_CONTACT_N_PER_M,
                       lock_breakaway_n=float(rng.uniform(*FRICTION_BREAKAWAY_N)),
                       lock_slip_ratio=float(rng.uniform(*FRICTION_SLIP_RATIO)))
-    return scenario, replace(bench, rig=rig)
+    bench = replace(bench, rig=rig)
+    return stress_rig(stress, scenario, bench) if stress else (scenario, bench)
 
 
 def from_params(p) -> Scenario:

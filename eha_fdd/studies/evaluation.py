@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +23,7 @@ from ..io.progress import bar
 from ..bench.params import BenchParams
 from ..bench.scenarios import random_scenario
 from ..bench.simulate import lockstep_batches, simulate_many
+from .false_alarms import CUSUMS, calibrated, excursion_maxima
 from .table import detect
 
 # 10x the encoder resolution (Section 4.2: 5 um): demand any position sensor can resolve
@@ -70,8 +71,8 @@ def first_demand(t: np.ndarray, reference_m: np.ndarray, jam_s: float) -> float 
 
 def run_batch(job) -> list[dict[str, RunResult]]:
     """Simulate a batch of seeded scenarios once, in lockstep; evaluate every method on each."""
-    pairs, methods, bench_params = job
-    runs = [random_scenario(seed, jammed, bench_params) for seed, jammed in pairs]
+    pairs, methods, bench_params, stress = job
+    runs = [random_scenario(seed, jammed, bench_params, stress) for seed, jammed in pairs]
     return [_evaluate_run(seed, jammed, scenario, plant, sig, methods)
             for (seed, jammed), (scenario, plant), sig in zip(pairs, runs, simulate_many(runs, signals=SIMULATED))]
 
@@ -102,17 +103,18 @@ def _evaluate_run(seed: int, jammed: bool, scenario, plant, sig: dict, methods: 
 
 
 def evaluate(runs: int, seed: int, methods: dict[str, DetectorParams], bench_params: BenchParams | None = None,
-             engine: Engine | None = None) -> dict[str, list[RunResult]]:
+             engine: Engine | None = None, stress: str | None = None) -> dict[str, list[RunResult]]:
     """``runs`` jammed and ``runs`` free scenarios from seeds ``seed .. seed + runs - 1``, each
     simulated once and evaluated with every method of ``methods`` (name -> parameters), on
-    ``engine`` (default: local processes, one per core).
+    ``engine`` (default: local processes, one per core); ``stress``: on that rig of
+    ``scenarios.STRESS_RIGS``.
     """
     bench_params = bench_params or BenchParams()
     engine = engine or Engine()
     pairs = [(seed + i, jammed) for i in range(runs) for jammed in (False, True)]
     results: dict[str, list[RunResult]] = {name: [] for name in methods}
     # every run lasts random_scenario's 11 s: batches in seed order lose nothing to lockstep
-    jobs = [(part, methods, bench_params) for part in lockstep_batches(pairs, engine.workers)]
+    jobs = [(part, methods, bench_params, stress) for part in lockstep_batches(pairs, engine.workers)]
     with engine as pool, bar(total=len(pairs), desc="evaluate", unit="run") as progress:
         for batch in pool.map(run_batch, jobs):
             progress.update(len(batch))
@@ -120,6 +122,48 @@ def evaluate(runs: int, seed: int, methods: dict[str, DetectorParams], bench_par
                 for name, r in per_method.items():
                     results[name].append(r)
     return results
+
+
+# what the calibration reads of a nominal run's detector output (table.calibrate), on armed samples
+CALIBRATION_FIELDS = ("variance_n2_per_s2", "error_mean_m", "stall_push_n", "stall_travel_m")
+
+
+def nominal_batch(job) -> list[tuple[dict, dict, int]]:
+    """Free runs of a batch of seeds, replayed as ``eha-fdd calibrate`` replays nominal recordings
+    (method thesis): per run its armed indicators (``CALIBRATION_FIELDS``, all armed), each CUSUM's
+    excursion maxima by threshold name, and its armed samples.
+    """
+    seeds, det_params, bench_params, stress = job
+    thesis = replace(det_params, detection=replace(det_params.detection, method="thesis"))
+    runs = [random_scenario(s, False, bench_params, stress) for s in seeds]
+    out = []
+    for sig in simulate_many(runs, signals=SIMULATED):
+        o = detect(sig, thesis)
+        armed = o["armed"]
+        kept = {k: o[k][armed] for k in CALIBRATION_FIELDS}
+        kept["armed"] = np.ones(int(armed.sum()), dtype=bool)
+        out.append((kept, {tau: excursion_maxima(o[f]) for f, tau in CUSUMS}, int(armed.sum())))
+    return out
+
+
+def calibrate_on_bench(det_params: DetectorParams, runs: int, seed: int, bench_params: BenchParams | None = None,
+                       engine: Engine | None = None, stress: str | None = None,
+                       target_hours: float = 1000.0) -> tuple[DetectorParams, str]:
+    """Every threshold chosen as ``eha-fdd calibrate`` chooses it, from ``runs`` free bench runs
+    (seeds ``seed ..``) instead of recordings: how a rig's own nominal runs set them.
+    """
+    bench_params = bench_params or BenchParams()
+    engine = engine or Engine()
+    seeds = list(range(seed, seed + runs))
+    rows = []
+    jobs = [(part, det_params, bench_params, stress) for part in lockstep_batches(seeds, engine.workers)]
+    with engine as pool, bar(total=runs, desc="calibrate", unit="run") as progress:
+        for batch in pool.map(nominal_batch, jobs):
+            progress.update(len(batch))
+            rows += batch
+    hours = sum(n for _, _, n in rows) * det_params.detection.sample_time_s / 3600.0
+    excursions = {tau: np.concatenate([m[tau] for _, m, _ in rows]) for _, tau in CUSUMS}
+    return calibrated(det_params, [o for o, _, _ in rows], excursions, hours, target_hours=target_hours)
 
 
 def summarise(results: list[RunResult]) -> dict:

@@ -177,6 +177,75 @@ def fit_cusums(maxima: dict[str, np.ndarray], hours: float) -> tuple[dict[str, T
     return fits, unfit
 
 
+def calibrated(det_params, outputs: list[dict], excursions: dict[str, np.ndarray], hours: float,
+               variance_factor: float = 3.0, error_factor: float = 1.25, push_factor: float = 1.25,
+               target_hours: float = 1000.0):
+    """The thresholds ``eha-fdd calibrate`` chooses from nominal (unjammed) runs, set in ``det_params``.
+
+    Parameters
+    ----------
+    det_params : DetectorParams
+        What the runs were replayed with (method thesis: its indicators where its latch is armed).
+    outputs : list of dict
+        Each run's detector output (``Detector.run``; at least ``armed`` and what ``table.calibrate``
+        reads).
+    excursions : dict
+        Threshold name (``CUSUMS``) -> every excursion maximum of that CUSUM in the runs.
+    hours : float
+        The nominal operation they come from [h].
+    variance_factor, error_factor, push_factor : float
+        ``table.calibrate``'s factors on the largest nominal indicator.
+    target_hours : float
+        Mean time between false alarms [h] of method cusum, each CUSUM for its share.
+
+    Returns
+    -------
+    det_params : DetectorParams
+        With every threshold chosen (a CUSUM's kept where its excursions are too few to fit).
+    report : str
+        One line: each threshold and what it came from, with a warning where a tail under-states
+        its own counts.
+
+    """
+    from dataclasses import replace
+
+    from .table import calibrate
+
+    d = det_params.detection
+    tau_v, tau_e, tau_p, report = calibrate(outputs, [o["armed"] for o in outputs], variance_factor,
+                                            error_factor, push_factor, d.stall_travel_threshold_m)
+    each = share_hours(target_hours)
+    fits, unfit = fit_cusums(excursions, hours)
+    taus, notes = {}, []
+    units = threshold_units()
+    for field, tau_name in CUSUMS:
+        unit = units[tau_name]
+        if tau_name in fits:
+            fit = fits[tau_name]
+            taus[tau_name] = fit.threshold(each)
+            ratio = fit.stated_over_counted(excursions[tau_name])
+            warn = (f" WARNING: the tail states only {ratio:.2f} of the rate counted at its {CHECK_RANKS[0]}th/"
+                    f"{CHECK_RANKS[1]}th largest excursion (heavier than exponential): this threshold is likely "
+                    f"too low" if ratio < UNDERSTATES else "")
+            notes.append(f"{field}: {len(excursions[tau_name])} excursions in {hours:.3g} h, tail from "
+                         f"{fit.start_n_s:.4g} {unit} at {fit.start_rate_per_h:.4g}/h, scale {fit.scale_n_s:.4g} "
+                         f"{unit} -> {tau_name} {taus[tau_name]:.4g} {unit}{warn}")
+        else:
+            taus[tau_name] = getattr(d, tau_name)
+            notes.append(f"{field}: {unfit[tau_name]}: {tau_name} kept ({taus[tau_name]:g} {unit})")
+    cusum = "; ".join(notes) + f" (each for one false alarm in {each:g} h: together one in {target_hours:g} h)"
+    det_params = replace(det_params, detection=replace(
+        d, variance_threshold_n2_per_s2=tau_v, error_threshold_m=tau_e,
+        stall_push_threshold_n=tau_p if tau_p is not None and tau_p > 0 else d.stall_push_threshold_n, **taus))
+    push = (f"max stall push with travel >= {d.stall_travel_threshold_m * 1e3:g} mm "
+            f"{report['max_push_with_travel_n']:.4g} N -> tau {tau_p:.4g} N" if tau_p else
+            f"stall travel never reached {d.stall_travel_threshold_m * 1e3:g} mm: stall push threshold kept "
+            f"({d.stall_push_threshold_n:g} N)")
+    return det_params, (f"{report['rule']}: {report['nominal_runs']} runs, max variance "
+                        f"{report['max_variance_n2_per_s2']:.4g} (N/s)^2 -> tau {tau_v:.4g}; max moving average |e| "
+                        f"{report['max_error_mean_m'] * 1e3:.4f} mm -> tau {tau_e * 1e3:.4f} mm; {push}; {cusum}")
+
+
 def observed_rate_per_hour(maxima: np.ndarray, hours: float, h) -> np.ndarray:
     """Counted false alarms per hour at thresholds ``h``: excursions reaching each."""
     m = np.sort(np.asarray(maxima, dtype=float))
