@@ -462,6 +462,20 @@ def test_calibration_on_bench_runs_is_that_of_their_whole_outputs():
     assert got.detection.cusum_threshold_n_s != params.detection.cusum_threshold_n_s   # chosen, not kept
 
 
+def test_an_unstable_rig_is_refused_once_its_rod_leaves_the_stroke():
+    """Half the oil's bulk modulus makes some spread rigs' loops diverge (kilometres, kilobar): the
+    bench says so in one line instead of handing a detector a rod 700 km out.
+    """
+    from eha_fdd.core.spec import ParameterError
+
+    base = BenchParams()
+    soft = replace(base, plant=replace(base.plant, bulk_modulus_pa=0.5 * base.plant.bulk_modulus_pa))
+    sc, rig = random_scenario(20002, jammed=False, base=soft)
+    with pytest.raises(ParameterError, match=r"run 'random20002-free' \(seed 20002\): the rod left the 200 mm "
+                       r"stroke .* by stamp 20\.000 s\): its rig parameters make the simulated loop unstable"):
+        simulate(sc, rig)
+
+
 def test_sawtooth_is_a_symmetric_triangle():
     sc = table_case(9)          # 0.5 mm, 0.5 Hz
     t = 20.0 + 1e-3 * np.arange(2001)

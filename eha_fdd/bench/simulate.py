@@ -8,6 +8,8 @@ import numpy as np
 
 from .. import contract
 from ..core.model import load_sim_linearisation
+from ..core.params import PlausibilityParams
+from ..core.spec import ParameterError
 from .params import BenchParams
 from .plant import Rig, over_runs, shared_substeps
 from .scenarios import Scenario
@@ -82,7 +84,9 @@ OPTIONAL_SIGNALS = {**dict(zip(contract.PRESSURES, ("pressure_a_pa", "pressure_b
                                                    "load_sim_pressure_b_pa")))}
 
 
-_BLOCK = 1000  # samples of reference and noise computed at a time
+_BLOCK = 1000  # samples of reference and noise computed at a time (and how often the stroke is checked)
+# a rod beyond this is no rig's (the detector drops such a position as implausible)
+STROKE_LIMIT_M = PlausibilityParams().position_limit_m
 # Lockstep costs ~2 ms of CPU a sample whatever the runs (numpy's per-call overhead) plus ~5 us a
 # run: from about 30 runs on it beats one run at a time on floats (~0.1 ms a sample), ~20x from
 # 1000 (benchmarks/sim_speed.py). A batch holds 8 bytes x its runs x their samples x the signals
@@ -136,7 +140,22 @@ class BenchRun:
     def time_s(self, k: int | None = None):
         return self._start + self.T * (self.k if k is None else k)
 
+    def _check_stroke(self) -> None:
+        """Refuse to go on once a rod is beyond the stroke: an unstable rig's loop diverges to
+        kilometres and kilobar, which no detector result means anything on.
+        """
+        y = self.x[0]
+        out = ~np.isfinite(y) | (np.abs(y) > STROKE_LIMIT_M)
+        if self.o.any(out):
+            r = int(np.flatnonzero(np.atleast_1d(out))[0])
+            s = self.scenarios[r]
+            raise ParameterError(
+                f"bench: run '{s.name}' (seed {s.seed}): the rod left the {STROKE_LIMIT_M * 1e3:g} mm stroke "
+                f"({float(np.atleast_1d(y)[r]) * 1e3:.4g} mm by stamp {float(np.atleast_1d(self.time_s())[r]):.3f} s): "
+                "its rig parameters make the simulated loop unstable")
+
     def _refill(self, block: int) -> None:
+        self._check_stroke()
         samples = self.o.samples
         if block != self._block:  # noise: one draw per block, whatever the scenario does
             self._noise = samples(np.stack([rng.normal(0.0, 1.0, (7, _BLOCK)) for rng in self.rngs])
