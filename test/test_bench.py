@@ -412,7 +412,7 @@ def test_stress_rigs_change_what_they_name_and_leave_the_draws():
     everything else (the scenario's draws, the rest of the rig) as random_scenario drew it.
     """
     from eha_fdd.bench.params import STRESS_RIGS
-    from eha_fdd.bench.scenarios import STRESS_LOAD_SINE_HZ, STRESS_LOAD_SINE_N, stress_rig
+    from eha_fdd.bench.scenarios import STRESS_LOAD_SINES, stress_rig
 
     sc, rig = random_scenario(3, jammed=True)
     changed = {"mass-3x": ("plant", "mass_kg", 3.0), "mass-10x": ("plant", "mass_kg", 10.0),
@@ -434,8 +434,8 @@ def test_stress_rigs_change_what_they_name_and_leave_the_draws():
                 (2 * c.speed_gain_n_m_s_per_rad, 2 * c.speed_integral_n_m_per_rad))
         else:
             assert rig2 == rig and replace(sc2, load_sine_n=sc.load_sine_n, load_sine_hz=sc.load_sine_hz) == sc
-            assert STRESS_LOAD_SINE_N[0] <= sc2.load_sine_n <= STRESS_LOAD_SINE_N[1]
-            assert STRESS_LOAD_SINE_HZ[0] <= sc2.load_sine_hz <= STRESS_LOAD_SINE_HZ[1]
+            (n_lo, n_hi), (hz_lo, hz_hi) = STRESS_LOAD_SINES[name]
+            assert n_lo <= sc2.load_sine_n <= n_hi and hz_lo <= sc2.load_sine_hz <= hz_hi
     with pytest.raises(ValueError, match="stress rig 'oil-0.5x'"):
         stress_rig("oil-0.5x", sc, rig)
 

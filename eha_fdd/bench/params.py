@@ -170,15 +170,17 @@ class LiveBenchParams:
 
 # Rigs beyond the bench's spread (scenarios.RIG_SPREAD), for ``eha-fdd evaluate --stress``
 # (``scenarios.stress_rig``), each applied on top of a run's own spread rig: what another rig than
-# this bench may be. Chosen: 3x and 10x the moving mass (a heavier
-# surface), 3x the speed noise (0.5-3x already, so up to 9x), 3x the seal friction, 2x the speed-loop
-# and 2x the position-loop gains, and load sines of 3-6 kN at 0.5-4 Hz on every run (the bench's are
-# 1-2 kN at 0.5-2 Hz, on half; a load at the demand's own frequency is what a free rod against a
-# spring-like, e.g. aerodynamic, load feels). Softer oil is not among them: at half the bulk modulus
-# some spread rigs' loops go unstable and the simulated rod leaves its stroke.
+# this bench may be. Chosen: 3x and 10x the moving mass (a heavier surface), 3x the speed noise
+# (0.5-3x already, so up to 9x), 3x the seal friction, 2x the speed-loop and 2x the position-loop
+# gains, and load sines on every run, larger (2-3 kN), faster (2-4 Hz) or both (3-6 kN at 0.5-4 Hz)
+# than the bench's (1-2 kN at 0.5-2 Hz, on half; a load at the demand's own frequency is what a
+# free rod against a spring-like, e.g. aerodynamic, load feels). Softer oil is not among them: at
+# half the bulk modulus some spread rigs' loops go unstable and the simulated rod leaves its stroke.
 STRESS_RIGS = {
     "mass-3x": "3x the moving mass", "mass-10x": "10x the moving mass",
     "speed-noise-3x": "3x the motor-speed noise", "seal-friction-3x": "3x the seal (Coulomb) friction",
     "speed-loop-2x": "2x the speed-loop gains", "position-loop-2x": "2x the position-loop gain",
+    "load-sines-2-3kn": "load sines of 2-3 kN at 0.5-2 Hz on every run",
+    "load-sines-2-4hz": "load sines of 1-2 kN at 2-4 Hz on every run",
     "load-sines-3-6kn": "load sines of 3-6 kN at 0.5-4 Hz on every run",
 }

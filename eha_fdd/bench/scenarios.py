@@ -148,7 +148,9 @@ RIG_SPREAD = {
 }
 
 
-STRESS_LOAD_SINE_N, STRESS_LOAD_SINE_HZ = (3e3, 6e3), (0.5, 4.0)   # STRESS_RIGS "load-sines-3-6kn"
+# the load-sine rigs of STRESS_RIGS: (amplitude range [N], frequency range [Hz])
+STRESS_LOAD_SINES = {"load-sines-2-3kn": ((2e3, 3e3), (0.5, 2.0)), "load-sines-2-4hz": ((1e3, 2e3), (2.0, 4.0)),
+                     "load-sines-3-6kn": ((3e3, 6e3), (0.5, 4.0))}
 
 
 def stress_rig(name: str, scenario: Scenario, bench: BenchParams) -> tuple[Scenario, BenchParams]:
@@ -171,8 +173,9 @@ def stress_rig(name: str, scenario: Scenario, bench: BenchParams) -> tuple[Scena
         c = replace(c, position_gain_rad_per_s_per_m=c.position_gain_rad_per_s_per_m * 2.0)
     else:
         rng = np.random.default_rng([scenario.seed, 1])
-        scenario = replace(scenario, load_sine_n=float(rng.uniform(*STRESS_LOAD_SINE_N)),
-                           load_sine_hz=float(rng.uniform(*STRESS_LOAD_SINE_HZ)))
+        amplitude_n, frequency_hz = STRESS_LOAD_SINES[name]
+        scenario = replace(scenario, load_sine_n=float(rng.uniform(*amplitude_n)),
+                           load_sine_hz=float(rng.uniform(*frequency_hz)))
     return scenario, replace(bench, plant=p, controller=c, sensors=sn)
 
 
