@@ -26,7 +26,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--free-runs", type=int, default=1000, help="held-out free runs (default 1000)")
     parser.add_argument("--jammed-runs", type=int, default=200, help="held-out jammed runs (default 200)")
     parser.add_argument("--seed", type=int, default=1000, help="first held-out seed (default 1000)")
-    parser.add_argument("--method", action="append", choices=("thesis", "flow", "stall", "cusum"),
+    parser.add_argument("--method", action="append", choices=("thesis", "flow", "stall", "cusum", "scaled"),
                         help="methods to compare (default thesis, stall, cusum)")
     parser.add_argument("--cache", default="out/operating/cache", metavar="DIR",
                         help="simulated runs, kept: a second call re-evaluates without simulating")

@@ -68,8 +68,9 @@ class JamLatch:
 
         """
         # comparisons with nan are False: a nan indicator never raises the flag
-        first, confirm, *more = map(operator.ge, indicators, self.thresholds)   # Eq. 5.20, Eq. 5.25
-        for other in more:
+        first, *others = map(operator.ge, indicators, self.thresholds)   # Eq. 5.20, Eq. 5.25
+        confirm = others[0] if others else first    # a method of one test (scaled) confirms itself
+        for other in others[1:]:
             confirm = (confirm | other) if self.either else (confirm & other)
         return armed & first, armed & confirm
 

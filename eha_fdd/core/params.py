@@ -174,12 +174,13 @@ class DetectionParams:
         "threshold on the moving average of |reference - position|", 0.0, low_open=True, mutable=("evaluator",))
     warmup_s: float = spec(0.5, "s", "chosen: observer transient after start-up",
                            "time after the first sample before a jam may be raised", 0.0, 60.0, mutable=("evaluator",))
-    method: str = spec("stall", "-", "thesis: Sec. 5.1.4; flow, stall, cusum: project; stall the default as it beats "
-                       "thesis on held-out randomized runs (README, Detection methods)",
+    method: str = spec("stall", "-", "thesis: Sec. 5.1.4; flow, stall, cusum, scaled: project; stall the default "
+                       "as it beats thesis on held-out randomized runs (README, Detection methods)",
                        "thesis: variance of the disturbance rate AND moving average of |e|; flow: RMS of the "
                        "pump/rod flow mismatch AND moving average of |e|; stall: reference travel while the rod "
-                       "stays put AND the drive pushing towards it; cusum: CUSUM of the force change along the "
-                       "demand's change", choices=("thesis", "flow", "stall", "cusum"),
+                       "stays put AND the drive pushing towards it; cusum: CUSUMs of the force change along the "
+                       "demand's change; scaled: only cusum's scaled CUSUM (the force change in units of the "
+                       "recent force variation)", choices=("thesis", "flow", "stall", "cusum", "scaled"),
                        mutable=("detector", "evaluator"))
     flow_cutoff_hz: float = spec(10.0, "Hz", "chosen: above the 0.2-3 Hz demands, below quantization noise",
                                  "low-pass of both velocities in the flow mismatch", 0.0, 500.0, low_open=True,

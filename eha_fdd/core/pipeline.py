@@ -367,6 +367,7 @@ METHOD_INPUTS = {
     "flow": ("flow_mismatch_m_per_s", "abs_error_m"),
     "stall": ("stall_travel_m", "stall_push_n"),
     "cusum": tuple(c.push for c in CUSUMS),
+    "scaled": (CUSUMS[-1].push,),
 }
 
 # the Estimate fields ``Evaluator.step`` takes, in its argument order
@@ -381,6 +382,9 @@ LATCH_INPUTS = {
     "flow": (("flow_rms_m_per_s", "flow_threshold_m_per_s"), ("error_mean_m", "error_threshold_m")),
     "stall": (("stall_push_n", "stall_push_threshold_n"), ("stall_travel_m", "stall_travel_threshold_m")),
     "cusum": tuple((c.g, c.threshold) for c in CUSUMS),
+    # cusum's scaled CUSUM alone: the one whose push is in units of the recent force variation, so
+    # larger load dynamics than the bench's raise its scale with its push (README, Beyond the bench's spread)
+    "scaled": ((CUSUMS[-1].g, CUSUMS[-1].threshold),),
 }
 # methods whose latch ORs its tests: the CUSUMs, each with its threshold for its share of the
 # target false-alarm rate, so together they are at most the target's (the union bound)
@@ -436,7 +440,9 @@ class Evaluator:
         self.latch.either = self.method in LATCH_EITHER
         for cusum, c in zip(self.cusums, CUSUMS):
             cusum.drift = getattr(detection, c.drift)
-        self._pick = operator.itemgetter(*(INDICATORS.index(name) for name, _ in tests))
+        picked = [INDICATORS.index(name) for name, _ in tests]
+        # (itemgetter of one index gives the item, not a 1-tuple: a method of one test)
+        self._pick = operator.itemgetter(*picked) if len(picked) > 1 else (lambda values, i=picked[0]: (values[i],))
         warmup = int(round(detection.warmup_s / detection.sample_time_s))
         windows = (detection.variance_window, detection.error_window, detection.flow_window, warmup,
                    detection.method)
@@ -510,7 +516,7 @@ class Evaluator:
 
         """
         warm = self.warm(seen)
-        if self.method in ("stall", "cusum"):
+        if self.method in ("stall", "cusum", "scaled"):
             return warm
         first = flow_count >= self.flow_sq.n if self.method == "flow" else variance_count >= self.variance.n
         return warm & first & (error_count >= self.error.n)

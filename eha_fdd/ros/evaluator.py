@@ -200,8 +200,8 @@ class EvaluatorNode(ManagedNode):
         stale = self._last_input is None or now - self._last_input > self.params.values["service"].stale_timeout_s
         ev = self.last
         first, second = {"flow": ("flow mismatch", "tracking error"), "stall": ("stall push", "stall travel"),
-                         "cusum": ("demand push CUSUM", "long or short demand push CUSUM")
-                         }.get(d.method, ("variance", "tracking error"))
+                         "cusum": ("demand push CUSUM", "long or short demand push CUSUM"),
+                         "scaled": ("scaled demand push CUSUM", "-")}.get(d.method, ("variance", "tracking error"))
         over = [] if ev is None else [name for name, on in ((first, ev.decision.detect),
                                                             (second, ev.decision.confirm)) if on]
         new_missing = self.missing - self._missing_reported
