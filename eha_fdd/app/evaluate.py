@@ -4,9 +4,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..bench.params import STRESS_RIGS
-from ..core.params import DetectionParams
+from ..core.params import METHODS
 
-METHODS = DetectionParams.__dataclass_fields__["method"].metadata["choices"]
 NAME = "evaluate"
 HELP = "Monte-Carlo verification on randomized bench runs"
 

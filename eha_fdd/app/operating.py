@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..core.params import METHODS
+
 NAME = "operating"
 HELP = "operating characteristic: delay vs false-alarm rate per method, the physical floor, stated vs observed rate"
 
@@ -26,7 +28,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--free-runs", type=int, default=1000, help="held-out free runs (default 1000)")
     parser.add_argument("--jammed-runs", type=int, default=200, help="held-out jammed runs (default 200)")
     parser.add_argument("--seed", type=int, default=1000, help="first held-out seed (default 1000)")
-    parser.add_argument("--method", action="append", choices=("thesis", "flow", "stall", "cusum", "scaled"),
+    parser.add_argument("--method", action="append", choices=METHODS,
                         help="methods to compare (default thesis, stall, cusum)")
     parser.add_argument("--cache", default="out/operating/cache", metavar="DIR",
                         help="simulated runs, kept: a second call re-evaluates without simulating")

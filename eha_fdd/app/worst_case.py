@@ -4,10 +4,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..core.params import DetectionParams
+from ..core.params import METHODS
 from ..core.spec import ParameterError
 
-METHODS = DetectionParams.__dataclass_fields__["method"].metadata["choices"]
 NAME = "worst-case"
 HELP = "search the free bench runs for the one closest to a false alarm"
 

@@ -299,6 +299,10 @@ class DetectionParams:
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
 
 
+# the detection methods, as detection.method names them (the commands' --method choices)
+METHODS = DetectionParams.__dataclass_fields__["method"].metadata["choices"]
+
+
 @dataclass
 class ServiceParams:
     """Live-service behaviour of the nodes (no effect on the numbers)."""
