@@ -22,7 +22,7 @@ so its g, and its fit's ``*_n_s``, are in s rather than N*s.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 from scipy.stats import genpareto
@@ -207,9 +207,7 @@ def calibrated(det_params, outputs: list[dict], excursions: dict[str, np.ndarray
         its own counts.
 
     """
-    from dataclasses import replace
-
-    from .table import calibrate
+    from .table import calibrate   # (here: table imports the bench, which this module need not)
 
     d = det_params.detection
     tau_v, tau_e, tau_p, report = calibrate(outputs, [o["armed"] for o in outputs], variance_factor,
