@@ -110,6 +110,8 @@
         relief_pressure_pa: 20000000.0  # [Pa] relief-valve cracking pressure; chosen: below the 25 MPa transducers (Section 4.2)
         relief_conductance_m3_per_s_pa: 1.0e-10  # [m^3/(s*Pa)] relief-valve conductance above cracking; chosen
         torque_limit_n_m: 30.0  # [N*m] motor torque saturation; chosen: below the 1FK7083 peak torque
+        torque_gain: 1.0  # [1] drive torque per commanded torque (a torque-constant error); chosen: 1 = the drive makes the torque it is commanded
+        torque_lag_s: 0.0  # [s] time constant of the drive's current loop (first order, per sample); chosen: 0 = none (the drive's current loop is fast against 1 ms)
       load_sim:  # Valve-controlled load simulator of Eq. 3.45-3.55 at zero spool opening, in SI.
         piston_area_m2: 0.0028274  # [m^2] piston-side area; Table 3.1 A_A (2827.4 mm^2)
         rod_area_m2: 0.0021206  # [m^2] rod-side area; Table 3.1 A_B (2120.6 mm^2)

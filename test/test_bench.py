@@ -408,36 +408,82 @@ def test_random_scenario_draws_are_pinned():
 
 
 def test_stress_rigs_change_what_they_name_and_leave_the_draws():
-    """Each rig of STRESS_RIGS on top of a run's own spread rig: the one quantity it names scaled,
-    everything else (the scenario's draws, the rest of the rig) as random_scenario drew it.
+    """Each rig of STRESS_RIGS on top of a run's own spread rig: the quantities it names scaled or
+    set, everything else (the scenario's draws, the rest of the rig) as random_scenario drew it.
     """
     from eha_fdd.bench.params import STRESS_RIGS
     from eha_fdd.bench.scenarios import STRESS_LOAD_SINES, stress_rig
 
     sc, rig = random_scenario(3, jammed=True)
-    changed = {"mass-3x": ("plant", "mass_kg", 3.0), "mass-10x": ("plant", "mass_kg", 10.0),
-               "speed-noise-3x": ("sensors", "speed_noise_rad_per_s", 3.0),
-               "seal-friction-3x": ("plant", "coulomb_friction_n", 3.0),
-               "position-loop-2x": ("controller", "position_gain_rad_per_s_per_m", 2.0)}
+    scaled = {"mass-3x": ("plant", {"mass_kg": 3.0}), "mass-10x": ("plant", {"mass_kg": 10.0}),
+              "speed-noise-3x": ("sensors", {"speed_noise_rad_per_s": 3.0}),
+              "seal-friction-3x": ("plant", {"coulomb_friction_n": 3.0}),
+              "position-loop-2x": ("controller", {"position_gain_rad_per_s_per_m": 2.0}),
+              "speed-loop-2x": ("controller", {"speed_gain_n_m_s_per_rad": 2.0, "speed_integral_n_m_per_rad": 2.0}),
+              "motor-inertia-2x": ("plant", {"motor_inertia_kg_m2": 2.0}),
+              "drive-torque-0.8x": ("plant", {"torque_gain": 0.8}),
+              "drive-torque-1.25x": ("plant", {"torque_gain": 1.25})}
     for name in STRESS_RIGS:
         sc2, rig2 = random_scenario(3, jammed=True, stress=name)
         assert (sc2, rig2) == stress_rig(name, sc, rig)
-        if name in changed:
-            part, field, factor = changed[name]
-            assert getattr(getattr(rig2, part), field) == pytest.approx(factor * getattr(getattr(rig, part), field))
-            undone = replace(getattr(rig2, part), **{field: getattr(getattr(rig, part), field)})
-            assert replace(rig2, **{part: undone}) == rig
+        if name in scaled:
+            part, factors = scaled[name]
+            group, group2 = getattr(rig, part), getattr(rig2, part)
+            for field, factor in factors.items():
+                assert getattr(group2, field) == pytest.approx(factor * getattr(group, field))
+            assert replace(rig2, **{part: replace(group2, **{f: getattr(group, f) for f in factors})}) == rig
             assert sc2 == sc
-        elif name == "speed-loop-2x":
-            c, c2 = rig.controller, rig2.controller
-            assert (c2.speed_gain_n_m_s_per_rad, c2.speed_integral_n_m_per_rad) == pytest.approx(
-                (2 * c.speed_gain_n_m_s_per_rad, 2 * c.speed_integral_n_m_per_rad))
+        elif name == "drive-lag-2ms":
+            assert rig2 == replace(rig, plant=replace(rig.plant, torque_lag_s=2e-3)) and sc2 == sc
+        elif name == "spring-load":
+            assert rig2 == rig and replace(sc2, load_spring_n_per_m=0.0) == sc
+            assert 0.0 < sc2.load_spring_n_per_m <= 3e6 and sc2.load_spring_n_per_m * sc.amplitude_m <= 6e3 + 1e-9
         else:
             assert rig2 == rig and replace(sc2, load_sine_n=sc.load_sine_n, load_sine_hz=sc.load_sine_hz) == sc
             (n_lo, n_hi), (hz_lo, hz_hi) = STRESS_LOAD_SINES[name]
             assert n_lo <= sc2.load_sine_n <= n_hi and hz_lo <= sc2.load_sine_hz <= hz_hi
     with pytest.raises(ValueError, match="stress rig 'oil-0.5x'"):
         stress_rig("oil-0.5x", sc, rig)
+
+
+def test_drive_makes_its_gain_times_the_command_through_its_lag():
+    """The drive's torque gain and current-loop lag (what another drive than the model's may do): at rest under
+    a load the command settles at the holding torque over the gain; a lagged drive holds the same, and an
+    exact drive (gain 1, no lag) is the command itself, bit for bit.
+    """
+    from eha_fdd.bench.simulate import BenchRun
+
+    case = with_(table_case(2), reference="hold", end_s=20.5)
+    exact = simulate(case)
+    held = exact["torque_n_m"][-300:].mean()     # the last 0.3 s, after the load's ramp: the speed noise averaged
+    for gain, lag_s in ((0.8, 0.0), (1.25, 0.0), (1.0, 2e-3)):
+        rig = BenchParams()
+        rig = replace(rig, plant=replace(rig.plant, torque_gain=gain, torque_lag_s=lag_s))
+        sig = simulate(case, rig)
+        assert sig["torque_n_m"][-300:].mean() == pytest.approx(held / gain, rel=5e-3)
+        assert np.abs(sig["true_position_m"][-1] - exact["true_position_m"][-1]) < 20e-6
+    run = BenchRun(with_(case, end_s=17.5))
+    for _ in range(100):
+        row = run.step()
+        assert run.torque_n_m == row[SIGNALS.index("torque_n_m")]
+    lagged = BenchRun(case, replace(BenchParams(), plant=replace(EhaPlantParams(), torque_lag_s=2e-3)))
+    command, torque = np.array([(lagged.step()[SIGNALS.index("torque_n_m")], lagged.torque_n_m)
+                                for _ in range(300)]).T
+    assert np.std(np.diff(torque)) < 0.6 * np.std(np.diff(command))     # the lag smooths the speed loop's noise
+
+
+def test_spring_load_follows_the_rod():
+    """A spring-like load: the load simulator's force follows the rod's excursion from the run's centre by the
+    load's stiffness (within its force loop's tracking), on top of the constant load.
+    """
+    k_n_per_m = 2e6
+    case = with_(table_case(6), load_spring_n_per_m=k_n_per_m)   # 1 mm sine at 0.5 Hz, free at 4 kN
+    sig = simulate(case)
+    late = sig["t"] > 22.0
+    excursion_m = sig["true_position_m"][late] - case.position_m
+    expected_n = case.load_n + k_n_per_m * excursion_m
+    assert np.ptp(sig["true_load_force_n"][late]) > 3e3
+    assert np.abs(sig["true_load_force_n"][late] - expected_n).max() < 0.1 * k_n_per_m * case.amplitude_m
 
 
 def test_calibration_on_bench_runs_is_that_of_their_whole_outputs():

@@ -42,6 +42,10 @@ class EhaPlantParams(EhaParams):
                                                  "relief-valve conductance above cracking", 0.0)
     torque_limit_n_m: float = spec(30.0, "N*m", "chosen: below the 1FK7083 peak torque",
                                    "motor torque saturation", 0.0, low_open=True)
+    torque_gain: float = spec(1.0, "1", "chosen: 1 = the drive makes the torque it is commanded",
+                              "drive torque per commanded torque (a torque-constant error)", 0.0, low_open=True)
+    torque_lag_s: float = spec(0.0, "s", "chosen: 0 = none (the drive's current loop is fast against 1 ms)",
+                               "time constant of the drive's current loop (first order, per sample)", 0.0)
 
 
 @dataclass
@@ -174,8 +178,11 @@ class LiveBenchParams:
 # (0.5-3x already, so up to 9x), 3x the seal friction, 2x the speed-loop and 2x the position-loop
 # gains, and load sines on every run, larger (2-3 kN), faster (2-4 Hz) or both (3-6 kN at 0.5-4 Hz)
 # than the bench's (1-2 kN at 0.5-2 Hz, on half; a load at the demand's own frequency is what a
-# free rod against a spring-like, e.g. aerodynamic, load feels). Softer oil is not among them: at
-# half the bulk modulus some spread rigs' loops go unstable and the simulated rod leaves its stroke.
+# free rod against a spring-like, e.g. aerodynamic, load feels). Another drive than the model's:
+# 2x the motor and pump inertia, a torque 20 % short of or 25 % beyond the command (its torque
+# constant), a 2 ms current loop. A spring-like load itself: 0.5-3 kN/mm from the run's centre, at
+# most 6 kN over the demand's amplitude. Softer oil is not among them: at half the bulk modulus
+# some spread rigs' loops go unstable and the simulated rod leaves its stroke.
 STRESS_RIGS = {
     "mass-3x": "3x the moving mass", "mass-10x": "10x the moving mass",
     "speed-noise-3x": "3x the motor-speed noise", "seal-friction-3x": "3x the seal (Coulomb) friction",
@@ -183,4 +190,9 @@ STRESS_RIGS = {
     "load-sines-2-3kn": "load sines of 2-3 kN at 0.5-2 Hz on every run",
     "load-sines-2-4hz": "load sines of 1-2 kN at 2-4 Hz on every run",
     "load-sines-3-6kn": "load sines of 3-6 kN at 0.5-4 Hz on every run",
+    "motor-inertia-2x": "2x the motor and pump inertia (the model keeps its own)",
+    "drive-torque-0.8x": "the drive makes 0.8x the commanded torque",
+    "drive-torque-1.25x": "the drive makes 1.25x the commanded torque",
+    "drive-lag-2ms": "a 2 ms first-order current loop between torque command and torque",
+    "spring-load": "a spring-like load of 0.5-3 kN/mm (at most 6 kN over the demand) on every run",
 }

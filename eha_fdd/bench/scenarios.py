@@ -40,6 +40,9 @@ class Scenario:
     # moves from the previous piece's over load_ramp_s (raised cosine); a piece lasting whole
     # sine periods ends where it began, so the load stays continuous
     load_pieces: tuple[tuple[float, float, float, float], ...] = ()
+    # a position-dependent load on top (a spring-like, e.g. aerodynamic hinge, load): the load
+    # simulator's reference rises by this much per metre the measured rod is out from position_m
+    load_spring_n_per_m: float = 0.0
     jam_s: float | None = None       # lock engagement time; None = free
     start_s: float = 17.0            # simulation starts at rest, 2 s before the load
     end_s: float = 30.0
@@ -148,6 +151,18 @@ RIG_SPREAD = {
 }
 
 
+# the rigs of STRESS_RIGS that scale parameters: (BenchParams part, {field: factor})
+STRESS_FACTORS = {
+    "mass-3x": ("plant", {"mass_kg": 3.0}), "mass-10x": ("plant", {"mass_kg": 10.0}),
+    "speed-noise-3x": ("sensors", {"speed_noise_rad_per_s": 3.0}),
+    "seal-friction-3x": ("plant", {"coulomb_friction_n": 3.0}),
+    "speed-loop-2x": ("controller", {"speed_gain_n_m_s_per_rad": 2.0, "speed_integral_n_m_per_rad": 2.0}),
+    "position-loop-2x": ("controller", {"position_gain_rad_per_s_per_m": 2.0}),
+    "motor-inertia-2x": ("plant", {"motor_inertia_kg_m2": 2.0}),
+    "drive-torque-0.8x": ("plant", {"torque_gain": 0.8}), "drive-torque-1.25x": ("plant", {"torque_gain": 1.25}),
+}
+# the spring-load rig: stiffness range [N/m], and the most it adds over the demand's amplitude [N]
+STRESS_SPRING_N_PER_M, STRESS_SPRING_MAX_N = (0.5e6, 3e6), 6e3
 # the load-sine rigs of STRESS_RIGS: (amplitude range [N], frequency range [Hz])
 STRESS_LOAD_SINES = {"load-sines-2-3kn": ((2e3, 3e3), (0.5, 2.0)), "load-sines-2-4hz": ((1e3, 2e3), (2.0, 4.0)),
                      "load-sines-3-6kn": ((3e3, 6e3), (0.5, 4.0))}
@@ -157,26 +172,23 @@ def stress_rig(name: str, scenario: Scenario, bench: BenchParams) -> tuple[Scena
     """``scenario`` on ``bench`` made the rig ``name`` of ``STRESS_RIGS``; its own draws come from
     the scenario's seed, apart from ``random_scenario``'s.
     """
-    p, c, sn = bench.plant, bench.controller, bench.sensors
     if name not in STRESS_RIGS:
         raise ValueError(f"stress rig '{name}': not one of {', '.join(STRESS_RIGS)}")
-    if name.startswith("mass-"):
-        p = replace(p, mass_kg=p.mass_kg * float(name[5:-1]))
-    elif name == "speed-noise-3x":
-        sn = replace(sn, speed_noise_rad_per_s=sn.speed_noise_rad_per_s * 3.0)
-    elif name == "seal-friction-3x":
-        p = replace(p, coulomb_friction_n=p.coulomb_friction_n * 3.0)
-    elif name == "speed-loop-2x":
-        c = replace(c, speed_gain_n_m_s_per_rad=c.speed_gain_n_m_s_per_rad * 2.0,
-                    speed_integral_n_m_per_rad=c.speed_integral_n_m_per_rad * 2.0)
-    elif name == "position-loop-2x":
-        c = replace(c, position_gain_rad_per_s_per_m=c.position_gain_rad_per_s_per_m * 2.0)
+    rng = np.random.default_rng([scenario.seed, 1])
+    if name in STRESS_FACTORS:
+        part, factors = STRESS_FACTORS[name]
+        group = getattr(bench, part)
+        bench = replace(bench, **{part: replace(group, **{f: getattr(group, f) * k for f, k in factors.items()})})
+    elif name == "drive-lag-2ms":
+        bench = replace(bench, plant=replace(bench.plant, torque_lag_s=2e-3))
+    elif name == "spring-load":
+        k_n_per_m = float(rng.uniform(*STRESS_SPRING_N_PER_M))
+        scenario = replace(scenario, load_spring_n_per_m=min(k_n_per_m, STRESS_SPRING_MAX_N / scenario.amplitude_m))
     else:
-        rng = np.random.default_rng([scenario.seed, 1])
         amplitude_n, frequency_hz = STRESS_LOAD_SINES[name]
         scenario = replace(scenario, load_sine_n=float(rng.uniform(*amplitude_n)),
                            load_sine_hz=float(rng.uniform(*frequency_hz)))
-    return scenario, replace(bench, plant=p, controller=c, sensors=sn)
+    return scenario, bench
 
 
 # Locks: a third rigid, a third compliant (a stiff spring to the frame), a third friction locks

@@ -121,8 +121,14 @@ class BenchRun:
         self._quantum = q, o.where(q > 0.0, q, 1.0)     # the step, and what y is divided by (1: none)
         self._valve_max = o.column([q.rig.valve_max_v for q in ps])
         self.x = self.rig.equilibrium(o.column([s.position_m for s in self.scenarios]))
-        self.ctl.preload(o.column([q.plant.pump_displacement_m3_per_rad for q in ps]) * (self.x[2] - self.x[3])
-                         + o.column([q.plant.motor_friction_n_m_s_per_rad for q in ps]) * self.x[4])
+        # the drive: torque = gain x the command through its current loop's first-order lag
+        self._drive_exact = all(q.plant.torque_gain == 1.0 and q.plant.torque_lag_s == 0.0 for q in ps)
+        self._torque_gain = o.column([q.plant.torque_gain for q in ps])
+        self._torque_alpha = o.column([1.0 - math.exp(-sample_time_s / q.plant.torque_lag_s)
+                                       if q.plant.torque_lag_s > 0.0 else 1.0 for q in ps])
+        self.torque_n_m = (o.column([q.plant.pump_displacement_m3_per_rad for q in ps]) * (self.x[2] - self.x[3])
+                           + o.column([q.plant.motor_friction_n_m_s_per_rad for q in ps]) * self.x[4])
+        self.ctl.preload(self.torque_n_m / self._torque_gain)
         self.k = 0
         self._block = -1
 
@@ -133,6 +139,8 @@ class BenchRun:
         if len(self.scenarios) != self.rig.runs:
             raise ValueError(f"{len(self.scenarios)} scenarios for {self.rig.runs} runs' parameters")
         self._start = self.o.column([s.start_s for s in self.scenarios])
+        self._spring = self.o.column([s.load_spring_n_per_m for s in self.scenarios])
+        self._spring_from_m = self.o.column([s.position_m for s in self.scenarios])
         self._lock_at = self.o.column([math.inf if s.jam_s is None else s.jam_s - 0.5 * self.T
                                        for s in self.scenarios])
         self._ref_block = -1
@@ -178,17 +186,20 @@ class BenchRun:
         if o.any(engage):
             rig.engage_lock(x, engage)
         n_y, n_w, n_f, n_pa, n_pb, n_la, n_lb = self._noise[i]
-        ref, fref = self._ref[i], self._fref[i]
+        ref = self._ref[i]
         q, divisor = self._quantum
         y_meas = x[0] + n_y
         y_meas = o.where(q > 0.0, q * o.round(y_meas / divisor), y_meas)
+        fref = self._fref[i] + self._spring * (y_meas - self._spring_from_m)
         w_meas = x[4] + n_w
         f_true = rig.load_force_n(x)
         f_meas = f_true + n_f
         torque, valve = self.ctl.step(ref, y_meas, w_meas, fref, f_meas)
         row = (t, ref, y_meas, w_meas, torque, f_meas, x[0], f_true, x[2] + n_pa, x[3] + n_pb, x[5],
                valve / self._valve_max, x[7] + n_la, x[8] + n_lb, rig.locked * 1.0, x[1])
-        self.x = rig.step(x, torque, valve)
+        self.torque_n_m = torque if self._drive_exact else (
+            self.torque_n_m + self._torque_alpha * (self._torque_gain * torque - self.torque_n_m))
+        self.x = rig.step(x, self.torque_n_m, valve)
         self.k = k + 1
         return row
 
