@@ -173,8 +173,9 @@ def test_rate_filter_reset():
     assert r.step(5e3) == 0.0 and r.step(5e3) == 0.0
 
 
-def _stall(ref, pos, force, lag=30, band=20e-6, ratio=0.2, window=100, demand=5e-6, spans=(100, 300, 50)):
-    m = StallMonitor(lag, band, ratio, window, demand, spans)
+def _stall(ref, pos, force, lag=30, band=20e-6, ratio=0.2, window=100, demand=5e-6, spans=(100, 300, 50),
+           stiffness=0.0):
+    m = StallMonitor(lag, band, ratio, window, demand, spans, stiffness)
     return np.array([m.step(r, y, f) for r, y, f in zip(ref, pos, force)])
 
 
@@ -258,13 +259,36 @@ def test_demand_push_is_the_force_change_along_the_lagged_reference_both_ways():
     assert np.all(held[:, 2:] == 0.0) and held[-1, 1] == pytest.approx(1000.0)
 
 
-def test_stall_run_equals_step_bit_for_bit_in_chunks():
+def test_pushes_take_off_the_force_a_spring_of_the_stiffness_gives_for_the_rods_move():
+    """A free rod against a spring-like load (2 kN/mm) follows its demand, and the load pushes back along it:
+    every push is that spring's force change, so positive along the demand without the stiffness, and at most
+    the noise with a stiffer one. A rigid lock's pushes (the rod still) are the same with it or without.
+    """
+    k = np.arange(3000)
+    ref = 0.05 + 0.5e-3 * np.sin(2 * np.pi * k / 1000)
+    rod = np.concatenate([np.full(20, ref[0]), ref[:-20]])              # 20 ms behind
+    spring = 2e6 * (rod - 0.05)
+    plain = _stall(ref, rod, spring)
+    gated = _stall(ref, rod, spring, stiffness=1e7)
+    assert plain[:, 2:].max() > 500.0                                   # the load reads as a lock's push
+    # along the demand the spring's 2e6 x move, less 1e7 x it; a move against the demand is not added back
+    assert gated[:, 1:].max() <= 0.0
+    along = plain[:, 2:] > 0.0
+    np.testing.assert_allclose(gated[:, 2:][along], -4.0 * plain[:, 2:][along], rtol=1e-9)
+    np.testing.assert_array_equal(gated[:, 2:][~along], plain[:, 2:][~along])
+    still = np.full(k.size, 0.05)
+    lock = 3e7 * (np.concatenate([np.full(30, ref[0]), ref[:-30]]) - 0.05)
+    assert np.array_equal(_stall(ref, still, lock), _stall(ref, still, lock, stiffness=1e7))
+
+
+@pytest.mark.parametrize("stiffness", [0.0, 1e7])
+def test_stall_run_equals_step_bit_for_bit_in_chunks(stiffness):
     rng = np.random.default_rng(3)
     ref = 0.05 + np.cumsum(rng.normal(0, 2e-6, 1500))
     pos = ref + rng.normal(0, 3e-6, 1500)
     force = np.cumsum(rng.normal(0, 50.0, 1500))
-    stepped = _stall(ref, pos, force)
-    m = StallMonitor(30, 20e-6, 0.2, 100, 5e-6, (100, 300, 50))
+    stepped = _stall(ref, pos, force, stiffness=stiffness)
+    m = StallMonitor(30, 20e-6, 0.2, 100, 5e-6, (100, 300, 50), stiffness)
     chunks = [m.run(ref[a:b], pos[a:b], force[a:b]) for a, b in ((0, 1), (1, 170), (170, 1500))]
     ran = np.column_stack([np.concatenate([c[i] for c in chunks]) for i in range(5)])
     assert np.array_equal(stepped, ran)

@@ -213,6 +213,11 @@ class DetectionParams:
         "1000-1199 and the worst-case search (README, Detection methods)",
         "increase of the disturbance towards the reference over the force window (method stall)",
         0.0, low_open=True, mutable=("evaluator",))
+    push_stiffness_n_per_m: float = spec(
+        0.0, "N/m", "chosen: 0 = none",
+        "stiffness whose force for the rod's own move over a push's span is taken off every push (methods stall, "
+        "cusum, scaled): a spring-like load's force on a free rod is no evidence of a lock, a lock is stiffer",
+        0.0)
     cusum_demand_m: float = spec(
         5e-6, "m", "chosen: the encoder step (Section 4.2: 5 um)",
         "least move of the lagged reference over a demand push's span that gives it a sign (method cusum)",

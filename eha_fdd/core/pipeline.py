@@ -125,7 +125,8 @@ class Estimator:
         self.stall = StallMonitor(int(round(detection.stall_lag_s / detection.sample_time_s)),
                                   detection.stall_band_m, detection.stall_follow_ratio,
                                   _samples(detection.stall_force_window_s, detection), detection.cusum_demand_m,
-                                  tuple(_samples(getattr(detection, c.window), detection) for c in CUSUMS))
+                                  tuple(_samples(getattr(detection, c.window), detection) for c in CUSUMS),
+                                  detection.push_stiffness_n_per_m)
         self.scale = PushScale(_samples(detection.cusum_scaled_window_s, detection),
                                _samples(detection.cusum_scale_window_s, detection), detection.cusum_scale_floor_n)
         self._area = eha.piston_area_m2

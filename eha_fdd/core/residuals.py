@@ -238,6 +238,12 @@ class StallMonitor:
       (method cusum: a rigid lock builds kN within tens of ms; a compliant lock, or a friction
       lock slipping past breakaway, builds force several times slower).
 
+    Every push first takes off ``stiffness_n_per_m`` times the rod's own move along it over its
+    span: the force a spring of that stiffness gives for the motion (a spring-like load, e.g. an
+    aerodynamic hinge moment, pushes back by k times the excursion on a free rod; a lock is
+    stiffer). A push then counts only a force beyond what the rod's motion explains. A move against
+    it is not added back: a rod lagging its demand at a reversal would otherwise make one.
+
     Parameters
     ----------
     lag_samples : int
@@ -252,14 +258,17 @@ class StallMonitor:
         Least move of the lagged reference over a push's span that signs its demand push [m].
     demand_samples : tuple of int
         Span of each demand push's force difference [samples] (``pipeline.CUSUMS``' order).
+    stiffness_n_per_m : float
+        Stiffness whose force for the rod's move is taken off each push [N/m] (0: none).
 
     """
 
     def __init__(self, lag_samples: int, band_m: float, follow_ratio: float, force_samples: int,
-                 demand_m: float, demand_samples: tuple[int, ...]):
+                 demand_m: float, demand_samples: tuple[int, ...], stiffness_n_per_m: float = 0.0):
         self.band = band_m
         self.ratio = follow_ratio
         self.demand = demand_m
+        self.stiffness = stiffness_n_per_m
         self._lag = lag_samples
         self._force = force_samples
         self._spans = tuple(demand_samples)
@@ -267,16 +276,18 @@ class StallMonitor:
         span = max(force_samples, *self._spans)
         self._refs = [0.0] * (lag_samples + span + 1)
         self._forces = [0.0] * (span + 1)
+        self._positions = [0.0] * (span + 1)
         self.reset()
 
     def reset(self) -> None:
         self._k = -1
         self._anchor: list[float] | None = None   # rod, lagged reference, their closest gap since
 
-    def _start(self, reference_m: float, disturbance_n: float) -> None:
+    def _start(self, reference_m: float, position_m: float, disturbance_n: float) -> None:
         """First sample after a reset: as if at rest for the whole lag and force window."""
         self._refs[:] = [reference_m] * len(self._refs)
         self._forces[:] = [disturbance_n] * len(self._forces)
+        self._positions[:] = [position_m] * len(self._positions)
 
     def step(self, reference_m: float, position_m: float, disturbance_n: float) -> tuple[float, ...]:
         """One sample.
@@ -299,19 +310,30 @@ class StallMonitor:
 
         """
         self._k += 1
-        refs, forces = self._refs, self._forces
+        refs, forces, positions, k_n_per_m = self._refs, self._forces, self._positions, self.stiffness
         if self._k == 0:
-            self._start(reference_m, disturbance_n)
+            self._start(reference_m, position_m, disturbance_n)
         n, m = len(refs), len(forces)
         i, j = self._k % n, self._k % m
-        refs[i], forces[j] = reference_m, disturbance_n
+        refs[i], forces[j], positions[j] = reference_m, disturbance_n, position_m
         lagged = refs[(i - self._lag) % n]
-        change = disturbance_n - forces[(j - self._force) % m]
+        back_j = (j - self._force) % m
+        change = disturbance_n - forces[back_j]
         push = -change if lagged < position_m else change
+        if k_n_per_m:
+            push -= k_n_per_m * max(position_m - positions[back_j] if lagged >= position_m
+                                    else positions[back_j] - position_m, 0.0)
         out, back, demand = [self.travel(position_m, lagged), push], i - self._lag, self.demand
         for w in self._spans:   # the lagged reference's move over each span signs the force change over it
-            moved, change = lagged - refs[(back - w) % n], disturbance_n - forces[(j - w) % m]
-            out.append(0.0 if abs(moved) <= demand else (change if moved > 0.0 else -change))
+            back_j = (j - w) % m
+            moved = lagged - refs[(back - w) % n]
+            if abs(moved) <= demand:
+                out.append(0.0)
+                continue
+            change, rod = disturbance_n - forces[back_j], position_m - positions[back_j]
+            if moved < 0.0:
+                change, rod = -change, -rod
+            out.append(change - k_n_per_m * rod if k_n_per_m and rod > 0.0 else change)
         return tuple(out)
 
     def travel(self, position_m: float, lagged_reference_m: float) -> float:
@@ -360,22 +382,31 @@ class StallMonitor:
         """
         n = len(reference)
         if n and self._k < 0:
-            self._start(float(reference[0]), float(disturbance[0]))
+            self._start(float(reference[0]), float(position[0]), float(disturbance[0]))
         span, window = len(self._refs) - 1, len(self._forces) - 1
         refs = np.concatenate([_ring_history(self._refs, self._k, span), reference])
         forces = np.concatenate([_ring_history(self._forces, self._k, window), disturbance])
+        positions = np.concatenate([_ring_history(self._positions, self._k, window), position])
         lagged = refs[span - self._lag:span - self._lag + n]
-        # over span w: the lagged reference's move, refs[window - w:][:n], and the force change
+        # over span w: the lagged reference's move, refs[window - w:][:n], and the force change beyond the spring's
         before = {w: slice(window - w, window - w + n) for w in (self._force, *self._spans)}
+
+        def rod(w):   # the rod's move over span w
+            return position - positions[before[w]]
+
         change = disturbance - forces[before[self._force]]
-        push = np.where(lagged < position, -change, change)
-        demand_pushes = [self._demand_pushes(lagged - refs[before[w]], disturbance - forces[before[w]])
+        toward = lagged >= position
+        push = np.where(toward, change, -change)
+        if self.stiffness:
+            push = push - self.stiffness * np.maximum(np.where(toward, 1.0, -1.0) * rod(self._force), 0.0)
+        demand_pushes = [self._demand_pushes(lagged - refs[before[w]], disturbance - forces[before[w]], rod(w))
                          for w in self._spans]
         travel = self._travels(position, lagged)
         if n:
             self._k += n
             _ring_store(self._refs, self._k, refs)
             _ring_store(self._forces, self._k, forces)
+            _ring_store(self._positions, self._k, positions)
         return travel, push, *demand_pushes
 
     HELD = 8   # samples an anchor holds, decided one by one, before the next are decided on arrays
@@ -412,11 +443,16 @@ class StallMonitor:
             k += 1
         return out
 
-    def _demand_pushes(self, moved: np.ndarray, change: np.ndarray) -> np.ndarray:
-        """The force ``change`` [N] signed by the lagged reference's ``moved`` [m] (0 below ``demand``), as
-        ``step`` signs it.
+    def _demand_pushes(self, moved: np.ndarray, change: np.ndarray, rod: np.ndarray) -> np.ndarray:
+        """The force ``change`` [N] signed by the lagged reference's ``moved`` [m] (0 below ``demand``), less the
+        stiffness's force for the ``rod``'s move [m] along it, as ``step`` signs it.
         """
-        return np.where(np.abs(moved) <= self.demand, 0.0, np.where(moved > 0.0, change, -change))
+        sign = np.where(moved > 0.0, 1.0, -1.0)
+        push = sign * change
+        if self.stiffness:
+            along = sign * rod
+            push = np.where(along > 0.0, push - self.stiffness * along, push)
+        return np.where(np.abs(moved) <= self.demand, 0.0, push)
 
 
 class PushScale:
