@@ -259,10 +259,11 @@ def test_demand_push_is_the_force_change_along_the_lagged_reference_both_ways():
     assert np.all(held[:, 2:] == 0.0) and held[-1, 1] == pytest.approx(1000.0)
 
 
-def test_pushes_take_off_the_force_a_spring_of_the_stiffness_gives_for_the_rods_move():
+def test_demand_pushes_take_off_the_force_a_spring_of_the_stiffness_gives_for_the_rods_move():
     """A free rod against a spring-like load (2 kN/mm) follows its demand, and the load pushes back along it:
-    every push is that spring's force change, so positive along the demand without the stiffness, and at most
-    the noise with a stiffer one. A rigid lock's pushes (the rod still) are the same with it or without.
+    every demand push is that spring's force change, so positive along the demand without the stiffness, and
+    none with a stiffer one (the stall push unchanged). A rigid lock's pushes (the rod still) are the same with
+    it or without.
     """
     k = np.arange(3000)
     ref = 0.05 + 0.5e-3 * np.sin(2 * np.pi * k / 1000)
@@ -272,7 +273,8 @@ def test_pushes_take_off_the_force_a_spring_of_the_stiffness_gives_for_the_rods_
     gated = _stall(ref, rod, spring, stiffness=1e7)
     assert plain[:, 2:].max() > 500.0                                   # the load reads as a lock's push
     # along the demand the spring's 2e6 x move, less 1e7 x it; a move against the demand is not added back
-    assert gated[:, 1:].max() <= 0.0
+    assert gated[:, 2:].max() <= 0.0
+    assert np.array_equal(gated[:, :2], plain[:, :2])                    # travel and the stall push as they were
     along = plain[:, 2:] > 0.0
     np.testing.assert_allclose(gated[:, 2:][along], -4.0 * plain[:, 2:][along], rtol=1e-9)
     np.testing.assert_array_equal(gated[:, 2:][~along], plain[:, 2:][~along])

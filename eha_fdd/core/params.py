@@ -214,10 +214,15 @@ class DetectionParams:
         "increase of the disturbance towards the reference over the force window (method stall)",
         0.0, low_open=True, mutable=("evaluator",))
     push_stiffness_n_per_m: float = spec(
-        0.0, "N/m", "chosen: 0 = none",
-        "stiffness whose force for the rod's own move over a push's span is taken off every push (methods stall, "
-        "cusum, scaled): a spring-like load's force on a free rod is no evidence of a lock, a lock is stiffer",
-        0.0)
+        0.0, "N/m", "chosen: 0 = off. 2e6 with every cusum threshold calibrated anew detects more on the development "
+        "split (99.8 % against 99.5 %) and cuts false alarms under a drive making 0.8x its torque command (12 to 1 in "
+        "100 free runs), but held out it missed one more friction lock (98.8 %) and its calibration tails turn "
+        "heavier than exponential (self-check 0.15), so no rate can be stated (README, Drives and loads unlike "
+        "the model)",
+        "stiffness whose force for the rod's own move along the demand over a demand push's span is taken off the "
+        "push (methods cusum, scaled): a force that the rod's motion explains, as a spring-like load's, or a drive "
+        "unlike the model's while the rod moves, is no evidence of a lock, which is stiffer; set the cusum "
+        "thresholds anew (eha-fdd calibrate) with it", 0.0)
     cusum_demand_m: float = spec(
         5e-6, "m", "chosen: the encoder step (Section 4.2: 5 um)",
         "least move of the lagged reference over a demand push's span that gives it a sign (method cusum)",

@@ -238,11 +238,12 @@ class StallMonitor:
       (method cusum: a rigid lock builds kN within tens of ms; a compliant lock, or a friction
       lock slipping past breakaway, builds force several times slower).
 
-    Every push first takes off ``stiffness_n_per_m`` times the rod's own move along it over its
+    Every demand push first takes off ``stiffness_n_per_m`` times the rod's own move along it over its
     span: the force a spring of that stiffness gives for the motion (a spring-like load, e.g. an
     aerodynamic hinge moment, pushes back by k times the excursion on a free rod; a lock is
-    stiffer). A push then counts only a force beyond what the rod's motion explains. A move against
-    it is not added back: a rod lagging its demand at a reversal would otherwise make one.
+    stiffer). It then counts only a force beyond what the rod's motion explains. A move against the
+    demand is not added back: a rod lagging its demand at a reversal would otherwise make a push.
+    The stall push keeps the whole force change: ``stall`` already asks the rod to stay put.
 
     Parameters
     ----------
@@ -259,7 +260,7 @@ class StallMonitor:
     demand_samples : tuple of int
         Span of each demand push's force difference [samples] (``pipeline.CUSUMS``' order).
     stiffness_n_per_m : float
-        Stiffness whose force for the rod's move is taken off each push [N/m] (0: none).
+        Stiffness whose force for the rod's move is taken off each demand push [N/m] (0: none).
 
     """
 
@@ -320,9 +321,6 @@ class StallMonitor:
         back_j = (j - self._force) % m
         change = disturbance_n - forces[back_j]
         push = -change if lagged < position_m else change
-        if k_n_per_m:
-            push -= k_n_per_m * max(position_m - positions[back_j] if lagged >= position_m
-                                    else positions[back_j] - position_m, 0.0)
         out, back, demand = [self.travel(position_m, lagged), push], i - self._lag, self.demand
         for w in self._spans:   # the lagged reference's move over each span signs the force change over it
             back_j = (j - w) % m
@@ -395,10 +393,7 @@ class StallMonitor:
             return position - positions[before[w]]
 
         change = disturbance - forces[before[self._force]]
-        toward = lagged >= position
-        push = np.where(toward, change, -change)
-        if self.stiffness:
-            push = push - self.stiffness * np.maximum(np.where(toward, 1.0, -1.0) * rod(self._force), 0.0)
+        push = np.where(lagged < position, -change, change)
         demand_pushes = [self._demand_pushes(lagged - refs[before[w]], disturbance - forces[before[w]], rod(w))
                          for w in self._spans]
         travel = self._travels(position, lagged)
