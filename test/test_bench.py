@@ -465,9 +465,9 @@ def test_drive_makes_its_gain_times_the_command_through_its_lag():
     run = BenchRun(with_(case, end_s=17.5))
     for _ in range(100):
         row = run.step()
-        assert run.torque_n_m == row[SIGNALS.index("torque_n_m")]
+        assert run.drive_torque_n_m == row[SIGNALS.index("torque_n_m")]
     lagged = BenchRun(case, replace(BenchParams(), plant=replace(EhaPlantParams(), torque_lag_s=2e-3)))
-    command, torque = np.array([(lagged.step()[SIGNALS.index("torque_n_m")], lagged.torque_n_m)
+    command, torque = np.array([(lagged.step()[SIGNALS.index("torque_n_m")], lagged.drive_torque_n_m)
                                 for _ in range(300)]).T
     assert np.std(np.diff(torque)) < 0.6 * np.std(np.diff(command))     # the lag smooths the speed loop's noise
 

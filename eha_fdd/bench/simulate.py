@@ -126,9 +126,10 @@ class BenchRun:
         self._torque_gain = o.column([q.plant.torque_gain for q in ps])
         self._torque_alpha = o.column([1.0 - math.exp(-sample_time_s / q.plant.torque_lag_s)
                                        if q.plant.torque_lag_s > 0.0 else 1.0 for q in ps])
-        self.torque_n_m = (o.column([q.plant.pump_displacement_m3_per_rad for q in ps]) * (self.x[2] - self.x[3])
-                           + o.column([q.plant.motor_friction_n_m_s_per_rad for q in ps]) * self.x[4])
-        self.ctl.preload(self.torque_n_m / self._torque_gain)
+        self.drive_torque_n_m = (  # what holds the resting rig: the pressure's torque and the motor's friction
+            o.column([q.plant.pump_displacement_m3_per_rad for q in ps]) * (self.x[2] - self.x[3])
+            + o.column([q.plant.motor_friction_n_m_s_per_rad for q in ps]) * self.x[4])
+        self.ctl.preload(self.drive_torque_n_m / self._torque_gain)
         self.k = 0
         self._block = -1
 
@@ -197,9 +198,9 @@ class BenchRun:
         torque, valve = self.ctl.step(ref, y_meas, w_meas, fref, f_meas)
         row = (t, ref, y_meas, w_meas, torque, f_meas, x[0], f_true, x[2] + n_pa, x[3] + n_pb, x[5],
                valve / self._valve_max, x[7] + n_la, x[8] + n_lb, rig.locked * 1.0, x[1])
-        self.torque_n_m = torque if self._drive_exact else (
-            self.torque_n_m + self._torque_alpha * (self._torque_gain * torque - self.torque_n_m))
-        self.x = rig.step(x, self.torque_n_m, valve)
+        self.drive_torque_n_m = torque if self._drive_exact else (
+            self.drive_torque_n_m + self._torque_alpha * (self._torque_gain * torque - self.drive_torque_n_m))
+        self.x = rig.step(x, self.drive_torque_n_m, valve)
         self.k = k + 1
         return row
 
