@@ -34,21 +34,23 @@ def main(args) -> int:
     from ..io.progress import bar
     from ..io.replay import replay_whole
     from ..studies.false_alarms import CUSUMS, calibrated, excursion_maxima
+    from ..studies.model_check import inertia_fit
 
     det_params, bench_params = param_file.load(args.params_file)
     out = Path(args.out)
     if out.exists():
         raise ParameterError(f"parameter file '{out}': already exists, not overwritten")
-    outputs = []
+    outputs, recordings = [], []
     d = det_params.detection
     # the thesis indicators are judged where the thesis latch is armed (windows full); the stall
     # evidence does not depend on the method
     thesis = replace(det_params, detection=replace(d, method="thesis"))
     for bag in bar(args.bags, desc="calibrate", unit="bag"):
-        _, o = replay_whole(bag, thesis)
+        s, o = replay_whole(bag, thesis)
         if not o["armed"].any():
             raise RecordingError(f"recording '{bag}': shorter than the warm-up and windows, cannot calibrate")
         outputs.append(o)
+        recordings.append((s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns))
     # the CUSUMs are fed from the warm-up on whatever the method: their excursions in every recording
     hours = sum(int(o["armed"].sum()) for o in outputs) * d.sample_time_s / 3600.0
     excursions = {tau: np.concatenate([excursion_maxima(o[field]) for o in outputs]) for field, tau in CUSUMS}
@@ -56,4 +58,25 @@ def main(args) -> int:
                                     args.error_factor, args.push_factor, args.target_hours)
     out.write_text(param_file.render(det_params, bench_params))
     print(f"{report}; wrote {out}")
+    print(_model_check(det_params, *inertia_fit(det_params, recordings)))
     return 0
+
+
+INERTIA_BAND = (0.8, 1.25)   # chosen: a torque constant 20 % off made cusum and scaled false-alarm (README)
+
+
+def _model_check(det_params, factor: float, least_rms_n: float, own_rms_n: float) -> str:
+    """The line of ``eha-fdd calibrate`` on the model's motor inertia (``studies.model_check``), a WARNING
+    outside ``INERTIA_BAND``.
+    """
+    j = det_params.eha.motor_inertia_kg_m2
+    if factor != factor:     # nan: too short
+        return "model check: the recordings are too short to check the motor inertia"
+    line = (f"model check: the disturbance estimate varies least (RMS above 2 Hz {least_rms_n:.0f} N, "
+            f"{own_rms_n:.0f} N as configured) with eha.motor_inertia_kg_m2 = {j * factor:.4g} kg*m^2, "
+            f"{factor:.2f}x the configured {j:.4g}")
+    if INERTIA_BAND[0] <= factor <= INERTIA_BAND[1]:
+        return line
+    return (f"WARNING: {line}: set it, or check the torque command's scale (a drive making g x its command "
+            "shows as 1/g the inertia); a drive unlike the model makes methods cusum and scaled false-alarm "
+            "on fast moves")

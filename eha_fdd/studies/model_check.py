@@ -1,0 +1,57 @@
+"""Which motor inertia explains nominal recordings best: a check of the model the observers run on.
+
+A drive unlike the model (a motor and pump of another inertia, a torque command off scale) makes the
+disturbance estimate follow the motor's acceleration, and methods cusum and scaled then false-alarm on
+fast moves (README, Drives and loads unlike the model). On free runs the estimate's fast variation is
+least at the drive's own inertia: 2 Hz high-passed, on 10 free bench runs, its RMS is 219 N at the
+model's inertia against 551 N at 1.5x; on the rig of twice the inertia, 223 N at 2x against 1272 N at
+1x. A torque command scaled by g shows as an inertia of 1/g the drive's.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+from scipy.signal import butter, sosfiltfilt
+
+from ..core.params import DetectorParams
+from ..core.pipeline import Detector
+
+HIGH_PASS_HZ = 2.0                  # chosen: above the loads' slow changes, below the moves' accelerations
+SEARCH_FACTORS = (0.25, 4.0)        # chosen: the inertia factors searched, around the model's
+TOLERANCE = 0.02                    # chosen: of ln(factor), ~2 %
+
+
+def disturbance_rms_n(det_params: DetectorParams, recordings: list[tuple], factor: float) -> float:
+    """RMS of the high-passed disturbance estimate over ``recordings`` (each: torque [N*m], position [m],
+    speed [rad/s], reference [m], stamps [ns]; where armed) with the model's motor inertia times ``factor``.
+    """
+    eha = det_params.eha
+    p = replace(det_params, eha=replace(eha, motor_inertia_kg_m2=eha.motor_inertia_kg_m2 * factor))
+    sos = butter(2, HIGH_PASS_HZ, "high", fs=1.0 / det_params.detection.sample_time_s, output="sos")
+    total, n = 0.0, 0
+    for torque, position, speed, reference, stamps in recordings:
+        out = Detector(p).run(torque, position, speed, reference, stamps, fast=True)
+        d = np.asarray(out["disturbance_n"])
+        keep = out["armed"] & np.isfinite(d)
+        if keep.sum() < 2 * len(sos) * 3 + 1:    # too short for the filter's edges
+            continue
+        fast = sosfiltfilt(sos, d[keep])
+        total, n = total + float(np.sum(fast ** 2)), n + len(fast)
+    return math.sqrt(total / n) if n else math.nan
+
+
+def inertia_fit(det_params: DetectorParams, recordings: list[tuple]) -> tuple[float, float, float]:
+    """The factor on ``eha.motor_inertia_kg_m2`` whose disturbance estimate varies least over the nominal
+    ``recordings`` (as ``disturbance_rms_n`` takes them), that least RMS [N] and the RMS at the model's own [N];
+    nan for all three where the recordings are too short to filter.
+    """
+    own = disturbance_rms_n(det_params, recordings, 1.0)
+    if math.isnan(own):
+        return math.nan, math.nan, math.nan
+    lo, hi = (math.log(f) for f in SEARCH_FACTORS)
+    best = minimize_scalar(lambda x: disturbance_rms_n(det_params, recordings, math.exp(x)), bounds=(lo, hi),
+                           method="bounded", options=dict(xatol=TOLERANCE))
+    return math.exp(best.x), float(best.fun), own

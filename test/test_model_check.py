@@ -1,0 +1,43 @@
+"""The model check of ``eha-fdd calibrate``: which motor inertia explains nominal recordings best."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from eha_fdd.app.calibrate import _model_check
+from eha_fdd.bench.scenarios import random_scenario, with_
+from eha_fdd.bench.simulate import simulate
+from eha_fdd.core.params import DetectorParams
+from eha_fdd.studies.model_check import inertia_fit
+
+
+def _recordings(stress):
+    runs = []
+    for seed in (20000, 20001, 20002, 20003):      # a move, steps and sines among them
+        scenario, rig = random_scenario(seed, False, stress=stress)
+        s = simulate(with_(scenario, end_s=24.0), rig)
+        runs.append((s["torque_n_m"], s["position_m"], s["speed_rad_per_s"], s["reference_m"],
+                     np.round(s["t"] * 1e9).astype(np.int64)))
+    return runs
+
+
+@pytest.mark.parametrize("stress, expected", [(None, 1.0), ("motor-inertia-2x", 2.0), ("drive-torque-0.8x", 1.25)])
+def test_inertia_fit_finds_the_drives_own_inertia(stress, expected):
+    """Free runs of the bench's spread: the model's own inertia; of a drive of twice it: twice; of a drive making
+    0.8x its command: 1/0.8 (what the torque command then looks like it moves). And the fit explains the runs
+    better than the model where it is off.
+    """
+    factor, least, own = inertia_fit(DetectorParams(), _recordings(stress))
+    assert factor == pytest.approx(expected, rel=0.1)
+    assert least <= own
+    if stress == "motor-inertia-2x":
+        assert own > 2 * least
+
+
+def test_model_check_line_warns_outside_its_band():
+    det = DetectorParams()
+    j = det.eha.motor_inertia_kg_m2
+    assert _model_check(det, 1.02, 300.0, 303.0).startswith("model check: ")
+    warn = _model_check(det, 2.02, 307.0, 1109.0)
+    assert warn.startswith("WARNING: model check:") and f"{2.02 * j:.4g} kg*m^2" in warn and "\n" not in warn
+    assert "too short" in _model_check(det, float("nan"), float("nan"), float("nan"))
