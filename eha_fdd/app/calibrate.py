@@ -69,10 +69,14 @@ def _model_check(det_params, factor: float, least_rms_n: float, own_rms_n: float
     """The line of ``eha-fdd calibrate`` on the model's motor inertia (``studies.model_check``), a WARNING
     outside ``INERTIA_BAND``.
     """
+    import math
+
+    from ..studies.model_check import HIGH_PASS_HZ
+
     j = det_params.eha.motor_inertia_kg_m2
-    if factor != factor:     # nan: too short
+    if math.isnan(factor):
         return "model check: the recordings are too short to check the motor inertia"
-    line = (f"model check: the disturbance estimate varies least (RMS above 2 Hz {least_rms_n:.0f} N, "
+    line = (f"model check: the disturbance estimate varies least (RMS above {HIGH_PASS_HZ:g} Hz {least_rms_n:.0f} N, "
             f"{own_rms_n:.0f} N as configured) with eha.motor_inertia_kg_m2 = {j * factor:.4g} kg*m^2, "
             f"{factor:.2f}x the configured {j:.4g}")
     if INERTIA_BAND[0] <= factor <= INERTIA_BAND[1]:

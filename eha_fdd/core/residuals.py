@@ -318,20 +318,25 @@ class StallMonitor:
         i, j = self._k % n, self._k % m
         refs[i], forces[j], positions[j] = reference_m, disturbance_n, position_m
         lagged = refs[(i - self._lag) % n]
-        back_j = (j - self._force) % m
-        change = disturbance_n - forces[back_j]
+        change = disturbance_n - forces[(j - self._force) % m]
         push = -change if lagged < position_m else change
         out, back, demand = [self.travel(position_m, lagged), push], i - self._lag, self.demand
         for w in self._spans:   # the lagged reference's move over each span signs the force change over it
-            back_j = (j - w) % m
             moved = lagged - refs[(back - w) % n]
             if abs(moved) <= demand:
                 out.append(0.0)
                 continue
-            change, rod = disturbance_n - forces[back_j], position_m - positions[back_j]
+            before = (j - w) % m
+            change = disturbance_n - forces[before]
             if moved < 0.0:
-                change, rod = -change, -rod
-            out.append(change - k_n_per_m * rod if k_n_per_m and rod > 0.0 else change)
+                change = -change
+            if k_n_per_m:   # the rod's move along the demand
+                rod = position_m - positions[before]
+                if moved < 0.0:
+                    rod = -rod
+                if rod > 0.0:
+                    change -= k_n_per_m * rod
+            out.append(change)
         return tuple(out)
 
     def travel(self, position_m: float, lagged_reference_m: float) -> float:
