@@ -10,6 +10,7 @@
       capacitance_m3_per_pa: 3.025e-13  # [m^3/Pa] hydraulic capacitance at mid stroke; Table 3.3 C_a = C_b (302.5 mm^3/MPa; printed unit has a stray /s)
       pump_displacement_m3_per_rad: 1.2732395447351626e-06  # [m^3/rad] pump displacement D_p; Section 4.2: 8 cm^3/rev (Table 3.2 prints cm^3/rad)
       motor_inertia_kg_m2: 0.002923  # [kg*m^2] motor + pump inertia J'_M; Table 3.2 J_M + J_P
+      torque_gain: 1.0  # [1] drive torque per unit of torque command the model assumes; chosen: 1 = the drive makes the torque it is commanded (Eq. 3.56, k_T i_q = the command); eha-fdd calibrate measures it where the recordings have the chamber pressures (README, Drives and loads unlike the model)
       motor_friction_n_m_s_per_rad: 0.042  # [N*m*s/rad] motor + pump viscous friction b'_M; Table 3.2 b_M + b_p_eha
       leakage_m3_per_s_pa: 0.0  # [m^3/(s*Pa)] pump leakage coefficient the observer assumes; Eq. 3.59 H (value not given; printed A has 0)
     observer:  # Joint state + disturbance observer of the EHA.
@@ -99,6 +100,7 @@
         capacitance_m3_per_pa: 3.025e-13  # [m^3/Pa] hydraulic capacitance at mid stroke; Table 3.3 C_a = C_b (302.5 mm^3/MPa; printed unit has a stray /s)
         pump_displacement_m3_per_rad: 1.2732395447351626e-06  # [m^3/rad] pump displacement D_p; Section 4.2: 8 cm^3/rev (Table 3.2 prints cm^3/rad)
         motor_inertia_kg_m2: 0.002923  # [kg*m^2] motor + pump inertia J'_M; Table 3.2 J_M + J_P
+        torque_gain: 1.0  # [1] drive torque per commanded torque (a torque-constant error); chosen: 1 = the drive makes the torque it is commanded
         motor_friction_n_m_s_per_rad: 0.042  # [N*m*s/rad] motor + pump viscous friction b'_M; Table 3.2 b_M + b_p_eha
         leakage_m3_per_s_pa: 1.2e-12  # [m^3/(s*Pa)] internal pump leakage, chamber A to B; chosen: ~0.07 (L/min)/MPa, gives ~0.02 mm P-loop error at 4 kN
         bulk_modulus_pa: 1300000000.0  # [Pa] oil bulk modulus; Table 3.1 beta (same oil)
@@ -111,7 +113,6 @@
         relief_pressure_pa: 20000000.0  # [Pa] relief-valve cracking pressure; chosen: below the 25 MPa transducers (Section 4.2)
         relief_conductance_m3_per_s_pa: 1.0e-10  # [m^3/(s*Pa)] relief-valve conductance above cracking; chosen
         torque_limit_n_m: 30.0  # [N*m] motor torque saturation; chosen: below the 1FK7083 peak torque
-        torque_gain: 1.0  # [1] drive torque per commanded torque (a torque-constant error); chosen: 1 = the drive makes the torque it is commanded
         torque_lag_s: 0.0  # [s] time constant of the drive's current loop (first order, per sample); chosen: 0 = none (the drive's current loop is fast against 1 ms)
       load_sim:  # Valve-controlled load simulator of Eq. 3.45-3.55 at zero spool opening, in SI.
         piston_area_m2: 0.0028274  # [m^2] piston-side area; Table 3.1 A_A (2827.4 mm^2)

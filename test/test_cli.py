@@ -300,6 +300,8 @@ def test_calibrate_thresholds_are_factor_times_max_indicator(bags, replays, work
     assert proc.returncode == 0, proc.stderr
     assert "model check: the disturbance estimate varies least" in proc.stdout    # the bench's own drive: no WARNING
     assert "WARNING: model check" not in proc.stdout
+    assert "torque check: the torque balance with the chamber pressures gives" in proc.stdout
+    assert "WARNING: torque check" not in proc.stdout
     new = work / "new.yaml"
     det, bench = config_file.load(new)              # loadable by the same loader as the nodes
     # recompute the indicators of the free recording over the samples where the detector is armed

@@ -34,13 +34,14 @@ def main(args) -> int:
     from ..io.progress import bar
     from ..io.replay import replay_whole
     from ..studies.false_alarms import CUSUMS, calibrated, excursion_maxima
-    from ..studies.model_check import inertia_fit
+    from ..io.recordings import read_pressures
+    from ..studies.model_check import inertia_fit, torque_balance_fit
 
     det_params, bench_params = param_file.load(args.params_file)
     out = Path(args.out)
     if out.exists():
         raise ParameterError(f"parameter file '{out}': already exists, not overwritten")
-    outputs, recordings = [], []
+    outputs, recordings, balances = [], [], []
     d = det_params.detection
     # the thesis indicators are judged where the thesis latch is armed (windows full); the stall
     # evidence does not depend on the method
@@ -51,6 +52,7 @@ def main(args) -> int:
             raise RecordingError(f"recording '{bag}': shorter than the warm-up and windows, cannot calibrate")
         outputs.append(o)
         recordings.append((s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns))
+        balances.append((s.torque_n_m, s.speed_rad_per_s, *(read_pressures(bag, s.stamp_ns) or (None, None))))
     # the CUSUMs are fed from the warm-up on whatever the method: their excursions in every recording
     hours = sum(int(o["armed"].sum()) for o in outputs) * d.sample_time_s / 3600.0
     excursions = {tau: np.concatenate([excursion_maxima(o[field]) for o in outputs]) for field, tau in CUSUMS}
@@ -59,15 +61,16 @@ def main(args) -> int:
     out.write_text(param_file.render(det_params, bench_params))
     print(f"{report}; wrote {out}")
     print(_model_check(det_params, *inertia_fit(det_params, recordings)))
+    print(_torque_check(det_params, *torque_balance_fit(det_params.eha, balances, d.sample_time_s)))
     return 0
 
 
-INERTIA_BAND = (0.8, 1.25)   # chosen: a torque constant 20 % off made cusum and scaled false-alarm (README)
+MODEL_BAND = (0.8, 1.25)   # chosen: a torque constant 20 % off made cusum and scaled false-alarm (README)
 
 
 def _model_check(det_params, factor: float, least_rms_n: float, own_rms_n: float) -> str:
     """The line of ``eha-fdd calibrate`` on the model's motor inertia (``studies.model_check``), a WARNING
-    outside ``INERTIA_BAND``.
+    outside ``MODEL_BAND``.
     """
     import math
 
@@ -79,8 +82,27 @@ def _model_check(det_params, factor: float, least_rms_n: float, own_rms_n: float
     line = (f"model check: the disturbance estimate varies least (RMS above {HIGH_PASS_HZ:g} Hz {least_rms_n:.0f} N, "
             f"{own_rms_n:.0f} N as configured) with eha.motor_inertia_kg_m2 = {j * factor:.4g} kg*m^2, "
             f"{factor:.2f}x the configured {j:.4g}")
-    if INERTIA_BAND[0] <= factor <= INERTIA_BAND[1]:
+    if MODEL_BAND[0] <= factor <= MODEL_BAND[1]:
         return line
     return (f"WARNING: {line}: set it, or check the torque command's scale (a drive making g x its command "
             "shows as 1/g the inertia); a drive unlike the model makes methods cusum and scaled false-alarm "
+            "on fast moves")
+
+
+def _torque_check(det_params, gain: float, inertia_kg_m2: float) -> str:
+    """The line of ``eha-fdd calibrate`` on the drive's torque scale and inertia from the torque balance
+    (``studies.model_check.torque_balance_fit``), a WARNING where either is outside ``MODEL_BAND`` of the model's.
+    """
+    import math
+
+    e = det_params.eha
+    if math.isnan(gain):
+        return "torque check: the recordings have no chamber pressures on every sample for 2 s, not checked"
+    line = (f"torque check: the torque balance with the chamber pressures gives eha.torque_gain = {gain:.3g} "
+            f"({e.torque_gain:.3g} configured) and eha.motor_inertia_kg_m2 = {inertia_kg_m2:.4g} kg*m^2 "
+            f"({e.motor_inertia_kg_m2:.4g} configured)")
+    ratios = (gain / e.torque_gain, inertia_kg_m2 / e.motor_inertia_kg_m2)
+    if all(MODEL_BAND[0] <= r <= MODEL_BAND[1] for r in ratios):
+        return line
+    return (f"WARNING: {line}: set them; a drive unlike the model makes methods cusum and scaled false-alarm "
             "on fast moves")

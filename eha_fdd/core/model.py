@@ -46,13 +46,13 @@ def eha_model(p: EhaParams) -> LinearModel:
         [0.0, 1.0, 0.0, 0.0],
         [0.0, -b / m, ap / m, 0.0],        # Eq. 3.57-3.58
         [0.0, -ap / c, -h / c, dp / c],    # Eq. 3.59
-        [0.0, 0.0, -dp / j, -bm / j],      # Eq. 3.56 (torque = k_T i_q, here the command)
+        [0.0, 0.0, -dp / j, -bm / j],      # Eq. 3.56 (torque = k_T i_q: the command times torque_gain)
     ])
     B = np.array([
         [0.0, 0.0],
         [0.0, -1.0 / m],
         [0.0, 0.0],
-        [1.0 / j, 0.0],
+        [p.torque_gain / j, 0.0],
     ])
     C = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])  # Eq. 5.9
     return LinearModel(A, B, C, EHA_STATES, EHA_INPUTS, EHA_OUTPUTS)

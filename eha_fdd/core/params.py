@@ -45,6 +45,11 @@ class EhaParams:
     motor_inertia_kg_m2: float = spec(
         27.3e-4 + 1.93e-4, "kg*m^2", "Table 3.2 J_M + J_P", "motor + pump inertia J'_M",
         0.0, low_open=True, mutable=("detector",))
+    torque_gain: float = spec(
+        1.0, "1", "chosen: 1 = the drive makes the torque it is commanded (Eq. 3.56, k_T i_q = the command); "
+        "eha-fdd calibrate measures it where the recordings have the chamber pressures (README, Drives and loads "
+        "unlike the model)", "drive torque per unit of torque command the model assumes", 0.0, low_open=True,
+        mutable=("detector",))
     motor_friction_n_m_s_per_rad: float = spec(
         0.007 + 0.035, "N*m*s/rad", "Table 3.2 b_M + b_p_eha", "motor + pump viscous friction b'_M", 0.0,
         mutable=("detector",))

@@ -6,6 +6,12 @@ fast moves (README, Drives and loads unlike the model). On free runs the estimat
 least at the drive's own inertia: 2 Hz high-passed, on 10 free bench runs, its RMS is 219 N at the
 model's inertia against 551 N at 1.5x; on the rig of twice the inertia, 223 N at 2x against 1272 N at
 1x. A torque command scaled by g shows as an inertia of 1/g the drive's.
+
+Where the recordings have the chamber pressures, the motor's torque balance (Eq. 3.56) tells the two
+apart: the command is a sum of the acceleration's, the pressure's and the friction's torque, and the
+pump displacement (a geometric constant) fixes the pressure's share, so the fit gives the drive's torque
+per unit of command and its inertia. On 6 free bench runs each: 1.00 and 1.01x nominal, 0.80 and 1.01x on
+a drive making 0.8x its command, 1.00 and 2.00x on twice the inertia.
 """
 from __future__ import annotations
 
@@ -16,12 +22,14 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 from scipy.signal import butter, sosfiltfilt
 
-from ..core.params import DetectorParams
+from ..core.params import DetectorParams, EhaParams
 from ..core.pipeline import Detector
 
 HIGH_PASS_HZ = 2.0                  # chosen: above the loads' slow changes, below the moves' accelerations
 SEARCH_FACTORS = (0.25, 4.0)        # chosen: the inertia factors searched, around the model's
 TOLERANCE = 0.02                    # chosen: of ln(factor), ~2 %
+BALANCE_LOW_PASS_HZ = 20.0          # chosen: keeps the moves' accelerations, drops the speed's quantization noise
+BALANCE_MIN_SAMPLES = 2000          # chosen: 2 s of recording
 
 
 def disturbance_rms_n(det_params: DetectorParams, recordings: list[tuple], factor: float) -> float:
@@ -55,3 +63,28 @@ def inertia_fit(det_params: DetectorParams, recordings: list[tuple]) -> tuple[fl
     best = minimize_scalar(lambda x: disturbance_rms_n(det_params, recordings, math.exp(x)), bounds=(lo, hi),
                            method="bounded", options=dict(xatol=TOLERANCE))
     return math.exp(best.x), float(best.fun), own
+
+
+def torque_balance_fit(eha: EhaParams, recordings: list[tuple], sample_time_s: float) -> tuple[float, float]:
+    """The drive's torque per unit of command and its motor inertia [kg*m^2] that explain the torque command
+    of ``recordings`` (each: torque [N*m], speed [rad/s], pressure a, pressure b [Pa]) by the torque balance
+    u g = J w' + D_p (p_a - p_b) + b'_M w, least squares over ``BALANCE_LOW_PASS_HZ`` low-passed signals, with
+    D_p the model's; nan for both where fewer than ``BALANCE_MIN_SAMPLES`` samples have both pressures
+    (a recording is used only where every sample has them).
+    """
+    sos = butter(2, BALANCE_LOW_PASS_HZ, "low", fs=1.0 / sample_time_s, output="sos")
+    rows, commands = [], []
+    for torque, speed, pressure_a, pressure_b in recordings:
+        if pressure_a is None or pressure_b is None:
+            continue
+        cols = [np.asarray(c, dtype=float) for c in (torque, speed, pressure_a, pressure_b)]
+        if len(cols[0]) < BALANCE_MIN_SAMPLES or not all(np.isfinite(c).all() for c in cols):
+            continue
+        u, w, pa, pb = (sosfiltfilt(sos, c) for c in cols)
+        rows.append(np.column_stack([np.gradient(w, sample_time_s), pa - pb, w]))
+        commands.append(u)
+    if not rows or sum(len(u) for u in commands) < BALANCE_MIN_SAMPLES:
+        return math.nan, math.nan
+    (per_accel, per_pressure, _), *_ = np.linalg.lstsq(np.vstack(rows), np.concatenate(commands), rcond=None)
+    gain = eha.pump_displacement_m3_per_rad / per_pressure
+    return float(gain), float(per_accel * gain)
