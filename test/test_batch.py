@@ -68,6 +68,21 @@ def test_fast_equals_step_within_tolerance_with_gaps(case5, structure, method):
         assert fast["jam_index"] > GAP
 
 
+@pytest.mark.parametrize("method", ["stall", "cusum"])
+def test_fast_equals_step_with_a_load_spring(case5, method):
+    """The load spring's lagged force is taken off the same way on both paths, restarted at the gap; a lock is
+    still flagged with it (the rod stays put, so the spring takes off next to nothing).
+    """
+    cols, stamps = case5
+    p = params(method=method)
+    p = DetectorParams(observer=p.observer, detection=DetectionParams(method=method, load_stiffness_n_per_m=2e6,
+                                                                      load_lag_s=0.04))
+    exact = Detector(p).run(*cols, stamps_ns=stamps)
+    fast = Detector(p).run(*cols, stamps_ns=stamps, fast=True)
+    assert_close(exact, fast)
+    assert fast["jam_index"] > GAP
+
+
 def test_fast_restarts_on_a_stamp_jump_back_as_the_exact_path(case5):
     """Issue 13: a 5 s jump back restarts the exact path (``GapWatch.check`` takes |difference|)
     and did not restart the fast one, whose armed mask then differed on 500 samples.

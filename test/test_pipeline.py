@@ -348,3 +348,22 @@ def test_stamp_gap_restarts_observer_and_windows_without_false_jam():
     # after the restart the decision waits for the warm-up and full windows again
     assert not out["detect"][n:n + 499].any() and not out["confirm"][n:n + 499].any()
     assert not out["armed"][n:n + 499].any() and out["armed"][n + 500:].all()
+
+
+def test_a_load_spring_set_to_the_rigs_keeps_a_spring_loaded_free_rod_from_false_alarms():
+    """A free run on the bench's spring-like load (seed 20017: 2.2 kN/mm, 1.3 mm steps at 1.4 Hz, -14 kN): the
+    load's rise along each step reads as a lock's to stall and cusum; with detection.load_stiffness_n_per_m set
+    to its rate (and the load simulator's lag) neither flags it.
+    """
+    from eha_fdd.bench.scenarios import random_scenario, with_
+    from eha_fdd.bench.simulate import simulate
+
+    scenario, rig = random_scenario(20017, False, stress="spring-load")
+    sig = simulate(with_(scenario, end_s=24.0), rig)
+    cols = [sig[k] for k in ("torque_n_m", "position_m", "speed_rad_per_s", "reference_m")]
+    for method in ("stall", "cusum"):
+        p = DetectorParams(detection=DetectionParams(method=method))
+        assert Detector(p).run(*cols, fast=True)["jam_index"] >= 0
+        spring = dict(load_stiffness_n_per_m=scenario.load_spring_n_per_m, load_lag_s=0.04)
+        sprung = DetectorParams(detection=DetectionParams(method=method, **spring))
+        assert Detector(sprung).run(*cols, fast=True)["jam_index"] < 0

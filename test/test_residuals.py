@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from numpy.lib.stride_tricks import sliding_window_view
 
-from eha_fdd.core.residuals import Cusum, MovingAverage, PushScale, RateFilter, StallMonitor, WindowedVariance, run
+from eha_fdd.core.residuals import (Cusum, LoadSpring, MovingAverage, PushScale, RateFilter, StallMonitor,
+                                    WindowedVariance, run)
 
 N = 20_000
 
@@ -349,3 +350,22 @@ def test_cusum_is_pages_recursion_and_run_continues_it():
     assert fast.g == pytest.approx(c.g, abs=1e-9 * stepped.max())
     c.reset()
     assert c.step(999.0) == 0.0 and c.step(2000.0) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("lag_s", [0.0, 0.04])
+def test_load_spring_is_k_times_the_lagged_move_and_run_equals_step(lag_s):
+    """The force is k (y_f - y_0): without a lag the move itself, bit for bit in chunks; with one, a first-order
+    lag (a step of the rod gives 1 - exp(-t / lag) of k times it), equal within rounding in chunks.
+    """
+    k, pos = 2e6, np.concatenate([np.full(100, 0.05), np.full(400, 0.051)])
+    spring = LoadSpring(k, lag_s, 1e-3)
+    stepped = np.array([spring.step(v) for v in pos])
+    spring = LoadSpring(k, lag_s, 1e-3)
+    ran = np.concatenate([spring.run(pos[a:b]) for a, b in ((0, 1), (1, 130), (130, 500))])
+    if lag_s:
+        t = np.arange(400) * 1e-3
+        assert stepped[100:] == pytest.approx(k * 1e-3 * (1 - np.exp(-(t + 1e-3) / lag_s)), rel=1e-9)
+        assert ran == pytest.approx(stepped, rel=1e-12, abs=1e-6)
+    else:
+        assert np.array_equal(stepped, k * (pos - 0.05)) and np.array_equal(ran, stepped)
+    assert stepped[:100].tolist() == [0.0] * 100

@@ -228,6 +228,18 @@ class DetectionParams:
         "push (methods cusum, scaled): a force that the rod's motion explains, as a spring-like load's, or a drive "
         "unlike the model's while the rod moves, is no evidence of a lock, which is stiffer; set the cusum "
         "thresholds anew (eha-fdd calibrate) with it", 0.0)
+    load_stiffness_n_per_m: float = spec(
+        0.0, "N/m", "chosen: 0 = a load that does not depend on the rod's position; set it to the rig's spring rate "
+        "(an aerodynamic hinge moment, a load simulator's programmed spring): on the bench's spring-like loads "
+        "(0.5-3 kN/mm) with each run's own rate, false alarms in 100 free + 100 jammed runs fell from 13 to 6 "
+        "(stall) and 71 to 8 (cusum) (README, Drives and loads unlike the model)",
+        "stiffness of a spring-like load: its force change for the rod's move, k times the move, is taken off the "
+        "disturbance before the stall monitor and the push scale (methods stall, cusum, scaled), so that the "
+        "load's own rise is no evidence of a lock")
+    load_lag_s: float = spec(
+        0.0, "s", "chosen: 0 = the load's force follows the rod at once (a spring); a load simulator's force loop "
+        "lags: on the bench's, 0.04 s left stall no false alarm (README, Drives and loads unlike the model)",
+        "first-order lag of the spring-like load's force behind the rod's position", 0.0)
     cusum_demand_m: float = spec(
         5e-6, "m", "chosen: the encoder step (Section 4.2: 5 um)",
         "least move of the lagged reference over a demand push's span that gives it a sign (method cusum)",

@@ -23,7 +23,8 @@ from .observers import (FeedbackDesign, ObserverDesign, design_load_sim_observer
                         design_pressure_observer)
 from .pairing import GapWatch
 from .params import DetectionParams, DetectorParams, EhaParams, LoadSimObserverParams, LoadSimParams, ObserverParams
-from .residuals import Cusum, FlowMismatch, MovingAverage, PushScale, RateFilter, StallMonitor, WindowedVariance
+from .residuals import (Cusum, FlowMismatch, LoadSpring, MovingAverage, PushScale, RateFilter, StallMonitor,
+                        WindowedVariance)
 
 
 class Estimate(NamedTuple):
@@ -129,6 +130,8 @@ class Estimator:
                                   detection.push_stiffness_n_per_m)
         self.scale = PushScale(_samples(detection.cusum_scaled_window_s, detection),
                                _samples(detection.cusum_scale_window_s, detection), detection.cusum_scale_floor_n)
+        self.spring = (LoadSpring(detection.load_stiffness_n_per_m, detection.load_lag_s, detection.sample_time_s)
+                       if detection.load_stiffness_n_per_m else None)
         self._area = eha.piston_area_m2
         self.reset()
 
@@ -143,16 +146,22 @@ class Estimator:
         self.flow.reset()
         self.stall.reset()
         self.scale.reset()
+        if self.spring:
+            self.spring.reset()
 
     def stall_step(self, reference_m: float, position_m: float, disturbance_n: float) -> tuple[float, ...]:
         """``StallMonitor.step``'s travel, push and demand pushes, the last (``CUSUMS``' scaled one) in units
-        of ``PushScale`` [m, N, N..., 1].
+        of ``PushScale`` [m, N, N..., 1]; with a load spring, of the disturbance less its force (``LoadSpring``).
         """
+        if self.spring:
+            disturbance_n = disturbance_n - self.spring.step(position_m)
         *out, last = self.stall.step(reference_m, position_m, disturbance_n)
         return (*out, last / self.scale.step(disturbance_n))
 
     def stall_run(self, reference: np.ndarray, position: np.ndarray, disturbance: np.ndarray) -> list[np.ndarray]:
-        """``stall_step`` over consecutive samples (``StallMonitor.run``, ``PushScale.run``)."""
+        """``stall_step`` over consecutive samples (``StallMonitor.run``, ``PushScale.run``, ``LoadSpring.run``)."""
+        if self.spring:
+            disturbance = disturbance - self.spring.run(position)
         *out, last = self.stall.run(reference, position, disturbance)
         return [*out, last / self.scale.run(disturbance)]
 

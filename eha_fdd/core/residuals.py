@@ -455,6 +455,53 @@ class StallMonitor:
         return np.where(np.abs(moved) <= self.demand, 0.0, push)
 
 
+class LoadSpring:
+    """The force change a spring-like load gives for the rod's move since the first sample: k (y_f - y_0), with
+    y_f the position through a first-order lag of ``lag_s`` (a load simulator's force loop follows the rod
+    with a lag; 0: none).
+
+    ``Estimator`` takes it off the disturbance before the stall monitor and the push scale, so that a load
+    whose force rises with the rod's excursion (an aerodynamic hinge moment, a programmed spring rate) is no
+    evidence of a lock; a lock is stiffer and holds the rod, so its own force is kept. Before the first
+    sample: at rest there.
+
+    Parameters
+    ----------
+    stiffness_n_per_m : float
+        k [N/m].
+    lag_s, sample_time_s : float
+        The lag's time constant and T [s].
+
+    """
+
+    def __init__(self, stiffness_n_per_m: float, lag_s: float, sample_time_s: float):
+        self.k = stiffness_n_per_m
+        self.alpha = math.exp(-sample_time_s / lag_s) if lag_s > 0.0 else 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        self._y: float | None = None
+
+    def step(self, position_m: float) -> float:
+        """One sample: the force [N] for ``position_m`` [m]."""
+        if self._y is None:
+            self._y = self._y0 = position_m
+        self._y = self.alpha * self._y + (1.0 - self.alpha) * position_m
+        return self.k * (self._y - self._y0)
+
+    def run(self, position: np.ndarray) -> np.ndarray:
+        """``step`` over consecutive samples, vectorised (equal within rounding; bit for bit without a lag),
+        leaving the same state.
+        """
+        if not len(position):
+            return np.empty(0)
+        if self._y is None:
+            self._y = self._y0 = float(position[0])
+        y = _low_pass(self.alpha, position, self._y) if self.alpha else np.asarray(position, dtype=float)
+        self._y = float(y[-1])
+        return self.k * (y - self._y0)
+
+
 class PushScale:
     """The scale of a span's force changes in the recent past: the RMS of d_j - d_{j-w} over the
     ``window_samples`` samples j before the last ``span_samples`` (delayed by the span, so a
