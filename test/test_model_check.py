@@ -58,6 +58,8 @@ def test_torque_balance_tells_a_torque_scale_from_an_inertia(stress, gain, inert
     g, j = torque_balance_fit(det.eha, runs, 1e-3)
     assert g == pytest.approx(gain, rel=0.02)
     assert j == pytest.approx(inertia * det.eha.motor_inertia_kg_m2, rel=0.05)
+    offset = [(u, w, pa + 3e5, pb) for u, w, pa, pb in runs]      # a transducer 0.3 MPa off: fitted, not a scale
+    assert torque_balance_fit(det.eha, offset, 1e-3)[0] == pytest.approx(g, rel=1e-3)
     torque, speed, pa, pb = runs[0]
     gap = np.array(pa, dtype=float)
     gap[100] = np.nan

@@ -30,6 +30,7 @@ SEARCH_FACTORS = (0.25, 4.0)        # chosen: the inertia factors searched, arou
 TOLERANCE = 0.02                    # chosen: of ln(factor), ~2 %
 BALANCE_LOW_PASS_HZ = 20.0          # chosen: keeps the moves' accelerations, drops the speed's quantization noise
 BALANCE_MIN_SAMPLES = 2000          # chosen: 2 s of recording
+COULOMB_SPEED_RAD_PER_S = 1.0       # chosen: the speed over which the fitted Coulomb friction changes sign
 
 
 def disturbance_rms_n(det_params: DetectorParams, recordings: list[tuple], factor: float) -> float:
@@ -68,9 +69,9 @@ def inertia_fit(det_params: DetectorParams, recordings: list[tuple]) -> tuple[fl
 def torque_balance_fit(eha: EhaParams, recordings: list[tuple], sample_time_s: float) -> tuple[float, float]:
     """The drive's torque per unit of command and its motor inertia [kg*m^2] that explain the torque command
     of ``recordings`` (each: torque [N*m], speed [rad/s], pressure a, pressure b [Pa]) by the torque balance
-    u g = J w' + D_p (p_a - p_b) + b'_M w, least squares over ``BALANCE_LOW_PASS_HZ`` low-passed signals, with
-    D_p the model's; nan for both where fewer than ``BALANCE_MIN_SAMPLES`` samples have both pressures
-    (a recording is used only where every sample has them).
+    u g = J w' + D_p (p_a - p_b) + b'_M w + c tanh(w / ``COULOMB_SPEED_RAD_PER_S``) + offset, least squares over
+    ``BALANCE_LOW_PASS_HZ`` low-passed signals, with D_p the model's; nan for both where fewer than
+    ``BALANCE_MIN_SAMPLES`` samples have both pressures (a recording is used only where every sample has them).
     """
     sos = butter(2, BALANCE_LOW_PASS_HZ, "low", fs=1.0 / sample_time_s, output="sos")
     rows, commands = [], []
@@ -81,10 +82,12 @@ def torque_balance_fit(eha: EhaParams, recordings: list[tuple], sample_time_s: f
         if len(cols[0]) < BALANCE_MIN_SAMPLES or not all(np.isfinite(c).all() for c in cols):
             continue
         u, w, pa, pb = (sosfiltfilt(sos, c) for c in cols)
-        rows.append(np.column_stack([np.gradient(w, sample_time_s), pa - pb, w]))
+        # the motor's and pump's Coulomb friction and a transducer offset are fitted too, not read as torque scale
+        rows.append(np.column_stack([np.gradient(w, sample_time_s), pa - pb, w, np.tanh(w / COULOMB_SPEED_RAD_PER_S),
+                                     np.ones_like(w)]))
         commands.append(u)
     if not rows or sum(len(u) for u in commands) < BALANCE_MIN_SAMPLES:
         return math.nan, math.nan
-    (per_accel, per_pressure, _), *_ = np.linalg.lstsq(np.vstack(rows), np.concatenate(commands), rcond=None)
+    (per_accel, per_pressure, *_), *_ = np.linalg.lstsq(np.vstack(rows), np.concatenate(commands), rcond=None)
     gain = eha.pump_displacement_m3_per_rad / per_pressure
     return float(gain), float(per_accel * gain)
