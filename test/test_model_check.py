@@ -72,5 +72,5 @@ def test_torque_check_line_warns_outside_its_band():
     assert _torque_check(det, 1.01, 1.02 * j).startswith("torque check: ")
     warn = _torque_check(det, 0.79, j)
     assert warn.startswith("WARNING: torque check:") and "eha.torque_gain = 0.79" in warn and "\n" not in warn
-    assert _torque_check(det, 1.0, 2.0 * j).startswith("WARNING: ")
+    assert _torque_check(det, 1.0, 1.4 * j).startswith("torque check: ")    # the inertia is the model check's
     assert "no chamber pressures" in _torque_check(det, float("nan"), float("nan"))

@@ -91,7 +91,8 @@ def _model_check(det_params, factor: float, least_rms_n: float, own_rms_n: float
 
 def _torque_check(det_params, gain: float, inertia_kg_m2: float) -> str:
     """The line of ``eha-fdd calibrate`` on the drive's torque scale and inertia from the torque balance
-    (``studies.model_check.torque_balance_fit``), a WARNING where either is outside ``MODEL_BAND`` of the model's.
+    (``studies.model_check.torque_balance_fit``), a WARNING where the torque scale is outside ``MODEL_BAND`` of the
+    model's.
     """
     import math
 
@@ -101,8 +102,9 @@ def _torque_check(det_params, gain: float, inertia_kg_m2: float) -> str:
     line = (f"torque check: the torque balance with the chamber pressures gives eha.torque_gain = {gain:.3g} "
             f"({e.torque_gain:.3g} configured) and eha.motor_inertia_kg_m2 = {inertia_kg_m2:.4g} kg*m^2 "
             f"({e.motor_inertia_kg_m2:.4g} configured)")
-    ratios = (gain / e.torque_gain, inertia_kg_m2 / e.motor_inertia_kg_m2)
-    if all(MODEL_BAND[0] <= r <= MODEL_BAND[1] for r in ratios):
+    # the inertia is reported only: fitted on few accelerations it strays (1.0-1.4x on single bench runs, the
+    # gain 0.95-1.0), and the model check above is the inertia's
+    if MODEL_BAND[0] <= gain / e.torque_gain <= MODEL_BAND[1]:
         return line
-    return (f"WARNING: {line}: set them; a drive unlike the model makes methods cusum and scaled false-alarm "
-            "on fast moves")
+    return (f"WARNING: {line}: set eha.torque_gain; a drive unlike the model makes methods cusum and scaled "
+            "false-alarm on fast moves")

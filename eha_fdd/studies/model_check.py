@@ -10,8 +10,9 @@ model's inertia against 551 N at 1.5x; on the rig of twice the inertia, 223 N at
 Where the recordings have the chamber pressures, the motor's torque balance (Eq. 3.56) tells the two
 apart: the command is a sum of the acceleration's, the pressure's and the friction's torque, and the
 pump displacement (a geometric constant) fixes the pressure's share, so the fit gives the drive's torque
-per unit of command and its inertia. On 6 free bench runs each: 1.00 and 1.01x nominal, 0.80 and 1.01x on
-a drive making 0.8x its command, 1.00 and 2.00x on twice the inertia.
+per unit of command and its inertia. Pooled over 6 free bench runs (seeds 20000-20005): 1.00 and 1.01x
+nominal, 0.80 and 1.01x on a drive making 0.8x its command, 1.00 and 2.01x on twice the inertia; run by run
+the gain stays within 0.95-1.0 of the pooled one, the inertia strays to 1.4x on a run with few accelerations.
 """
 from __future__ import annotations
 
