@@ -302,6 +302,7 @@ def test_calibrate_thresholds_are_factor_times_max_indicator(bags, replays, work
     assert "WARNING: model check" not in proc.stdout
     assert "torque check: the torque balance with the chamber pressures gives" in proc.stdout
     assert "WARNING: torque check" not in proc.stdout
+    assert "load check: the disturbance estimate rises by" in proc.stdout and "WARNING: load check" not in proc.stdout
     new = work / "new.yaml"
     det, bench = config_file.load(new)              # loadable by the same loader as the nodes
     # recompute the indicators of the free recording over the samples where the detector is armed

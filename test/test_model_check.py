@@ -1,27 +1,29 @@
-"""The model checks of ``eha-fdd calibrate``: which motor inertia, and which torque scale, explain recordings."""
+"""The model checks of ``eha-fdd calibrate``: the motor inertia, the torque scale, a load's spring rate."""
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from eha_fdd.app.calibrate import _model_check, _torque_check
+from eha_fdd.app.calibrate import _load_check, _model_check, _torque_check
 from eha_fdd.bench.scenarios import random_scenario, with_
 from eha_fdd.bench.simulate import simulate
 from eha_fdd.core.params import DetectorParams
-from eha_fdd.studies.model_check import inertia_fit, torque_balance_fit
+from eha_fdd.studies.model_check import inertia_fit, load_spring_fit, torque_balance_fit
 
 
-def _simulated(stress):
+def _simulated(stress, spring_n_per_m=0.0):
     runs = []
     for seed in (20000, 20001, 20002, 20003):      # a move, steps and sines among them
         scenario, rig = random_scenario(seed, False, stress=stress)
-        runs.append(simulate(with_(scenario, end_s=24.0), rig))
+        runs.append(simulate(replace(with_(scenario, end_s=24.0), load_spring_n_per_m=spring_n_per_m), rig))
     return runs
 
 
-def _recordings(stress):
+def _recordings(stress, spring_n_per_m=0.0):
     return [(s["torque_n_m"], s["position_m"], s["speed_rad_per_s"], s["reference_m"],
-             np.round(s["t"] * 1e9).astype(np.int64)) for s in _simulated(stress)]
+             np.round(s["t"] * 1e9).astype(np.int64)) for s in _simulated(stress, spring_n_per_m)]
 
 
 @pytest.mark.parametrize("stress, expected", [(None, 1.0), ("motor-inertia-2x", 2.0), ("drive-torque-0.8x", 1.25)])
@@ -74,3 +76,21 @@ def test_torque_check_line_warns_outside_its_band():
     assert warn.startswith("WARNING: torque check:") and "eha.torque_gain = 0.79" in warn and "\n" not in warn
     assert _torque_check(det, 1.0, 1.4 * j).startswith("torque check: ")    # the inertia is the model check's
     assert "no chamber pressures" in _torque_check(det, float("nan"), float("nan"))
+
+
+def test_load_spring_fit_finds_a_rigs_spring_rate_and_none_without():
+    """Four free runs of one rig: with a 2 kN/mm spring-like load the fit is near it and the line warns; without
+    one it is near 0 and does not; set to the rate, it no longer warns. Runs that hardly move are not used.
+    """
+    det = DetectorParams()
+    sprung, used = load_spring_fit(det, _recordings(None, 2e6))
+    assert used >= 3 and 0.6 * 2e6 <= sprung <= 1.4 * 2e6
+    assert _load_check(det, sprung, used).startswith("WARNING: load check:")
+    set_ = replace(det, detection=replace(det.detection, load_stiffness_n_per_m=2e6))
+    assert _load_check(set_, sprung, used).startswith("load check: ")
+    free, used = load_spring_fit(det, _recordings(None))
+    assert abs(free) < 3e5 and _load_check(det, free, used).startswith("load check: ")
+    torque, position, speed, reference, stamps = _recordings(None)[0]
+    held = (torque, np.full_like(position, position[0]), speed, reference, stamps)
+    assert np.isnan(load_spring_fit(det, [held])[0])
+    assert "not checked" in _load_check(det, float("nan"), 0)

@@ -35,7 +35,7 @@ def main(args) -> int:
     from ..io.replay import replay_whole
     from ..studies.false_alarms import CUSUMS, calibrated, excursion_maxima
     from ..io.recordings import read_pressures
-    from ..studies.model_check import inertia_fit, torque_balance_fit
+    from ..studies.model_check import inertia_fit, load_spring_fit, torque_balance_fit
 
     det_params, bench_params = param_file.load(args.params_file)
     out = Path(args.out)
@@ -62,6 +62,7 @@ def main(args) -> int:
     print(f"{report}; wrote {out}")
     print(_model_check(det_params, *inertia_fit(det_params, recordings)))
     print(_torque_check(det_params, *torque_balance_fit(det_params.eha, balances, d.sample_time_s)))
+    print(_load_check(det_params, *load_spring_fit(det_params, recordings)))
     return 0
 
 
@@ -108,3 +109,23 @@ def _torque_check(det_params, gain: float, inertia_kg_m2: float) -> str:
         return line
     return (f"WARNING: {line}: set eha.torque_gain; a drive unlike the model makes methods cusum and scaled "
             "false-alarm on fast moves")
+
+
+SPRING_WARN_N_PER_M = 5e5   # chosen: 0.5 kN/mm, above the 0.26 kN/mm 95 % of single spring-free bench runs stay under
+
+
+def _load_check(det_params, rate_n_per_m: float, used: int) -> str:
+    """The line of ``eha-fdd calibrate`` on a spring-like load (``studies.model_check.load_spring_fit``), a WARNING
+    where the load rises by more than ``SPRING_WARN_N_PER_M`` and by more than twice the configured rate.
+    """
+    import math
+
+    k = det_params.detection.load_stiffness_n_per_m
+    if math.isnan(rate_n_per_m):
+        return "load check: no recording moves the rod 0.1 mm or more, not checked"
+    line = (f"load check: the disturbance estimate rises by {rate_n_per_m / 1e6:.2f} kN/mm of the rod's move "
+            f"({used} recording{'s' if used != 1 else ''}; detection.load_stiffness_n_per_m = {k:.3g} configured)")
+    if rate_n_per_m <= SPRING_WARN_N_PER_M or rate_n_per_m <= 2.0 * k:
+        return line
+    return (f"WARNING: {line}: a spring-like load makes every method false-alarm; set "
+            "detection.load_stiffness_n_per_m to the rig's spring rate")

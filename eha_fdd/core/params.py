@@ -230,7 +230,8 @@ class DetectionParams:
         "thresholds anew (eha-fdd calibrate) with it", 0.0)
     load_stiffness_n_per_m: float = spec(
         0.0, "N/m", "chosen: 0 = a load that does not depend on the rod's position; set it to the rig's spring rate "
-        "(an aerodynamic hinge moment, a load simulator's programmed spring): on the bench's spring-like loads "
+        "(an aerodynamic hinge moment, a load simulator's programmed spring; eha-fdd calibrate estimates it from "
+        "nominal recordings): on the bench's spring-like loads "
         "(0.5-3 kN/mm) with each run's own rate, false alarms in 100 free + 100 jammed runs fell from 13 to 6 "
         "(stall) and 71 to 8 (cusum) (README, Drives and loads unlike the model)",
         "stiffness of a spring-like load: its force change for the rod's move, k times the move, is taken off the "

@@ -1,4 +1,4 @@
-"""Which motor inertia explains nominal recordings best: a check of the model the observers run on.
+"""Which motor inertia, torque scale and load spring explain nominal recordings best: checks of the model.
 
 A drive unlike the model (a motor and pump of another inertia, a torque command off scale) makes the
 disturbance estimate follow the motor's acceleration, and methods cusum and scaled then false-alarm on
@@ -6,6 +6,12 @@ fast moves (README, Drives and loads unlike the model). On free runs the estimat
 least at the drive's own inertia: 2 Hz high-passed, on 10 free bench runs, its RMS is 219 N at the
 model's inertia against 551 N at 1.5x; on the rig of twice the inertia, 223 N at 2x against 1272 N at
 1x. A torque command scaled by g shows as an inertia of 1/g the drive's.
+
+A load that rises with the rod's excursion (a spring-like load) shows as a disturbance estimate that
+changes with the rod's move. Over 0.25 s spans, one free bench run with no spring gives -0.7 to 0.26 kN/mm
+(5-95 %; 260 runs of seeds 10000-10299 move 0.1 mm RMS or more; 1 % beyond 1.04), and one run on the
+bench's spring-like loads 0.53-1.45x its rate (89 runs): pooled over recordings, the loads' own changes
+average out.
 
 Where the recordings have the chamber pressures, the motor's torque balance (Eq. 3.56) tells the two
 apart: the command is a sum of the acceleration's, the pressure's and the friction's torque, and the
@@ -32,6 +38,9 @@ TOLERANCE = 0.02                    # chosen: of ln(factor), ~2 %
 BALANCE_LOW_PASS_HZ = 20.0          # chosen: keeps the moves' accelerations, drops the speed's quantization noise
 BALANCE_MIN_SAMPLES = 2000          # chosen: 2 s of recording
 COULOMB_SPEED_RAD_PER_S = 1.0       # chosen: the speed over which the fitted Coulomb friction changes sign
+SPRING_SPAN_S = 0.25                # chosen: longer than a move's acceleration, shorter than a 2 Hz half period
+SPRING_EVERY_S = 0.025              # chosen: the spans' spacing
+SPRING_MIN_MOVE_M = 1e-4            # chosen: a recording is used where the rod moves >= 0.1 mm RMS over the spans
 
 
 def disturbance_rms_n(det_params: DetectorParams, recordings: list[tuple], factor: float) -> float:
@@ -92,3 +101,28 @@ def torque_balance_fit(eha: EhaParams, recordings: list[tuple], sample_time_s: f
     (per_accel, per_pressure, *_), *_ = np.linalg.lstsq(np.vstack(rows), np.concatenate(commands), rcond=None)
     gain = eha.pump_displacement_m3_per_rad / per_pressure
     return float(gain), float(per_accel * gain)
+
+
+def load_spring_fit(det_params: DetectorParams, recordings: list[tuple]) -> tuple[float, int]:
+    """The rate [N/m] at which the disturbance estimate rises with the rod's move over ``SPRING_SPAN_S`` spans of
+    the nominal ``recordings`` (as ``disturbance_rms_n`` takes them; where armed), pooled by least squares
+    through the origin, and how many recordings moved enough to be used (``SPRING_MIN_MOVE_M``); nan with none.
+    """
+    t = det_params.detection.sample_time_s
+    w, every = max(1, round(SPRING_SPAN_S / t)), max(1, round(SPRING_EVERY_S / t))
+    num = den = 0.0
+    used = 0
+    for torque, position, speed, reference, stamps in recordings:
+        out = Detector(det_params).run(torque, position, speed, reference, stamps, fast=True)
+        armed = np.flatnonzero(out["armed"])
+        if len(armed) <= w:
+            continue
+        at = np.arange(armed[0] + w, armed[-1] + 1, every)
+        d, y = np.asarray(out["disturbance_n"]), np.asarray(position, dtype=float)
+        dd, dy = d[at] - d[at - w], y[at] - y[at - w]
+        keep = np.isfinite(dd) & np.isfinite(dy)
+        dd, dy = dd[keep], dy[keep]
+        if not len(dy) or math.sqrt(float(np.mean(dy * dy))) < SPRING_MIN_MOVE_M:
+            continue
+        num, den, used = num + float(np.sum(dd * dy)), den + float(np.sum(dy * dy)), used + 1
+    return (num / den if used else math.nan), used
