@@ -214,12 +214,21 @@ def spin_until(node, predicate, timeout: float) -> bool:
     return False
 
 
-def call_service(node, client, request, timeout: float = 15.0):
-    """The response of ``client`` (on ``node``) to ``request``, spinning ``node`` until it comes."""
+def call_service(node, client, request, timeout: float = 15.0, attempts: int = 1):
+    """The response of ``client`` (on ``node``) to ``request``, spinning ``node`` until it comes.
+
+    ``attempts`` > 1 sends the request again when no response came within ``timeout / attempts``: for
+    idempotent requests only. A first call just after discovery can lose its response (the server's
+    response writer not yet matched with the client: ros2/rmw_fastrtps#238 closed the request side), and
+    CI saw exactly that once: a GetState with no response in 15 s, passing on every rerun.
+    """
     assert client.wait_for_service(timeout_sec=timeout), client.srv_name
-    future = client.call_async(request)
-    assert spin_until(node, future.done, timeout)
-    return future.result()
+    for _ in range(attempts):
+        future = client.call_async(request)
+        if spin_until(node, future.done, timeout / attempts):
+            return future.result()
+        client.remove_pending_request(future)
+    raise AssertionError(f"{client.srv_name}: no response in {timeout} s ({attempts} attempts)")
 
 
 class DisturbanceFeed:

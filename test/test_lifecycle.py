@@ -48,14 +48,15 @@ class Managed:
             self.errors.append(msg.msg)
 
     def state(self) -> str:
-        return call_service(self.client, self.get, GetState.Request()).current_state.label
+        return call_service(self.client, self.get, GetState.Request(), attempts=3).current_state.label
 
     def transition(self, transition_id: int) -> bool:
         request = ChangeState.Request(transition=Transition(id=transition_id))
         return call_service(self.client, self.change, request).success
 
     def set_parameters(self, *parameters: Parameter) -> list:
-        return call_service(self.client, self.set, SetParameters.Request(parameters=list(parameters))).results
+        request = SetParameters.Request(parameters=list(parameters))
+        return call_service(self.client, self.set, request, attempts=3).results
 
 
 def _param(name: str, value) -> Parameter:
