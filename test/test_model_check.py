@@ -94,3 +94,5 @@ def test_load_spring_fit_finds_a_rigs_spring_rate_and_none_without():
     held = (torque, np.full_like(position, position[0]), speed, reference, stamps)
     assert np.isnan(load_spring_fit(det, [held])[0])
     assert "not checked" in _load_check(det, float("nan"), 0)
+    # one recording's fit spreads wider: 0.8 kN/mm warns from two, not from one
+    assert _load_check(det, 0.8e6, 2).startswith("WARNING: ") and _load_check(det, 0.8e6, 1).startswith("load check")

@@ -112,11 +112,13 @@ def _torque_check(det_params, gain: float, inertia_kg_m2: float) -> str:
 
 
 SPRING_WARN_N_PER_M = 5e5   # chosen: 0.5 kN/mm, above the 0.26 kN/mm 95 % of single spring-free bench runs stay under
+SPRING_WARN_ONE_N_PER_M = 1.1e6   # chosen: from a single recording, above the 1.04 kN/mm 99 % of them stay under
 
 
 def _load_check(det_params, rate_n_per_m: float, used: int) -> str:
     """The line of ``eha-fdd calibrate`` on a spring-like load (``studies.model_check.load_spring_fit``), a WARNING
-    where the load rises by more than ``SPRING_WARN_N_PER_M`` and by more than twice the configured rate.
+    where the load rises by more than ``SPRING_WARN_N_PER_M`` (from one recording: ``SPRING_WARN_ONE_N_PER_M``)
+    and by more than twice the configured rate.
     """
     import math
 
@@ -125,7 +127,7 @@ def _load_check(det_params, rate_n_per_m: float, used: int) -> str:
         return "load check: no recording moves the rod 0.1 mm or more, not checked"
     line = (f"load check: the disturbance estimate rises by {rate_n_per_m / 1e6:.2f} kN/mm of the rod's move "
             f"({used} recording{'s' if used != 1 else ''}; detection.load_stiffness_n_per_m = {k:.3g} configured)")
-    if rate_n_per_m <= SPRING_WARN_N_PER_M or rate_n_per_m <= 2.0 * k:
+    if rate_n_per_m <= (SPRING_WARN_N_PER_M if used > 1 else SPRING_WARN_ONE_N_PER_M) or rate_n_per_m <= 2.0 * k:
         return line
     return (f"WARNING: {line}: a spring-like load makes every method false-alarm; set "
             "detection.load_stiffness_n_per_m to the rig's spring rate")
