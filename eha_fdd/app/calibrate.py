@@ -1,10 +1,11 @@
 """eha-fdd calibrate: Choose the thresholds from nominal (unjammed) recordings only; write a parameter file."""
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from ..core.spec import ParameterError
-from ..io.recordings import RecordingError
+from ..io.recordings import RecordingError, read_pressures
 
 NAME = "calibrate"
 HELP = "choose both thresholds from nominal recordings"
@@ -34,7 +35,6 @@ def main(args) -> int:
     from ..io.progress import bar
     from ..io.replay import replay_whole
     from ..studies.false_alarms import CUSUMS, calibrated, excursion_maxima
-    from ..io.recordings import read_pressures
     from ..studies.model_check import inertia_fit, load_spring_fit, torque_balance_fit
 
     det_params, bench_params = param_file.load(args.params_file)
@@ -73,8 +73,6 @@ def _model_check(det_params, factor: float, least_rms_n: float, own_rms_n: float
     """The line of ``eha-fdd calibrate`` on the model's motor inertia (``studies.model_check``), a WARNING
     outside ``MODEL_BAND``.
     """
-    import math
-
     from ..studies.model_check import HIGH_PASS_HZ
 
     j = det_params.eha.motor_inertia_kg_m2
@@ -95,11 +93,12 @@ def _torque_check(det_params, gain: float, inertia_kg_m2: float) -> str:
     (``studies.model_check.torque_balance_fit``), a WARNING where the torque scale is outside ``MODEL_BAND`` of the
     model's.
     """
-    import math
+    from ..studies.model_check import BALANCE_MIN_SAMPLES
 
     e = det_params.eha
     if math.isnan(gain):
-        return "torque check: the recordings have no chamber pressures on every sample for 2 s, not checked"
+        return (f"torque check: the recordings have no chamber pressures on every sample for "
+                f"{BALANCE_MIN_SAMPLES * det_params.detection.sample_time_s:g} s, not checked")
     line = (f"torque check: the torque balance with the chamber pressures gives eha.torque_gain = {gain:.3g} "
             f"({e.torque_gain:.3g} configured) and eha.motor_inertia_kg_m2 = {inertia_kg_m2:.4g} kg*m^2 "
             f"({e.motor_inertia_kg_m2:.4g} configured)")
@@ -120,11 +119,11 @@ def _load_check(det_params, rate_n_per_m: float, used: int) -> str:
     where the load rises by more than ``SPRING_WARN_N_PER_M`` (from one recording: ``SPRING_WARN_ONE_N_PER_M``)
     and by more than twice the configured rate.
     """
-    import math
+    from ..studies.model_check import SPRING_MIN_MOVE_M
 
     k = det_params.detection.load_stiffness_n_per_m
     if math.isnan(rate_n_per_m):
-        return "load check: no recording moves the rod 0.1 mm or more, not checked"
+        return f"load check: no recording moves the rod {SPRING_MIN_MOVE_M * 1e3:g} mm RMS or more, not checked"
     line = (f"load check: the disturbance estimate rises by {rate_n_per_m / 1e6:.2f} kN/mm of the rod's move "
             f"({used} recording{'s' if used != 1 else ''}; detection.load_stiffness_n_per_m = {k:.3g} configured)")
     if rate_n_per_m <= (SPRING_WARN_N_PER_M if used > 1 else SPRING_WARN_ONE_N_PER_M) or rate_n_per_m <= 2.0 * k:
