@@ -6,6 +6,7 @@ decisions and jam stamps, state carried over between calls and into ``step()``.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -75,8 +76,7 @@ def test_fast_equals_step_with_a_load_spring(case5, method):
     """
     cols, stamps = case5
     p = params(method=method)
-    p = DetectorParams(observer=p.observer, detection=DetectionParams(method=method, load_stiffness_n_per_m=2e6,
-                                                                      load_lag_s=0.04))
+    p = replace(p, detection=replace(p.detection, load_stiffness_n_per_m=2e6, load_lag_s=0.04))
     exact = Detector(p).run(*cols, stamps_ns=stamps)
     fast = Detector(p).run(*cols, stamps_ns=stamps, fast=True)
     assert_close(exact, fast)
