@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import re
 import json
+import signal
 import subprocess
 from pathlib import Path
 
@@ -275,7 +276,8 @@ def test_run_foxglove_serves_the_signals_over_websocket():
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     env = {**_env(), "ROS_DOMAIN_ID": str(dds_domain(66))}
-    proc = subprocess.Popen([*EHA_FDD, "run", "--foxglove", str(port), "--duration", "2"], env=env,
+    # the run lasts until the client has its messages (SIGINT then), however slow the machine
+    proc = subprocess.Popen([*EHA_FDD, "run", "--foxglove", str(port), "--duration", "120"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     from eha_fdd import contract
     expected = {topic.path for topic in contract.ALL}   # every topic of the contract, as a recording names it
@@ -308,9 +310,10 @@ def test_run_foxglove_serves_the_signals_over_websocket():
     try:
         channels, got = asyncio.run(client())
     finally:
+        proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=90)
     assert proc.returncode == 0, err
-    assert f"ws://127.0.0.1:{port}" in out
+    assert f"ws://127.0.0.1:{port}" in out and "interrupted (SIGINT)" in out
     position = store.deserialize_cdr(got["/eha/position"], "sensor_msgs/msg/JointState")
     assert position.header.stamp.sec >= 17 and 0.0 < position.position[0] < 0.2   # the bench's stamps, in m
     indicators = store.deserialize_cdr(got["/eha_fdd/indicators"], "geometry_msgs/msg/Vector3Stamped")

@@ -11,7 +11,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--counterpart", action="store_true")
     parser.add_argument("--jam-at", type=float, metavar="STAMP_S", help="engage the lock at this stamp")
     parser.add_argument("--load", type=float, metavar="N", help="counter load [N] (free cases)")
-    parser.add_argument("--duration", type=float, default=8.0, metavar="S", help="wall time to run (default 8)")
+    parser.add_argument("--duration", type=float, default=8.0, metavar="S",
+                        help="wall time to run (default 8); Ctrl-C ends it early")
     parser.add_argument("--foxglove", type=int, nargs="?", const=8765, metavar="PORT",
                         help="also serve the signals to Foxglove on ws://127.0.0.1:PORT (default 8765)")
 
@@ -33,5 +34,7 @@ def main(args) -> int:
     for name, (level, message, values) in sorted(result["diagnostics"].items()):
         keys = ", ".join(f"{k}={v}" for k, v in values.items() if v != "")
         print(f"  {name}: {level} {message} ({keys})")
+    if result.get("interrupted"):
+        print("interrupted (SIGINT): the run was cut short")
     print(f"jam: {result['jam']}")
     return 0

@@ -103,22 +103,24 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
     Returns {'jam': bool, 'jam_stamp_s': input stamp of the first rise or None, 'last_stamp_s': the
     newest input stamp the evaluator has decided on, 'jam_changes': [(s, value)], 'lock_changes':
     [(s, value)], 'diagnostics': {name: (level, message, values)}} (shown, never parsed); times in s
-    since the monitor started.
+    since the monitor started. SIGINT or SIGTERM once the bench is started ends the run early, with
+    'interrupted': True (before that, KeyboardInterrupt: nothing ran yet).
     """
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.signals import SignalHandlerOptions
     from geometry_msgs.msg import Vector3Stamped
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Bool, Header
 
     from .. import contract
     from ..io.param_file import load
-    from .common import LATCHED_QOS, STATUS_QOS, sensor_qos
+    from .common import LATCHED_QOS, STATUS_QOS, StopFlag, sensor_qos
 
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     procs = []
-    rclpy.init()
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node("eha_fdd_run_monitor")
     result = {"jam": False, "jam_stamp_s": None, "last_stamp_s": -1.0, "jam_changes": [], "lock_changes": [],
               "diagnostics": {}}
@@ -166,46 +168,52 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
     # one executor for the whole run: rclpy.spin_once(node) adds and removes the node every call
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    try:
-        # the receivers first, and the bench only once the graph is connected, so that its
-        # first samples are not lost to discovery
-        for process in PROCESSES:
-            if process.switch is None:
-                procs.append(subprocess.Popen(node_command(process.executable, params_file, node_overrides or {}),
-                                              env=env))
-        if foxglove_port is not None:
-            procs.append(subprocess.Popen(node_command("foxglove", None, {}, arguments=("--port", str(foxglove_port))),
-                                          env=env))
-            print(f"Foxglove live view: ws://127.0.0.1:{foxglove_port} (layout: config/foxglove_layout.json)",
-                  file=out, flush=True)
-        while not (node.count_publishers(contract.DISTURBANCE.name)
-                   and node.count_subscribers(contract.DISTURBANCE.name)
-                   and node.count_subscribers(contract.POSITION.name)):
-            executor.spin_once(timeout_sec=0.05)
-            _check_alive(procs)
-            if time.monotonic() - t0 > STARTUP_TIMEOUT_S:
-                raise RuntimeError(f"detector and evaluator not up within {STARTUP_TIMEOUT_S:g} s")
-        time.sleep(0.5)
-        procs.append(subprocess.Popen(node_command("bench", params_file, bench_overrides), env=env))
-        while True:
-            executor.spin_once(timeout_sec=0.05)
-            now = time.monotonic() - t0
-            started = result["lock_changes"][0][0] if result["lock_changes"] else None
-            if started is None and now > STARTUP_TIMEOUT_S:
-                raise RuntimeError(f"the bench published nothing within {STARTUP_TIMEOUT_S:g} s")
-            if started is not None and now - started >= duration_s:
-                if until_stamp_s is None:
+    with StopFlag() as stop:
+        try:
+            # the receivers first, and the bench only once the graph is connected, so that its
+            # first samples are not lost to discovery
+            for process in PROCESSES:
+                if process.switch is None:
+                    command = node_command(process.executable, params_file, node_overrides or {})
+                    procs.append(subprocess.Popen(command, env=env))
+            if foxglove_port is not None:
+                command = node_command("foxglove", None, {}, arguments=("--port", str(foxglove_port)))
+                procs.append(subprocess.Popen(command, env=env))
+                print(f"Foxglove live view: ws://127.0.0.1:{foxglove_port} (layout: config/foxglove_layout.json)",
+                      file=out, flush=True)
+            while not (node.count_publishers(contract.DISTURBANCE.name)
+                       and node.count_subscribers(contract.DISTURBANCE.name)
+                       and node.count_subscribers(contract.POSITION.name)):
+                executor.spin_once(timeout_sec=0.05)
+                if stop:   # nothing ran yet: the CLI's exit for an interrupt (before the check: a
+                    raise KeyboardInterrupt   # terminal's Ctrl-C stops the nodes too)
+                _check_alive(procs)
+                if time.monotonic() - t0 > STARTUP_TIMEOUT_S:
+                    raise RuntimeError(f"detector and evaluator not up within {STARTUP_TIMEOUT_S:g} s")
+            time.sleep(0.5)
+            procs.append(subprocess.Popen(node_command("bench", params_file, bench_overrides), env=env))
+            while True:
+                executor.spin_once(timeout_sec=0.05)
+                now = time.monotonic() - t0
+                started = result["lock_changes"][0][0] if result["lock_changes"] else None
+                if stop:
+                    result["interrupted"] = True
                     break
-                raise RuntimeError(f"the evaluator did not reach stamp {until_stamp_s:g} s in {duration_s:g} s")
-            if until_stamp_s is not None and result["last_stamp_s"] >= until_stamp_s:
-                _final_statuses(executor, received)
-                break
-            _check_alive(procs)
-            if monitor is not None:
-                monitor.poll(procs)
-    finally:
-        stop_processes(procs, signal.SIGINT, 5.0)
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.shutdown()
+                if started is None and now > STARTUP_TIMEOUT_S:
+                    raise RuntimeError(f"the bench published nothing within {STARTUP_TIMEOUT_S:g} s")
+                if started is not None and now - started >= duration_s:
+                    if until_stamp_s is None:
+                        break
+                    raise RuntimeError(f"the evaluator did not reach stamp {until_stamp_s:g} s in {duration_s:g} s")
+                if until_stamp_s is not None and result["last_stamp_s"] >= until_stamp_s:
+                    _final_statuses(executor, received)
+                    break
+                _check_alive(procs)
+                if monitor is not None:
+                    monitor.poll(procs)
+        finally:
+            stop_processes(procs, signal.SIGINT, 5.0)
+            executor.shutdown()
+            node.destroy_node()
+            rclpy.shutdown()
     return result
