@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -97,6 +98,13 @@ def three_topic_bag(path: Path) -> Path:
     return path
 
 
+def without_truth(src: Path, dst: Path) -> Path:
+    """A copy of ``src`` without its ground_truth.json, as a recording from outside the project comes."""
+    shutil.copytree(src, dst)
+    (dst / "ground_truth.json").unlink()
+    return dst
+
+
 def corrupt_copy(src: Path, dst: Path) -> Path:
     """A copy of ``src`` with its storage file cut to a third."""
     shutil.copytree(src, dst)
@@ -169,6 +177,9 @@ def replays(bags, work):
         "calibrate-baddir": ("calibrate", paths["c2"], "--out", work / "no-such-dir" / "new.yaml"),
         "human": ("replay", paths["c2"]),
         "calibrate-existing": ("calibrate", paths["c2"], "--out", existing),
+        "calibrate-jammed": ("calibrate", paths["c2"], paths["c1"], "--out", work / "jammed.yaml"),
+        "calibrate-flagged": ("calibrate", paths["c2"], without_truth(paths["c1"], work / "c1-untold"),
+                              "--out", work / "flagged.yaml"),
         "broken-params": ("replay", paths["c1"], "--json", "--params-file", broken),
         "missing-bag": ("replay", work / "no-such-bag", "--json"),
         "not-a-bag": ("replay", not_a_bag, "--json"),
@@ -369,6 +380,29 @@ def test_calibrate_refuses_existing_out(replays, work):
 
 def test_calibrate_out_in_missing_directory(replays):
     assert_one_line_error(replays["calibrate-baddir"], "no-such-dir")
+
+
+def test_calibrate_refuses_a_recording_that_says_it_is_jammed(bags, replays, work):
+    """Thresholds above a jam's own indicators would miss it: a recording whose ground truth says
+    it is locked is refused, by name, and no file is written.
+    """
+    paths, _ = bags
+    line = assert_one_line_error(replays["calibrate-jammed"], str(paths["c1"]))
+    assert "ground_truth.json says the rod was locked from stamp 19.7 s" in line and "nominal" in line
+    assert not (work / "jammed.yaml").exists()
+
+
+def test_calibrate_names_a_recording_the_configured_detector_flags(replays, work):
+    """Without ground truth a flag may be a false alarm of the uncalibrated thresholds: calibrated
+    as asked, with a WARNING naming the recording and the flag's stamp.
+    """
+    proc = replays["calibrate-flagged"]
+    assert proc.returncode == 0, proc.stderr
+    (line,) = [x for x in proc.stdout.splitlines() if "c1-untold" in x]
+    assert re.match(r"WARNING: recording '.*c1-untold': the detector as configured \(method stall\) flags a jam "
+                    r"at stamp 20\.\d{3} s", line)
+    assert (work / "flagged.yaml").is_file()
+    assert sum(x.startswith("WARNING: recording") for x in proc.stdout.splitlines()) == 1   # not the free c2
 
 
 # ----------------------------------------------------------------------------- demo, plot

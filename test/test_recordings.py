@@ -14,7 +14,7 @@ from eha_fdd.bench.scenarios import table_case, with_
 from eha_fdd.bench.simulate import simulate
 from eha_fdd.core.params import ServiceParams
 from eha_fdd.io.recordings import (GROUND_TRUTH_FILE, REQUIRED, RecordingError, read_ground_truth,
-                                   read_recording, write_recording)
+                                   read_recording, recorded_lock, write_recording)
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 T = STORE.types
@@ -183,6 +183,27 @@ def test_write_without_optional_topics(signals, tmp_path):
         assert {c.topic for c in reader.connections} == set(CONTRACT) | {"/eha/load_force"}
     assert read_ground_truth(path) is None
     assert len(read_recording(path).stamp_s) == 2000
+
+
+def test_recorded_lock_from_ground_truth_or_the_bench_topic(bag, signals, tmp_path):
+    """A live recording of the bench has /bench/locked (latched Bool, no stamp: its log time) and
+    no ground truth file; a simulated one has the file and no topic.
+    """
+    storage = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[bag[0]]
+    assert recorded_lock(bag[1]) == "its ground_truth.json says the rod was locked from stamp 19.7 s"
+    assert recorded_lock(write_recording(tmp_path / "free", signals, with_optional=False)) is None
+
+    def live(name, values):
+        with Writer(tmp_path / name, version=9, storage_plugin=storage) as w:
+            conn = w.add_connection("/bench/locked", "std_msgs/msg/Bool", typestore=STORE)
+            for k, value in enumerate(values):
+                w.write(conn, 17 * 10**9 + k * 1_500_000_000, STORE.serialize_cdr(T["std_msgs/msg/Bool"](data=value),
+                                                                              "std_msgs/msg/Bool"))
+        return tmp_path / name
+
+    assert recorded_lock(live("free-live", [False])) is None
+    assert recorded_lock(live("jammed-live", [False, True])) == \
+        "its /bench/locked says the rod was locked from log time 18.500 s"
 
 
 def test_write_refuses_existing_path(signals, tmp_path):

@@ -5,7 +5,7 @@ import math
 from pathlib import Path
 
 from ..core.spec import ParameterError
-from ..io.recordings import RecordingError, read_pressures
+from ..io.recordings import RecordingError, read_pressures, recorded_lock
 
 NAME = "calibrate"
 HELP = "choose both thresholds from nominal recordings"
@@ -33,7 +33,7 @@ def main(args) -> int:
 
     from ..io import param_file
     from ..io.progress import bar
-    from ..io.replay import replay_whole
+    from ..io.replay import replay_verdict, replay_whole
     from ..studies.false_alarms import CUSUMS, calibrated, excursion_maxima
     from ..studies.model_check import inertia_fit, load_spring_fit, torque_balance_fit
 
@@ -41,18 +41,26 @@ def main(args) -> int:
     out = Path(args.out)
     if out.exists():
         raise ParameterError(f"parameter file '{out}': already exists, not overwritten")
-    outputs, recordings, balances = [], [], []
+    outputs, recordings, balances, flagged = [], [], [], []
     d = det_params.detection
     # the thesis indicators are judged where the thesis latch is armed (windows full); the stall
     # evidence does not depend on the method
     thesis = replace(det_params, detection=replace(d, method="thesis"))
     for bag in bar(args.bags, desc="calibrate", unit="bag"):
+        # a jam in the recordings would raise the thresholds above itself: refused where the
+        # recording says so, and where the detector as configured flags one, named below
+        lock = recorded_lock(bag)
+        if lock:
+            raise RecordingError(f"recording '{bag}': {lock}: calibrate takes nominal (unjammed) recordings only")
         s, o = replay_whole(bag, thesis)
         if not o["armed"].any():
             raise RecordingError(f"recording '{bag}': shorter than the warm-up and windows, cannot calibrate")
         outputs.append(o)
         recordings.append((s.torque_n_m, s.position_m, s.speed_rad_per_s, s.reference_m, s.stamp_ns))
         balances.append((s.torque_n_m, s.speed_rad_per_s, *(read_pressures(bag, s.stamp_ns) or (None, None))))
+        verdict = replay_verdict(bag, det_params)
+        if verdict["jam"]:
+            flagged.append((bag, verdict["jam_stamp"]))
     # the CUSUMs are fed from the warm-up on whatever the method: their excursions in every recording
     hours = sum(int(o["armed"].sum()) for o in outputs) * d.sample_time_s / 3600.0
     excursions = {tau: np.concatenate([excursion_maxima(o[field]) for o in outputs]) for field, tau in CUSUMS}
@@ -60,6 +68,10 @@ def main(args) -> int:
                                     args.error_factor, args.push_factor, args.target_hours)
     out.write_text(param_file.render(det_params, bench_params))
     print(f"{report}; wrote {out}")
+    for bag, stamp_s in flagged:
+        print(f"WARNING: recording '{bag}': the detector as configured (method {d.method}) flags a jam at stamp "
+              f"{stamp_s:.3f} s; if its rod was locked there, it is not nominal and the thresholds written miss "
+              "that jam: calibrate without it")
     print(_model_check(det_params, *inertia_fit(det_params, recordings)))
     print(_torque_check(det_params, *torque_balance_fit(det_params.eha, balances, d.sample_time_s)))
     print(_load_check(det_params, *load_spring_fit(det_params, recordings)))

@@ -675,6 +675,31 @@ def read_ground_truth(path: str | Path) -> dict | None:
     return json.loads(f.read_text()) if f.is_file() else None
 
 
+def recorded_lock(path: str | Path) -> str | None:
+    """What a recording says of a lock of its rod, where it says one: its ``ground_truth.json``
+    (``eha-fdd simulate``) jammed, or a true ``/bench/locked`` (the bench's ground truth, as
+    ``eha-fdd record`` takes it live). None where it says nothing, or that the rod was free.
+    """
+    from rosbags.rosbag2 import Reader
+
+    truth = read_ground_truth(path)
+    if truth and truth.get("jammed"):
+        return f"its {GROUND_TRUTH_FILE} says the rod was locked from stamp {truth.get('jam_stamp')} s"
+    path = check_bag_dir(path)
+    store = _typestore()
+    try:
+        with Reader(path) as reader:
+            conns = [c for c in reader.connections if c.topic == contract.LOCKED.path and c.msgtype == contract.BOOL]
+            if not conns:   # (no connections given: rosbags reads them all)
+                return None
+            for conn, log_ns, raw in reader.messages(connections=conns):
+                if store.deserialize_cdr(raw, conn.msgtype).data:
+                    return f"its {contract.LOCKED.path} says the rod was locked from log time {log_ns / 1e9:.3f} s"
+    except Exception as exc:  # rosbags raises many types for damaged storage files
+        raise unreadable(path, exc) from None
+    return None
+
+
 def check_samples(path: str | Path, samples: Samples, sample_time_s: float) -> None:
     """Refuse what the fixed-step observers cannot process: no complete sample at all, or samples
     at another rate (they are discretised for ``sample_time_s``; resampling would invent data).
