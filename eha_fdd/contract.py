@@ -122,6 +122,10 @@ DISTURBANCE_LAYOUTS = {
          "long demand push: disturbance change over cusum_long_window_s along the demand's change (method cusum)"),
         ("wrench.torque.z", "demand_push_n", "N",
          "demand push: disturbance change over cusum_window_s along the demand's change (method cusum)")),
+    # method stall_or_scaled: stall's layout with the scaled push where |e| is (which it does not use)
+    FRAME_ID + "/stall_scaled": DISTURBANCE_FIELDS[:2] + (
+        ("wrench.force.z", "demand_push_scaled", "1", "scaled demand push, as in 'eha/demand_push_scaled' "
+         "(method stall_or_scaled)"),) + DISTURBANCE_FIELDS[3:],
 }
 
 

@@ -24,7 +24,8 @@ KEYS = ("torque_n_m", "position_m", "speed_rad_per_s", "reference_m")
 DECISIONS = ("armed", "detect", "confirm", "jam")
 BAGS = Path(__file__).resolve().parent.parent / "bags"
 GAP = 800
-COMBINATIONS = [(s, m) for s in ("augmented", "thesis") for m in ("thesis", "flow", "stall", "cusum", "scaled")]
+COMBINATIONS = [(s, m) for s in ("augmented", "thesis") for m in ("thesis", "flow", "stall", "cusum", "scaled",
+                                                                                "stall_or_scaled")]
 
 
 def params(structure="augmented", method="thesis"):
@@ -65,7 +66,7 @@ def test_fast_equals_step_within_tolerance_with_gaps(case5, structure, method):
     fast = det_fast.run(*cols, stamps_ns=stamps, fast=True)
     assert_close(exact, fast)
     assert det_fast.gaps.gaps == det_exact.gaps.gaps == 1
-    if method in ("thesis", "stall", "cusum", "scaled"):       # not trivial: the flag rises in the run
+    if method != "flow":       # not trivial: the flag rises in the run
         assert fast["jam_index"] > GAP
 
 
@@ -99,7 +100,7 @@ def test_fast_restarts_on_a_stamp_jump_back_as_the_exact_path(case5):
     assert_close(exact, fast)
 
 
-@pytest.mark.parametrize("method", ["thesis", "stall", "cusum", "scaled"])
+@pytest.mark.parametrize("method", ["thesis", "stall", "cusum", "scaled", "stall_or_scaled"])
 def test_fast_in_chunks_continues_and_hands_over_to_step(case5, monkeypatch, method):
     """Calls chunk after chunk (internal blocks smaller than a window or the stall lag, too)
     give the one-call result, and step() continues from the state the fast path leaves.

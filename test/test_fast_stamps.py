@@ -49,7 +49,8 @@ def locked(sim):
                        reference=lambda t: 0.5e-3 * np.sin(2 * np.pi * (t - 2.0)) * (t >= 2.0),
                        position_noise=(1e-6, 0.3e-6), speed_noise=0.05, seed=2, jam_at_s=8.0)
     cols = [a[7500:7500 + N] for a in (run.torque_n_m, run.position_m, run.speed_rad_per_s, run.reference_m)]
-    for method in ("thesis", "flow", "stall", "cusum", "scaled"):    # not trivial: each method decides in the window
+    # not trivial: each method decides in the window
+    for method in ("thesis", "flow", "stall", "cusum", "scaled", "stall_or_scaled"):
         k = Detector(params("augmented", method)).run(*cols)["jam_index"]
         assert LOCK < k < N, method
     return cols
@@ -57,7 +58,7 @@ def locked(sim):
 
 @PROPERTY
 @given(structure=st.sampled_from(["augmented", "thesis"]),
-       method=st.sampled_from(["thesis", "flow", "stall", "cusum", "scaled"]),
+       method=st.sampled_from(["thesis", "flow", "stall", "cusum", "scaled", "stall_or_scaled"]),
        steps=st.dictionaries(st.integers(1, N - 1), STEP, max_size=8), cut=st.integers(0, N))
 def test_fast_and_exact_agree_on_any_stamp_sequence(locked, structure, method, steps, cut):
     cols = locked

@@ -69,10 +69,11 @@ def test_no_flag_in_twenty_free_seconds(load_n):
     assert int(det[2]["dropped"]) <= int(det[2]["samples"]) // 1000, det
 
 
-@pytest.mark.parametrize("method", [None, "cusum", "scaled"])
+@pytest.mark.parametrize("method", [None, "cusum", "scaled", "stall_or_scaled"])
 def test_readme_demo_live_agrees_with_offline(method, tmp_path):
     """The default method, cusum (its four demand pushes in the disturbance message's
-    'eha/demand_push_scaled' layout, torque.x-z and force.z) and scaled (the same layout: force.z).
+    'eha/demand_push_scaled' layout, torque.x-z and force.z), scaled (the same layout: force.z) and
+    stall_or_scaled (stall's layout with the scaled push in force.z: 'eha/stall_scaled').
     """
     import subprocess
     import sys

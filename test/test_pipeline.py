@@ -9,7 +9,7 @@ import pytest
 
 from eha_fdd.core.decision import Decision, JamLatch
 from eha_fdd.core.params import DetectionParams, DetectorParams, ObserverParams
-from eha_fdd.core.pipeline import BATCH_FIELDS, CUSUMS, Detector, Evaluator
+from eha_fdd.core.pipeline import BATCH_FIELDS, CUSUMS, Detector, Evaluator, latch_ratio
 
 T = 1e-3
 JAM_AT = 8.0
@@ -160,6 +160,33 @@ def test_latch_of_three_tests_ors_or_ands_them_all():
     both = JamLatch((1.0, 2.0, 3.0))
     assert both.step((1.0, 2.0, 2.99), True) == Decision(True, False, False)        # the third blocks the AND
     assert both.step((1.0, 2.0, 3.0), True) == Decision(True, True, True)
+
+
+def test_latch_with_a_test_alone_ands_the_others_or_takes_it():
+    """Method stall_or_scaled: stall's push AND travel, or the scaled CUSUM on its own (which then
+    sets detect and confirm both); run equals step on the same rows.
+    """
+    rows = (((5.0, 1.0, 0.0), Decision(True, True, True)),     # stall's two
+            ((5.0, 0.99, 0.0), Decision(True, False, False)),  # push without travel
+            ((0.0, 0.0, 2.0), Decision(True, True, True)),     # the scaled CUSUM alone
+            ((4.99, 0.99, 1.99), Decision(False, False, False)),
+            ((math.nan, 1.0, 2.0), Decision(True, True, True)))
+    for values, expect in rows:
+        assert JamLatch((5.0, 1.0, 2.0), alone=1).step(values, True) == expect
+        assert not JamLatch((5.0, 1.0, 2.0), alone=1).step(values, False).jam      # not armed: nothing
+    detect, confirm, jam = JamLatch((5.0, 1.0, 2.0), alone=1).run(
+        [np.array([v[i] for v, _ in rows]) for i in range(3)], np.ones(len(rows), bool))
+    assert detect.tolist() == [e.detect for _, e in rows] and confirm.tolist() == [e.confirm for _, e in rows]
+    assert jam.tolist() == [True] * len(rows)      # latched from the first row
+
+
+def test_latch_ratio_of_a_test_alone_is_the_larger_of_it_and_the_and():
+    """latch_ratio for stall_or_scaled: max(min(push, travel), scaled at its own threshold)."""
+    d = DetectionParams(method="stall_or_scaled", stall_push_threshold_n=5e3, stall_travel_threshold_m=1e-4,
+                        scaled_alone_threshold_s=0.3)
+    out = {"stall_push_n": np.array([5e3, 1e4, 0.0]), "stall_travel_m": np.array([5e-5, 2e-4, 0.0]),
+           "cusum_scaled_s": np.array([0.15, 0.0, 0.6])}
+    np.testing.assert_allclose(latch_ratio(out, d), [0.5, 2.0, 2.0])
 
 
 def test_latch_holds_until_reset():

@@ -17,7 +17,7 @@ from eha_fdd.bench.scenarios import table_case, with_
 from eha_fdd.bench.simulate import simulate
 from eha_fdd.studies.table import detect
 from eha_fdd.core.params import DetectorParams
-from eha_fdd.core.pipeline import LATCH_EITHER, LATCH_INPUTS, jam_margin, latch_ratio
+from eha_fdd.core.pipeline import LATCH_ALONE, LATCH_EITHER, LATCH_INPUTS, jam_margin, latch_ratio
 
 EHA_FDD = Path(sys.executable).parent / "eha-fdd"
 
@@ -47,15 +47,18 @@ def test_margin_is_at_least_one_exactly_when_the_latch_rises(runs, method):
         tests = LATCH_INPUTS[method]
         ratio = latch_ratio(out, p.detection)
         k = int(np.nanargmax(np.where(out["armed"], ratio, np.nan)))
-        if method in LATCH_EITHER:
-            # any test decides: every threshold scaled to that sample's margin, the deciding one
-            # exactly at its indicator there
+        if method in LATCH_EITHER or method in LATCH_ALONE:
+            # a test may decide alone: every threshold scaled to that sample's margin, the deciding
+            # one exactly at its indicator there (of an AND, its smallest ratio)
             if ratio[k] <= 0:
                 continue
             edge = {tau: getattr(p.detection, tau) * float(ratio[k]) for _, tau in tests}
-            lead, lead_tau = next((name, tau) for name, tau in tests
-                                  if out[name][k] / getattr(p.detection, tau) >= ratio[k])
-            edge[lead_tau] = float(out[lead][k])
+            own = [out[name][k] / getattr(p.detection, tau) for name, tau in tests]
+            cut = 0 if method in LATCH_EITHER else len(tests) - LATCH_ALONE[method]
+            alone = max(range(cut, len(tests)), key=own.__getitem__)
+            lead = alone if not cut or own[alone] >= min(own[:cut]) else min(range(cut), key=own.__getitem__)
+            (lead_name, lead_tau) = tests[lead]
+            edge[lead_tau] = float(out[lead_name][k])
         else:
             if any(out[name][k] <= 0 for name, _ in tests):
                 continue

@@ -1,5 +1,5 @@
 """The jam decision of Section 5.1.4: two thresholds, their AND (or, for sequential tests, the OR
-of two or more), and a latch.
+of two or more; or the AND of some ORed with tests that decide alone), and a latch.
 
 Each rule is written once and serves both paths: ``JamLatch.decide`` compares one sample (floats,
 ``step``) or many (arrays, ``run``); ``jam_index`` finds the first raised sample in either path's
@@ -16,12 +16,12 @@ import numpy as np
 class Decision(NamedTuple):
     detect: bool    # i(t), Eq. 5.20: variance of the disturbance rate >= tau (or the method's first test)
     confirm: bool   # mu(t), Eq. 5.25: moving average of |e| >= tau_j (or the method's other tests, AND / OR)
-    jam: bool       # latched i AND mu (i OR mu with ``JamLatch.either``)
+    jam: bool       # latched i AND mu (i OR mu with ``JamLatch.either``); a test deciding alone passes both
 
 
 class JamLatch:
     """Raise the jam flag when every indicator (with ``either``: one of them) is at or over its
-    threshold; hold it until reset.
+    threshold, or any of the last ``alone`` is; hold it until reset.
 
     ``armed`` is False while windows fill or the observer settles: no jam is raised
     on a partial window, whatever the indicators say.
@@ -33,6 +33,9 @@ class JamLatch:
         rate), then tau_j of Eq. 5.25 (m for the moving average of |e|), or the method's.
     either : bool
         OR the tests instead of ANDing them (the CUSUMs: ``pipeline.LATCH_EITHER``).
+    alone : int
+        How many of the last tests raise the flag on their own, ORed with the rule over the others
+        (``pipeline.LATCH_ALONE``: stall's two tests, or the scaled CUSUM).
 
     Attributes
     ----------
@@ -41,9 +44,10 @@ class JamLatch:
 
     """
 
-    def __init__(self, thresholds: tuple[float, ...], either: bool = False):
+    def __init__(self, thresholds: tuple[float, ...], either: bool = False, alone: int = 0):
         self.thresholds = tuple(thresholds)
         self.either = either
+        self.alone = alone
         self.jam = False
 
     def reset(self) -> None:
@@ -64,14 +68,18 @@ class JamLatch:
         -------
         detect, confirm : bool or ndarray of bool, shape (N,)
             i(t), the first test, and mu(t), the others (ANDed, with ``either`` ORed), each False
-            where not armed.
+            where not armed; a test deciding alone (``alone``) that passes sets both.
 
         """
         # comparisons with nan are False: a nan indicator never raises the flag
-        first, *others = map(operator.ge, indicators, self.thresholds)   # Eq. 5.20, Eq. 5.25
+        passed = list(map(operator.ge, indicators, self.thresholds))   # Eq. 5.20, Eq. 5.25
+        cut = len(passed) - self.alone
+        first, *others = passed[:cut]
         confirm = others[0] if others else first    # a method of one test (scaled) confirms itself
         for other in others[1:]:
             confirm = (confirm | other) if self.either else (confirm & other)
+        for other in passed[cut:]:
+            first, confirm = first | other, confirm | other
         return armed & first, armed & confirm
 
     def step(self, indicators, armed: bool) -> Decision:

@@ -185,7 +185,8 @@ class DetectionParams:
                        "pump/rod flow mismatch AND moving average of |e|; stall: reference travel while the rod "
                        "stays put AND the drive pushing towards it; cusum: CUSUMs of the force change along the "
                        "demand's change; scaled: only cusum's scaled CUSUM (the force change in units of the "
-                       "recent force variation)", choices=("thesis", "flow", "stall", "cusum", "scaled"),
+                       "recent force variation); stall_or_scaled: stall, or cusum's scaled CUSUM alone at scaled_alone_factor "
+                       "times its threshold", choices=("thesis", "flow", "stall", "cusum", "scaled", "stall_or_scaled"),
                        mutable=("detector", "evaluator"))
     flow_cutoff_hz: float = spec(10.0, "Hz", "chosen: above the 0.2-3 Hz demands, below quantization noise",
                                  "low-pass of both velocities in the flow mismatch", 0.0, 500.0, low_open=True,
@@ -325,6 +326,14 @@ class DetectionParams:
         "(README, Detection methods)",
         "threshold on the CUSUM of the scaled demand push (method cusum; ORed with the others); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
+    scaled_alone_threshold_s: float = spec(
+        0.2219, "s", "chosen on the development split and the stress rigs (session 12; README, Detection methods): "
+        "1.5x cusum_scaled_threshold_s, the largest multiple whose OR with stall still meets 99 % detected and "
+        "p95 0.25 s after the demand; each step up sheds false alarms on rigs unlike the model (free runs of 8 "
+        "stress rigs: 1.0x adds 36 to stall's 48, 1.5x adds 16, 2.0x adds 5)",
+        "threshold on the CUSUM of the scaled demand push under method stall_or_scaled, where it raises the flag "
+        "on its own: a margin above cusum_scaled_threshold_s against drives and loads unlike the model; eha-fdd "
+        "calibrate keeps its ratio to cusum_scaled_threshold_s", 0.0, low_open=True, mutable=("evaluator",))
 
 
 # the detection methods, as detection.method names them (the commands' --method choices)

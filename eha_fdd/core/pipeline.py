@@ -378,6 +378,7 @@ METHOD_INPUTS = {
     "stall": ("stall_travel_m", "stall_push_n"),
     "cusum": tuple(c.push for c in CUSUMS),
     "scaled": (CUSUMS[-1].push,),
+    "stall_or_scaled": ("stall_travel_m", "stall_push_n", CUSUMS[-1].push),
 }
 
 # the Estimate fields ``Evaluator.step`` takes, in its argument order
@@ -395,10 +396,16 @@ LATCH_INPUTS = {
     # cusum's scaled CUSUM alone: the one whose push is in units of the recent force variation, so
     # larger load dynamics than the bench's raise its scale with its push (README, Beyond the bench's spread)
     "scaled": ((CUSUMS[-1].g, CUSUMS[-1].threshold),),
+    # stall's kinematic AND force test, or the scaled CUSUM alone with a margin above its own threshold: stall's
+    # every flag, and the locks that give (which stall re-anchors on) where the force evidence is ample
+    "stall_or_scaled": (("stall_push_n", "stall_push_threshold_n"), ("stall_travel_m", "stall_travel_threshold_m"),
+                        (CUSUMS[-1].g, "scaled_alone_threshold_s")),
 }
 # methods whose latch ORs its tests: the CUSUMs, each with its threshold for its share of the
 # target false-alarm rate, so together they are at most the target's (the union bound)
 LATCH_EITHER = frozenset({"cusum"})
+# methods whose last tests each raise the flag alone, ORed with the rule over the others: how many
+LATCH_ALONE = {"stall_or_scaled": 1}
 
 
 # an Estimate's values ``Evaluator.step`` takes, in its argument order
@@ -413,7 +420,8 @@ class Evaluator:
     """Windowed variance of the rate (Eq. 5.26-5.28), RMS flow mismatch, moving average of |e|,
     the CUSUMs of the demand pushes (``CUSUMS``), and the latch on (variance, or flow RMS with
     ``method: flow``) AND |e|; with ``method: stall`` on the stall push AND the stall travel; with
-    ``method: cusum`` on any of the CUSUMs (``LATCH_INPUTS``, ``LATCH_EITHER``).
+    ``method: cusum`` on any of the CUSUMs (``LATCH_INPUTS``, ``LATCH_EITHER``); with ``method:
+    stall_or_scaled`` on stall's two, or the scaled CUSUM alone (``LATCH_ALONE``).
 
     Parameters
     ----------
@@ -448,6 +456,7 @@ class Evaluator:
         tests = LATCH_INPUTS[self.method]
         self.latch.thresholds = tuple(getattr(detection, tau) for _, tau in tests)
         self.latch.either = self.method in LATCH_EITHER
+        self.latch.alone = LATCH_ALONE.get(self.method, 0)
         for cusum, c in zip(self.cusums, CUSUMS):
             cusum.drift = getattr(detection, c.drift)
         picked = [INDICATORS.index(name) for name, _ in tests]
@@ -526,7 +535,7 @@ class Evaluator:
 
         """
         warm = self.warm(seen)
-        if self.method in ("stall", "cusum", "scaled"):
+        if self.method in ("stall", "cusum", "scaled", "stall_or_scaled"):
             return warm
         first = flow_count >= self.flow_sq.n if self.method == "flow" else variance_count >= self.variance.n
         return warm & first & (error_count >= self.error.n)
@@ -582,8 +591,9 @@ class Evaluator:
 
 def latch_ratio(out: dict[str, np.ndarray], detection: DetectionParams) -> np.ndarray:
     """Per sample, how close the latch is to the flag: the smallest of its indicator/threshold
-    ratios where it ANDs them, the largest where it ORs them (``LATCH_EITHER``); >= 1 where all
-    (any) pass. Scaling every threshold by c moves the flag to where this reaches c.
+    ratios where it ANDs them, the largest where it ORs them (``LATCH_EITHER``), and the largest of
+    that and the ratios of tests deciding alone (``LATCH_ALONE``); >= 1 where the latch's rule
+    passes. Scaling every threshold by c moves the flag to where this reaches c.
 
     Parameters
     ----------
@@ -599,9 +609,11 @@ def latch_ratio(out: dict[str, np.ndarray], detection: DetectionParams) -> np.nd
 
     """
     pick = np.fmax if detection.method in LATCH_EITHER else np.minimum   # fmax: a nan indicator never decides
+    tests = LATCH_INPUTS[detection.method]
+    cut = len(tests) - LATCH_ALONE.get(detection.method, 0)
     with np.errstate(invalid="ignore"):
-        return functools.reduce(pick, (out[name] / getattr(detection, tau)
-                                       for name, tau in LATCH_INPUTS[detection.method]))
+        ratios = [out[name] / getattr(detection, tau) for name, tau in tests]
+        return functools.reduce(np.fmax, ratios[cut:], functools.reduce(pick, ratios[:cut]))
 
 
 def jam_margin(out: dict[str, np.ndarray], detection: DetectionParams) -> float:

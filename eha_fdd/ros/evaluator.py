@@ -201,7 +201,10 @@ class EvaluatorNode(ManagedNode):
         ev = self.last
         first, second = {"flow": ("flow mismatch", "tracking error"), "stall": ("stall push", "stall travel"),
                          "cusum": ("demand push CUSUM", "long or short demand push CUSUM"),
-                         "scaled": ("scaled demand push CUSUM", None)}.get(d.method, ("variance", "tracking error"))
+                         "scaled": ("scaled demand push CUSUM", None),
+                         "stall_or_scaled": ("stall push (or the scaled demand push CUSUM)",
+                                             "stall travel (or the scaled demand push CUSUM)"),
+                         }.get(d.method, ("variance", "tracking error"))
         # (a method of one test, scaled, has no second: its confirm is its detect)
         over = [] if ev is None else [name for name, on in ((first, ev.decision.detect),
                                                             (second, ev.decision.confirm)) if on and name]
