@@ -24,8 +24,8 @@ KEYS = ("torque_n_m", "position_m", "speed_rad_per_s", "reference_m")
 DECISIONS = ("armed", "detect", "confirm", "jam")
 BAGS = Path(__file__).resolve().parent.parent / "bags"
 GAP = 800
-COMBINATIONS = [(s, m) for s in ("augmented", "thesis") for m in ("thesis", "flow", "stall", "cusum", "scaled",
-                                                                                "stall_or_scaled")]
+METHODS = ("thesis", "flow", "stall", "cusum", "scaled", "stall_or_scaled")
+COMBINATIONS = [(s, m) for s in ("augmented", "thesis") for m in METHODS]
 
 
 def params(structure="augmented", method="thesis"):

@@ -197,8 +197,8 @@ def test_recorded_lock_from_ground_truth_or_the_bench_topic(bag, signals, tmp_pa
         with Writer(tmp_path / name, version=9, storage_plugin=storage) as w:
             conn = w.add_connection("/bench/locked", "std_msgs/msg/Bool", typestore=STORE)
             for k, value in enumerate(values):
-                w.write(conn, 17 * 10**9 + k * 1_500_000_000, STORE.serialize_cdr(T["std_msgs/msg/Bool"](data=value),
-                                                                              "std_msgs/msg/Bool"))
+                raw = STORE.serialize_cdr(T["std_msgs/msg/Bool"](data=value), "std_msgs/msg/Bool")
+                w.write(conn, 17 * 10**9 + k * 1_500_000_000, raw)
         return tmp_path / name
 
     assert recorded_lock(live("free-live", [False])) is None

@@ -185,8 +185,9 @@ class DetectionParams:
                        "pump/rod flow mismatch AND moving average of |e|; stall: reference travel while the rod "
                        "stays put AND the drive pushing towards it; cusum: CUSUMs of the force change along the "
                        "demand's change; scaled: only cusum's scaled CUSUM (the force change in units of the "
-                       "recent force variation); stall_or_scaled: stall, or cusum's scaled CUSUM alone at scaled_alone_factor "
-                       "times its threshold", choices=("thesis", "flow", "stall", "cusum", "scaled", "stall_or_scaled"),
+                       "recent force variation); stall_or_scaled: stall, or cusum's scaled CUSUM alone at "
+                       "scaled_alone_threshold_s",
+                       choices=("thesis", "flow", "stall", "cusum", "scaled", "stall_or_scaled"),
                        mutable=("detector", "evaluator"))
     flow_cutoff_hz: float = spec(10.0, "Hz", "chosen: above the 0.2-3 Hz demands, below quantization noise",
                                  "low-pass of both velocities in the flow mismatch", 0.0, 500.0, low_open=True,
