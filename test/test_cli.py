@@ -370,11 +370,6 @@ def test_calibrate_sets_every_cusum_threshold_for_its_share_of_the_target(bags, 
         assert h == pytest.approx(TailFit.fit(maxima, hours).threshold(40.0), rel=1e-12), tau
         assert h != getattr(given.detection, tau) and f"-> {tau}" in printed
     assert "each for one false alarm in 40 h: together one in 10 h" in printed
-    # method stall_or_scaled's threshold keeps its margin over the scaled CUSUM's (1.5x by default)
-    g, w = given.detection, written.detection
-    assert w.scaled_alone_threshold_s == pytest.approx(
-        g.scaled_alone_threshold_s / g.cusum_scaled_threshold_s * w.cusum_scaled_threshold_s, rel=1e-12)
-    assert "scaled_alone_threshold_s 1.5x of it" in printed
 
 
 def test_calibrate_refuses_existing_out(replays, work):
@@ -404,8 +399,8 @@ def test_calibrate_names_a_recording_the_configured_detector_flags(replays, work
     proc = replays["calibrate-flagged"]
     assert proc.returncode == 0, proc.stderr
     (line,) = [x for x in proc.stdout.splitlines() if "c1-untold" in x]
-    assert re.match(r"WARNING: recording '.*c1-untold': the detector as configured \(method stall\) flags a jam "
-                    r"at stamp 20\.\d{3} s", line)
+    assert re.match(r"WARNING: recording '.*c1-untold': the detector as configured \(method stall_or_scaled\) "
+                    r"flags a jam at stamp 20\.\d{3} s", line)
     assert (work / "flagged.yaml").is_file()
     assert sum(x.startswith("WARNING: recording") for x in proc.stdout.splitlines()) == 1   # not the free c2
 

@@ -47,7 +47,7 @@ def _qos_status(statuses: dict, node_name: str):
 
 def test_best_effort_publishers_samples_are_all_processed(ros):
     node, start = ros
-    start("detector")
+    start("detector", {"detection.method": "stall"})   # the layout with |e| (the default's has the scaled push)
     got = {}
     node.create_subscription(WrenchStamped, contract.DISTURBANCE.name,
                              lambda m: got.setdefault(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m),
@@ -62,6 +62,7 @@ def test_best_effort_publishers_samples_are_all_processed(ros):
     assert spin_until(node, lambda: len(got) == n, 15.0), f"{len(got)} of {n} samples processed"
     assert sorted(got) == [START_NS + k * 1_000_000 for k in range(n)]
     # the disturbance message carries the evaluator's inputs: |reference - position| in force.z
+    assert got[START_NS].header.frame_id == contract.FRAME_ID
     assert got[START_NS].wrench.force.z == pytest.approx(abs(SAMPLE[3] - SAMPLE[1]), rel=1e-12)
 
 

@@ -181,9 +181,9 @@ def test_latch_with_a_test_alone_ands_the_others_or_takes_it():
 
 
 def test_latch_ratio_of_a_test_alone_is_the_larger_of_it_and_the_and():
-    """latch_ratio for stall_or_scaled: max(min(push, travel), scaled at its own threshold)."""
+    """latch_ratio for stall_or_scaled: max(min(push, travel), scaled)."""
     d = DetectionParams(method="stall_or_scaled", stall_push_threshold_n=5e3, stall_travel_threshold_m=1e-4,
-                        scaled_alone_threshold_s=0.3)
+                        cusum_scaled_threshold_s=0.3)
     out = {"stall_push_n": np.array([5e3, 1e4, 0.0]), "stall_travel_m": np.array([5e-5, 2e-4, 0.0]),
            "cusum_scaled_s": np.array([0.15, 0.0, 0.6])}
     np.testing.assert_allclose(latch_ratio(out, d), [0.5, 2.0, 2.0])
@@ -250,9 +250,12 @@ def test_defaults_arm_half_a_second_after_the_first_sample():
     assert first * d.sample_time_s == pytest.approx(d.warmup_s)
 
 
-def test_default_method_stall_arms_after_the_warm_up_alone():
+def test_default_method_stall_or_scaled_arms_after_the_warm_up_alone():
+    """Method stall's two tests raise it at the end of the warm-up; so does the scaled push alone, once its
+    CUSUM has climbed to its threshold (2 scales over the drift: 1 ms of CUSUM a sample).
+    """
     d = DetectionParams()
-    assert d.method == "stall"
+    assert d.method == "stall_or_scaled"
     ev = Evaluator(d)
     out = [ev.step(0.0, 0.0, 0.0, 1e-3, 1e4) for _ in range(600)]   # 1 mm travel, 10 kN push
     first = next(k for k, o in enumerate(out) if o.decision.jam)
@@ -260,6 +263,12 @@ def test_default_method_stall_arms_after_the_warm_up_alone():
     ev.restart()
     ev.latch.reset()
     assert not any(ev.step(0.0, 0.0, 0.0, 1e-3, 4e3).decision.jam for _ in range(600))   # push below 5 kN
+    ev.restart()
+    scaled = (0.0, 0.0, 0.0, d.cusum_scaled_drift + 2.0)    # the demand pushes, the scaled one last
+    out = [ev.step(0.0, 0.0, 0.0, 0.0, 0.0, *scaled) for _ in range(1000)]
+    first = next(k for k, o in enumerate(out) if o.decision.jam)
+    warm = round(d.warmup_s / d.sample_time_s)
+    assert first - warm + 1 == math.ceil(d.cusum_scaled_threshold_s / (2.0 * d.sample_time_s))
 
 
 def test_cusum_method_flags_on_each_of_its_cusums_alone():

@@ -164,8 +164,12 @@ def test_annotated_bag_holds_the_recording_and_the_replay(short_bags, replays):
     dist = [store.deserialize_cdr(raw, "geometry_msgs/msg/WrenchStamped") for _, raw in ann["/eha_fdd/disturbance"]]
     stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in dist]
     assert stamps == s.stamp_ns.tolist() == [t for t, _ in ann["/eha_fdd/disturbance"]]   # log time = stamp here
-    # one message per sample carries the evaluator's inputs too, as the live detector's does
-    for field, name, _, _ in contract.DISTURBANCE_FIELDS:
+    # one message per sample carries the evaluator's inputs too, in the default method's layout, as the live
+    # detector's does
+    from eha_fdd.core.pipeline import METHOD_INPUTS
+    layout = contract.disturbance_layout(METHOD_INPUTS[DetectorParams().detection.method])
+    assert {m.header.frame_id for m in dist} == {layout}
+    for field, name, _, _ in contract.DISTURBANCE_LAYOUTS[layout]:
         part, axis = field.split(".")[1:]
         assert np.array_equal([getattr(getattr(m.wrench, part), axis) for m in dist], out[name], equal_nan=True), name
     ind = [store.deserialize_cdr(raw, vector) for _, raw in ann["/eha_fdd/indicators"]]

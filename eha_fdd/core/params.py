@@ -179,14 +179,16 @@ class DetectionParams:
         "threshold on the moving average of |reference - position|", 0.0, low_open=True, mutable=("evaluator",))
     warmup_s: float = spec(0.5, "s", "chosen: observer transient after start-up",
                            "time after the first sample before a jam may be raised", 0.0, 60.0, mutable=("evaluator",))
-    method: str = spec("stall", "-", "thesis: Sec. 5.1.4; flow, stall, cusum, scaled: project; stall the default "
-                       "as it beats thesis on held-out randomized runs (README, Detection methods)",
+    method: str = spec("stall_or_scaled", "-", "thesis: Sec. 5.1.4; the others: project; stall_or_scaled the "
+                       "default (session 12): every flag of stall, the method shown on outside recordings, and on "
+                       "held-out randomized runs 99.4 % detected against stall's 89.5 %, no false alarm either "
+                       "(README, Detection methods)",
                        "thesis: variance of the disturbance rate AND moving average of |e|; flow: RMS of the "
                        "pump/rod flow mismatch AND moving average of |e|; stall: reference travel while the rod "
                        "stays put AND the drive pushing towards it; cusum: CUSUMs of the force change along the "
                        "demand's change; scaled: only cusum's scaled CUSUM (the force change in units of the "
-                       "recent force variation); stall_or_scaled: stall, or cusum's scaled CUSUM alone at "
-                       "scaled_alone_threshold_s",
+                       "recent force variation); stall_or_scaled: stall, or cusum's scaled CUSUM alone (its pushes "
+                       "less scaled_alone_stiffness_n_per_m's force for the rod's move)",
                        choices=("thesis", "flow", "stall", "cusum", "scaled", "stall_or_scaled"),
                        mutable=("detector", "evaluator"))
     flow_cutoff_hz: float = spec(10.0, "Hz", "chosen: above the 0.2-3 Hz demands, below quantization noise",
@@ -327,14 +329,19 @@ class DetectionParams:
         "(README, Detection methods)",
         "threshold on the CUSUM of the scaled demand push (method cusum; ORed with the others); eha-fdd calibrate "
         "sets it as cusum_threshold_n_s", 0.0, low_open=True, mutable=("evaluator",))
-    scaled_alone_threshold_s: float = spec(
-        0.2219, "s", "chosen on the development split and the stress rigs (session 12; README, Detection methods): "
-        "1.5x cusum_scaled_threshold_s, the largest multiple whose OR with stall still meets 99 % detected and "
-        "p95 0.25 s after the demand; each step up sheds false alarms on rigs unlike the model (free runs of 8 "
-        "stress rigs: 1.0x adds 36 to stall's 48, 1.5x adds 16, 2.0x adds 5)",
-        "threshold on the CUSUM of the scaled demand push under method stall_or_scaled, where it raises the flag "
-        "on its own: a margin above cusum_scaled_threshold_s against drives and loads unlike the model; eha-fdd "
-        "calibrate keeps its ratio to cusum_scaled_threshold_s", 0.0, low_open=True, mutable=("evaluator",))
+    scaled_alone_stiffness_n_per_m: float = spec(
+        2e6, "N/m", "chosen on the development split and the free runs of 8 stress rigs (session 12; README, "
+        "Detection methods): with it the OR adds 1 false alarm to stall's 48 in 800 free stress-rig runs (without "
+        "it 36) and detects 99.3 % (without 99.4 %); 1e6 adds 6",
+        "method stall_or_scaled: the push stiffness of its scaled CUSUM, in place of push_stiffness_n_per_m (whose "
+        "default 0 keeps method cusum's stated rate): the force a spring-like load, or a drive unlike the model, "
+        "gives for the rod's own move is no evidence", 0.0)
+
+    @property
+    def demand_push_stiffness_n_per_m(self) -> float:
+        """The stiffness the demand pushes take off under this method [N/m]."""
+        alone = self.method == "stall_or_scaled"
+        return self.scaled_alone_stiffness_n_per_m if alone else self.push_stiffness_n_per_m
 
 
 # the detection methods, as detection.method names them (the commands' --method choices)

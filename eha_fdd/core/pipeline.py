@@ -127,7 +127,7 @@ class Estimator:
                                   detection.stall_band_m, detection.stall_follow_ratio,
                                   _samples(detection.stall_force_window_s, detection), detection.cusum_demand_m,
                                   tuple(_samples(getattr(detection, c.window), detection) for c in CUSUMS),
-                                  detection.push_stiffness_n_per_m)
+                                  detection.demand_push_stiffness_n_per_m)
         self.scale = PushScale(_samples(detection.cusum_scaled_window_s, detection),
                                _samples(detection.cusum_scale_window_s, detection), detection.cusum_scale_floor_n)
         self.spring = (LoadSpring(detection.load_stiffness_n_per_m, detection.load_lag_s, detection.sample_time_s)
@@ -396,10 +396,10 @@ LATCH_INPUTS = {
     # cusum's scaled CUSUM alone: the one whose push is in units of the recent force variation, so
     # larger load dynamics than the bench's raise its scale with its push (README, Beyond the bench's spread)
     "scaled": ((CUSUMS[-1].g, CUSUMS[-1].threshold),),
-    # stall's kinematic AND force test, or the scaled CUSUM alone with a margin above its own threshold: stall's
-    # every flag, and the locks that give (which stall re-anchors on) where the force evidence is ample
+    # stall's kinematic AND force test, or the scaled CUSUM alone (its push less a stiffness's force for the rod's
+    # move): stall's every flag, and the locks that give, which stall re-anchors on
     "stall_or_scaled": (("stall_push_n", "stall_push_threshold_n"), ("stall_travel_m", "stall_travel_threshold_m"),
-                        (CUSUMS[-1].g, "scaled_alone_threshold_s")),
+                        (CUSUMS[-1].g, CUSUMS[-1].threshold)),
 }
 # methods whose latch ORs its tests: the CUSUMs, each with its threshold for its share of the
 # target false-alarm rate, so together they are at most the target's (the union bound)

@@ -231,10 +231,6 @@ def calibrated(det_params, outputs: list[dict], excursions: dict[str, np.ndarray
         else:
             taus[tau_name] = getattr(d, tau_name)
             notes.append(f"{field}: {unfit[tau_name]}: {tau_name} kept ({taus[tau_name]:g} {unit})")
-    if "cusum_scaled_threshold_s" in fits:   # method stall_or_scaled's margin over it rides with it
-        margin = d.scaled_alone_threshold_s / d.cusum_scaled_threshold_s
-        taus["scaled_alone_threshold_s"] = margin * taus["cusum_scaled_threshold_s"]
-        notes.append(f"scaled_alone_threshold_s {margin:.3g}x of it: {taus['scaled_alone_threshold_s']:.4g} s")
     cusum = "; ".join(notes) + f" (each for one false alarm in {each:g} h: together one in {target_hours:g} h)"
     det_params = replace(det_params, detection=replace(
         d, variance_threshold_n2_per_s2=tau_v, error_threshold_m=tau_e,
