@@ -351,7 +351,8 @@ def test_calibrate_sets_every_cusum_threshold_for_its_share_of_the_target(bags, 
     from eha_fdd.studies.false_alarms import CUSUMS, TailFit, excursion_maxima
 
     paths, _ = bags
-    drifts = {"detection": {"cusum_drift_n": 100.0, "cusum_long_drift_n": 100.0, "cusum_short_drift_n": 30.0,
+    drifts = {"detection": {"method": "cusum",   # the demand pushes calibrate sees: push_stiffness_n_per_m's
+                            "cusum_drift_n": 100.0, "cusum_long_drift_n": 100.0, "cusum_short_drift_n": 30.0,
                             "cusum_scaled_drift": 0.03, "cusum_long_window_s": 0.4}}
     params = write_params(work / "low-drifts.yaml", drifts)
     out = work / "cusum.yaml"

@@ -181,7 +181,7 @@ class DetectionParams:
                            "time after the first sample before a jam may be raised", 0.0, 60.0, mutable=("evaluator",))
     method: str = spec("stall_or_scaled", "-", "thesis: Sec. 5.1.4; the others: project; stall_or_scaled the "
                        "default (session 12): every flag of stall, the method shown on outside recordings, and on "
-                       "held-out randomized runs 99.4 % detected against stall's 89.5 %, no false alarm either "
+                       "held-out randomized runs 98.8 % detected against stall's 89.5 %, no false alarm either "
                        "(README, Detection methods)",
                        "thesis: variance of the disturbance rate AND moving average of |e|; flow: RMS of the "
                        "pump/rod flow mismatch AND moving average of |e|; stall: reference travel while the rod "
@@ -332,7 +332,7 @@ class DetectionParams:
     scaled_alone_stiffness_n_per_m: float = spec(
         2e6, "N/m", "chosen on the development split and the free runs of 8 stress rigs (session 12; README, "
         "Detection methods): with it the OR adds 1 false alarm to stall's 48 in 800 free stress-rig runs (without "
-        "it 36) and detects 99.3 % (without 99.4 %); 1e6 adds 6",
+        "it 36) and detects 99.3 % (without 99.4 %); 1e6 adds 6; held out 98.8 % (without 99.4 %)",
         "method stall_or_scaled: the push stiffness of its scaled CUSUM, in place of push_stiffness_n_per_m (whose "
         "default 0 keeps method cusum's stated rate): the force a spring-like load, or a drive unlike the model, "
         "gives for the rod's own move is no evidence", 0.0)
