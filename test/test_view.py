@@ -217,6 +217,9 @@ def test_foxglove_layout_is_generated_and_plots_the_annotated_topics(short_bags,
     paths = [p["value"] for panel in layout["configById"].values() for p in panel["paths"]]
     assert {p.split(".")[0] for p in paths} <= topics and "/eha_fdd/jam.data" in paths
     assert "/eha_fdd/disturbance.wrench.force.x" in paths
+    # the default method's layout (eha/stall_scaled) sends the scaled push where |e| is in stall's
+    labels = {p["label"]: p["value"] for panel in layout["configById"].values() for p in panel["paths"]}
+    assert labels["scaled push"] == "/eha_fdd/disturbance.wrench.force.z" and "abs(e)" not in labels
 
     def leaves(node):
         return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])

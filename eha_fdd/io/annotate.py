@@ -115,10 +115,15 @@ def foxglove_layout(detection: DetectionParams | None = None) -> dict:
     panel each for position/reference, disturbance/load cell, rate, both methods' indicators, jam flag.
     Time axis: receive (log) time, which an annotated bench recording keeps equal to the stamps.
     """
-    d = detection or DetectionParams()
+    from ..core.pipeline import METHOD_INPUTS
 
-    def carries(name: str) -> str:   # the message path of an estimate in the disturbance message
-        return contract.DISTURBANCE.path + "." + next(f for f, n, _, _ in contract.DISTURBANCE_FIELDS if n == name)
+    d = detection or DetectionParams()
+    # the fields of the layout the detector sends under the method (DISTURBANCE_LAYOUTS)
+    fields = contract.DISTURBANCE_LAYOUTS[contract.disturbance_layout(METHOD_INPUTS[d.method])]
+
+    def carries(name: str) -> str | None:   # the message path of an estimate in the disturbance message
+        field = next((f for f, n, _, _ in fields if n == name), None)
+        return field and contract.DISTURBANCE.path + "." + field
 
     plots = [
         ("EHA position and reference [m]", [("/eha/position_reference.position[0]", "reference"),
@@ -134,8 +139,12 @@ def foxglove_layout(detection: DetectionParams | None = None) -> dict:
          [(carries("stall_travel_m"), "travel")]),
         (f"stall push [N], threshold {d.stall_push_threshold_n:.3g} by default",
          [(carries("stall_push_n"), "push")]),
+        ("scaled demand push [scales] (its CUSUM: method cusum, scaled, stall_or_scaled)",
+         [(carries("demand_push_scaled"), "scaled push")]),
         ("jam flag", [("/eha_fdd/jam.data", "jam")]),
     ]
+    # only what the layout carries: under method stall_or_scaled force.z is the scaled push, not |e|
+    plots = [(title, kept) for title, paths in plots if (kept := [(v, label) for v, label in paths if v])]
     config = {f"Plot!eha{i}": {"foxglovePanelTitle": title,
                                "paths": [{"value": v, "label": label, "enabled": True, "timestampMethod": "receiveTime"}
                                          for v, label in paths],
