@@ -29,7 +29,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--jammed-runs", type=int, default=200, help="held-out jammed runs (default 200)")
     parser.add_argument("--seed", type=int, default=1000, help="first held-out seed (default 1000)")
     parser.add_argument("--method", action="append", choices=METHODS,
-                        help="methods to compare (default thesis, stall, cusum)")
+                        help="methods to compare (default thesis, stall, cusum and the configured one)")
     parser.add_argument("--cache", default="out/operating/cache", metavar="DIR",
                         help="simulated runs, kept: a second call re-evaluates without simulating")
     parser.add_argument("--out", default="out/operating", metavar="DIR")
@@ -48,7 +48,8 @@ def main(args) -> int:
                              f"{calibration.stop - 1} overlap the held-out seeds {held_out.start}-{held_out.stop - 1}")
     det_params, _ = param_file.load(args.params_file)
     cache = Path(args.cache)
-    report = operating.study(det_params, cache, Path(args.out), args.method or ["thesis", "stall", "cusum"],
+    methods = args.method or list(dict.fromkeys(["thesis", "stall", "cusum", det_params.detection.method]))
+    report = operating.study(det_params, cache, Path(args.out), methods,
                              calibration, range(args.seed, args.seed + args.free_runs),
                              range(args.seed, args.seed + args.jammed_runs), args.free_end_s, args.target_hours,
                              args.workers)
