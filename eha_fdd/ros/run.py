@@ -108,9 +108,9 @@ def run(params_file: str | None, duration_s: float, bench_overrides: dict, out=s
     """
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.signals import SignalHandlerOptions
     from geometry_msgs.msg import Vector3Stamped
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
     from std_msgs.msg import Bool, Header
 
     from .. import contract
